@@ -76,16 +76,24 @@ def build(cfg):
 
 
 # --- training -------------------------------------------------------------------------------------
-def bench_training(epochs: int = 4) -> None:
+def bench_training(epochs: int = 3, rounds: int = 3) -> None:
+    """Lightning and a plain PyTorch loop on the same data, network, optimizer and thread count.
+
+    The two alternate for ``rounds`` rounds of ``epochs`` epochs each (the first epoch of each round
+    is a warm-up and is dropped), so that a slow spell of a shared machine hits both alike.
+    """
+    import hydra
     import lightning as L
 
     from src.models.metrics import step_stats
     from src.models.module import PlannerModule
 
-    torch.set_num_threads(1)
-    cfg = compose(["experiment=paper"])  # the paper's data and network; the Trainer is built here
-    dm, net, enc = build(cfg)
+    cfg = compose(["experiment=paper"])  # the paper's data, network and optimizer; the Trainer is built here
+    threads = cfg.threads or os.cpu_count()
+    torch.set_num_threads(threads)
+    dm, _, enc = build(cfg)
     steps_per_epoch = len(dm.train_dataloader())
+    make_optimizer = hydra.utils.instantiate(cfg.model.optimizer)
 
     class EpochTimer(L.Callback):
         def __init__(self):
@@ -97,40 +105,45 @@ def bench_training(epochs: int = 4) -> None:
         def on_train_epoch_end(self, trainer, module):
             self.times.append(time.perf_counter() - self._t)
 
-    L.seed_everything(0)
-    module = PlannerModule(net, optimizer=lambda params: torch.optim.Adam(params), encoder_config=enc.config())
-    timer = EpochTimer()
-    trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                        callbacks=[timer])  # fmt: skip
-    trainer.fit(module, datamodule=dm)
-    # Train epoch time includes the validation pass that Lightning runs inside it.
-    lightning_epoch = statistics.median(timer.times[1:])
+    def lightning_epochs() -> list[float]:
+        _, net, _ = build(cfg)
+        module = PlannerModule(net, optimizer=make_optimizer, encoder_config=enc.config())
+        timer = EpochTimer()
+        trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                            deterministic=True, callbacks=[timer])  # fmt: skip
+        trainer.fit(module, datamodule=dm)
+        # Train epoch time includes the validation pass that Lightning runs inside it.
+        return timer.times[1:]
 
-    _, net2, _ = build(cfg)
-    opt = torch.optim.Adam(net2.parameters())
-    plain = []
-    for _ in range(epochs):
-        t0 = time.perf_counter()
-        net2.train()
-        for batch in dm.train_dataloader():
-            a, x, y, _ = net2(batch["obs"])
-            al, gl, _ = step_stats(a, x, y, batch)
-            opt.zero_grad()
-            (al + gl).backward()
-            opt.step()
-        net2.eval()
-        with torch.no_grad():
-            for batch in dm.val_dataloader():
-                step_stats(*net2(batch["obs"])[:3], batch)
-        plain.append(time.perf_counter() - t0)
-    plain_epoch = statistics.median(plain[1:])
-    record(
-        "train",
-        "paper recipe: seconds per epoch (Lightning, incl. validation)",
-        f"{lightning_epoch:.2f} s",
-        f"median of epochs 2-{epochs}",
-    )
+    def plain_epochs() -> list[float]:
+        _, net, _ = build(cfg)
+        opt = make_optimizer(params=net.parameters())
+        times = []
+        for _ in range(epochs):
+            t0 = time.perf_counter()
+            net.train()
+            for batch in dm.train_dataloader():
+                a, x, y, _ = net(batch["obs"])
+                al, gl, _ = step_stats(a, x, y, batch)
+                opt.zero_grad()
+                (al + gl).backward()
+                opt.step()
+            net.eval()
+            with torch.inference_mode():
+                for batch in dm.val_dataloader():
+                    step_stats(*net(batch["obs"])[:3], batch)
+            times.append(time.perf_counter() - t0)
+        return times[1:]
+
+    lightning, plain = [], []
+    for _ in range(rounds):
+        L.seed_everything(0, verbose=False)
+        lightning += lightning_epochs()
+        plain += plain_epochs()
+    lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
+    note = f"median of {len(lightning)} epochs; {threads} thread(s)"
+    record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s", note)
     record(
         "train",
         "paper recipe: optimizer steps per second at batch 4",
@@ -141,9 +154,9 @@ def bench_training(epochs: int = 4) -> None:
         "train",
         "paper recipe: 150 epochs, extrapolated from the epoch median",
         f"{150 * lightning_epoch / 60:.1f} min",
-        "",
+        "goal <= 5 min; without per-epoch checkpointing and MLflow logging",
     )
-    record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s", "")
+    record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s", note)
     record(
         "train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x", "goal <= 1.2x"
     )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from src.models.metrics import step_stats, summarize
+from src.models.metrics import count_dict, step_stats, summarize
 
 
 def _batch(lengths, t_max, grid=10, seed=0):
@@ -33,8 +33,8 @@ def test_padding_is_masked_out_of_loss_and_accuracy():
                 for head, col in ((logits[1], 0), (logits[2], 1)):
                     head[i, t] = -10.0
                     head[i, t, batch["place"][i, t, col]] = 10.0
-    _, _, counts = step_stats(*logits, batch)
-    m = summarize(counts)
+    _, _, vec = step_stats(*logits, batch)
+    m, counts = summarize(vec), count_dict(vec)
     assert m["action_acc"] == 1.0 and m["arg_acc"] == 1.0 and m["seq_acc"] == 1.0
     assert int(counts["steps"]) == sum(lengths)
 
@@ -42,7 +42,7 @@ def test_padding_is_masked_out_of_loss_and_accuracy():
     total = {"action_loss_sum": 0.0, "arg_loss_sum": 0.0}
     for i, n in enumerate(lengths):
         one = {k: v[i : i + 1, :n] for k, v in batch.items()}
-        _, _, c = step_stats(logits[0][i : i + 1, :n], logits[1][i : i + 1, :n], logits[2][i : i + 1, :n], one)
+        c = count_dict(step_stats(logits[0][i : i + 1, :n], logits[1][i : i + 1, :n], logits[2][i : i + 1, :n], one)[2])
         for k in total:
             total[k] += float(c[k])
     assert abs(total["action_loss_sum"] - float(counts["action_loss_sum"])) < 1e-4

@@ -2,6 +2,11 @@
 
 `step_stats` returns summed counts so that epoch metrics are exact ratios over all steps (not a
 mean of batch means), and no value leaves the graph to the host until the epoch ends.
+
+Padding is excluded by the batch's label convention (see `SequenceBatches`): ``action`` is -1 on
+padded steps and ``place`` is -1 off Place steps, so the cross-entropies use ``ignore_index=-1``
+and an argmax (always >= 0) never matches a -1 label. This avoids boolean-mask indexing, whose
+gather/scatter dominated the per-step cost at batch 4 on CPU (see docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -9,53 +14,51 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-# Keys accumulated over an epoch.
+IGNORE = -1
+# Keys accumulated over an epoch, in the order of the counts vector `step_stats` returns.
 COUNT_KEYS = (
     "steps", "action_correct", "places", "coord_correct", "place_correct", "seqs", "seq_correct",
     "action_loss_sum", "arg_loss_sum",
 )  # fmt: skip
 
 
-def step_stats(action_logits, x_logits, y_logits, batch) -> tuple[torch.Tensor, torch.Tensor, dict]:
+def step_stats(action_logits, x_logits, y_logits, batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Losses (means over real steps / Place steps) and detached counts for one batch.
 
-    action_logits [B, T, 4], x_logits/y_logits [B, T, G]; batch as built by `SequenceBatches`.
-    Returns (action_loss, arg_loss, counts). arg_loss is the mean of the x and y cross-entropies.
+    action_logits [B, T, 4], x_logits/y_logits [B, T, G]; batch as built by `SequenceBatches`
+    (action [B, T] with -1 on padding, place [B, T, 2] with -1 off Place, mask/place_mask [B, T]).
+    Returns (action_loss, arg_loss, counts) with counts a float64 vector [len(COUNT_KEYS)];
+    arg_loss is the mean of the x and y cross-entropies.
     """
     mask, place_mask = batch["mask"], batch["place_mask"]
     action, place = batch["action"], batch["place"]
-    a_logits = action_logits[mask]
-    action_loss = F.cross_entropy(a_logits, action[mask], reduction="sum")
-    px, py = x_logits[place_mask], y_logits[place_mask]
-    tx, ty = place[..., 0][place_mask], place[..., 1][place_mask]
-    arg_loss = 0.5 * (F.cross_entropy(px, tx, reduction="sum") + F.cross_entropy(py, ty, reduction="sum"))
+    action_loss = F.cross_entropy(action_logits.flatten(0, 1), action.flatten(), ignore_index=IGNORE, reduction="sum")
+    xy_logits = torch.stack((x_logits, y_logits), dim=2)  # [B, T, 2, G]
+    arg_loss = 0.5 * F.cross_entropy(xy_logits.flatten(0, 2), place.flatten(), ignore_index=IGNORE, reduction="sum")
 
     with torch.no_grad():
-        action_ok = (action_logits.argmax(-1) == action) & mask
-        x_ok = (x_logits.argmax(-1) == place[..., 0]) & place_mask
-        y_ok = (y_logits.argmax(-1) == place[..., 1]) & place_mask
-        both_ok = x_ok & y_ok
+        action_ok = action_logits.argmax(-1) == action  # False on padding (label -1)
+        xy_ok = xy_logits.argmax(-1) == place  # [B, T, 2], False off Place
+        both_ok = xy_ok.all(-1)
         # A step is right if its action is right and, on Place steps, both coordinates are.
         step_ok = action_ok & (both_ok | ~place_mask)
         seq_ok = (step_ok | ~mask).all(dim=1)
         n_steps, n_places = mask.sum(), place_mask.sum()
-        counts = {
-            "steps": n_steps,
-            "action_correct": action_ok.sum(),
-            "places": n_places,
-            "coord_correct": x_ok.sum() + y_ok.sum(),
-            "place_correct": both_ok.sum(),
-            "seqs": torch.tensor(mask.shape[0]),
-            "seq_correct": seq_ok.sum(),
-            "action_loss_sum": action_loss.detach(),
-            "arg_loss_sum": arg_loss.detach(),
-        }
+        # float64 so that epoch sums stay exact however large the split.
+        parts = (n_steps, action_ok.sum(), n_places, xy_ok.sum(), both_ok.sum(), torch.tensor(mask.shape[0]),
+                 seq_ok.sum(), action_loss, arg_loss)  # fmt: skip
+        counts = torch.stack([p.double() for p in parts])
     return action_loss / n_steps.clamp(min=1), arg_loss / n_places.clamp(min=1), counts
 
 
-def summarize(counts: dict[str, torch.Tensor], arg_loss_weight: float = 1.0) -> dict[str, float]:
+def count_dict(counts: torch.Tensor) -> dict[str, float]:
+    """The counts vector of `step_stats` (or a sum of them) by name."""
+    return dict(zip(COUNT_KEYS, counts.tolist(), strict=True))
+
+
+def summarize(counts: torch.Tensor, arg_loss_weight: float = 1.0) -> dict[str, float]:
     """Epoch metrics from summed counts (names without the split prefix)."""
-    c = {k: float(v) for k, v in counts.items()}
+    c = count_dict(counts)
     steps, places = max(c["steps"], 1.0), max(c["places"], 1.0)
     action_loss, arg_loss = c["action_loss_sum"] / steps, c["arg_loss_sum"] / places
     return {

@@ -8,7 +8,7 @@ import lightning as L
 import torch
 from torch import nn
 
-from src.models.metrics import COUNT_KEYS, step_stats, summarize
+from src.models.metrics import step_stats, summarize
 
 # The test stage runs two dataloaders, in this order (see `SwapDataModule.test_dataloader`).
 TEST_PREFIXES = ("test", "long")
@@ -38,7 +38,7 @@ class PlannerModule(L.LightningModule):
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.arg_loss_weight = arg_loss_weight
-        self._counts: dict[str, dict[str, torch.Tensor]] = {}
+        self._counts: dict[str, torch.Tensor] = {}  # per split: the summed counts vector
 
     def forward(self, x, state=None):
         return self.net(x, state)
@@ -46,9 +46,10 @@ class PlannerModule(L.LightningModule):
     def _step(self, batch, prefix: str) -> torch.Tensor:
         action_logits, x_logits, y_logits, _ = self.net(batch["obs"])
         action_loss, arg_loss, counts = step_stats(action_logits, x_logits, y_logits, batch)
-        acc = self._counts.setdefault(prefix, {k: torch.zeros(()) for k in COUNT_KEYS})
-        for k in COUNT_KEYS:
-            acc[k] += counts[k]
+        if prefix in self._counts:
+            self._counts[prefix] += counts
+        else:
+            self._counts[prefix] = counts
         return action_loss + self.arg_loss_weight * arg_loss
 
     def _log_epoch(self, prefix: str) -> None:
@@ -57,6 +58,13 @@ class PlannerModule(L.LightningModule):
             return
         metrics = summarize(counts, self.arg_loss_weight)
         self.log_dict({f"{prefix}/{k}": v for k, v in metrics.items()}, prog_bar=False)
+
+    def transfer_batch_to_device(self, batch, device, dataloader_idx):
+        # Batches are built on the CPU; skip Lightning's walk over the dict when training there
+        # (~0.1 ms of a ~3 ms step at batch 4).
+        if device.type == "cpu":
+            return batch
+        return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
     def training_step(self, batch, batch_idx):
         return self._step(batch, "train")
