@@ -201,29 +201,33 @@ def bench_full_runs() -> None:
 def bench_generator(repeats: int = 5) -> None:
     from src.data.datamodule import SwapDataModule
     from src.data.encoding import DiscreteEncoder
-    from src.data.generator import generate_episodes
+    from src.data.generator import generate_episodes, generate_padded_batched
     from src.data.world import FailureModel
 
-    times = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        generate_episodes(3000, 10, FailureModel(0.2, 0.2, 0.0), seed=[99, r])
-        times.append(time.perf_counter() - t0)
-    record(
-        "generator",
-        "episodes per second (failure_p 0.2)",
-        f"{3000 / statistics.median(times):,.0f}/s",
-        "goal >= 50,000/s",
-    )
-    dm = SwapDataModule(DiscreteEncoder(10), cache_dir=None)
-    for split in ("train", "long"):
-        ts = []
-        for _ in range(3):
+    failures = FailureModel(0.2, 0.2, 0.0)
+    for label, gen, n in (("reference", lambda n, r: generate_episodes(n, 10, failures, seed=[99, r]), 3000),
+                          ("batched", lambda n, r: generate_padded_batched(n, 10, failures, seed=[99, r]), 30000)):  # fmt: skip
+        times = []
+        for r in range(repeats):
             t0 = time.perf_counter()
-            dm.build_split(split)
-            ts.append(time.perf_counter() - t0)
-        what = "paper train split (3000 episodes)" if split == "train" else "long split (1000 episodes of 31-100 steps)"
-        record("generator", f"build the {what}", f"{statistics.median(ts):.2f} s", "")
+            gen(n, r)
+            times.append(time.perf_counter() - t0)
+        record(
+            "generator",
+            f"{label} generator: episodes per second (failure_p 0.2)",
+            f"{n / statistics.median(times):,.0f}/s",
+            f"{n} episodes per call; goal >= 50,000/s",
+        )
+    for generator in ("reference", "batched"):
+        dm = SwapDataModule(DiscreteEncoder(10), cache_dir=None, generator=generator)
+        for split in ("train", "long"):
+            ts = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                dm.build_split(split)
+                ts.append(time.perf_counter() - t0)
+            what = "paper train split (3000 episodes)" if split == "train" else "long split (1000 of 31-100 steps)"
+            record("generator", f"{generator}: build the {what}", f"{statistics.median(ts):.2f} s", "")
 
 
 # --- planner and grid -----------------------------------------------------------------------------
@@ -267,9 +271,21 @@ def bench_planner(calls: int = 20000) -> None:
             ts.append(time.perf_counter() - t0)
     record(
         "planner",
-        f"batched step, {batch} episodes at once (nn.LSTM)",
+        f"batched step, {batch} episodes at once (nn.LSTM, lstm3)",
         f"{batch / statistics.median(ts):,.0f} decisions/s",
         "one thread",
+    )
+    step = Planner(net, enc)._step
+    xb, state, ts = np.zeros((batch, enc.input_size), dtype=np.float32), step.initial_batch_state(batch), []
+    for _ in range(30):
+        t0 = time.perf_counter()
+        _, state = step.batch(xb, state)
+        ts.append(time.perf_counter() - t0)
+    record(
+        "planner",
+        f"batched step, {batch} episodes at once (NumPy SingleStep.batch, lstm3)",
+        f"{batch / statistics.median(ts):,.0f} decisions/s",
+        "one thread; what batched grid rollouts use",
     )
 
     # The expert finishes in ~9.4 decisions; the untrained LSTM wanders to the 100-step budget, so
@@ -290,6 +306,32 @@ def bench_planner(calls: int = 20000) -> None:
         )
 
 
+def bench_batched_grid(episodes: int = 10000) -> None:
+    """Closed-loop grid rollouts with all episodes stepped as one batch (`src.envs.batch_rollout`)."""
+    from threadpoolctl import threadpool_limits
+
+    from src.data.encoding import DiscreteEncoder
+    from src.data.world import FailureModel
+    from src.envs.batch_rollout import BatchExpert, BatchPlanner, rollout_batch, summarize_batch
+    from src.models.networks import RecurrentPlanner
+    from src.planner import Planner
+
+    torch.set_num_threads(1)
+    threadpool_limits(1)
+    torch.manual_seed(0)
+    enc = DiscreteEncoder(10)
+    policies = {"expert": lambda: BatchExpert(10)}
+    for hidden, label in ((50, "lstm3"), (128, "lstm3_wide")):
+        net = RecurrentPlanner(enc.input_size, 10, hidden_size=hidden)
+        policies[f"{label} (untrained)"] = lambda net=net: BatchPlanner(Planner(net, enc))
+    for name, make in policies.items():
+        runs = [summarize_batch(rollout_batch(make(), episodes, FailureModel(0.2, 0.2, 0.0), seed=r)) for r in range(3)]
+        eps = statistics.median(r["episodes_per_s"] for r in runs)
+        dec = statistics.median(r["decisions_per_s"] for r in runs)
+        record("grid", f"batched closed loop, {name}: episodes per second", f"{eps:,.0f}/s",
+               f"{episodes} episodes as one batch; {dec:,.0f} decisions/s; one thread")  # fmt: skip
+
+
 def bench_robosuite(episodes: int = 3) -> None:
     try:
         from src.envs.robosuite_eval import benchmark_robosuite
@@ -304,6 +346,7 @@ BENCHES = {
     "training": bench_training,
     "generator": bench_generator,
     "planner": bench_planner,
+    "grid": bench_batched_grid,
     "robosuite": bench_robosuite,
 }
 

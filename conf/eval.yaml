@@ -22,6 +22,9 @@ eval:
   seed: 0
   # Policies evaluated on the same seeded episodes as the checkpoint: expert (oracle), pddl (FF-Replan).
   baselines: [expert, pddl]
+  # Grid only: step all episodes of the network and the expert as one batch (10-20x faster; other
+  # episodes for the seed, the same distribution; no episodes.jsonl rows or latencies for them).
+  batched: false
   # Robustness sweeps: success against each listed value (null: no sweep); plots go to MLflow.
   sweep:
     failure_p: null

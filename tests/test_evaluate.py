@@ -53,6 +53,22 @@ def test_evaluation_reports_baselines_and_links_the_training_run(tiny_checkpoint
     assert {"summary.json", "summary.md", "episodes.jsonl", "sweep_failure_p.png"} <= arts
 
 
+def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoint, tmp_path):
+    cfg = compose_eval([f"checkpoint={tiny_checkpoint}", "eval.episodes=300", "eval.batched=true",
+                        "eval.sweep.failure_p=[0.0,0.5]", "eval.sweep.episodes=50", "~logger"], tmp_path)  # fmt: skip
+    results = run_evaluation(cfg)
+    for name in ("lstm", "expert"):
+        assert results[name]["episodes"] == 300 and "episodes_per_s" in results[name]
+    assert results["expert"]["success_rate"] == 1.0
+    assert results["expert"]["recovered_misplace"] == results["expert"]["injected_misplace"] > 0
+    assert "episodes_per_s" not in results["pddl"] and results["pddl"]["success_rate"] == 1.0
+    sweep = results["sweeps"]["failure_p"]["expert"]
+    assert [r["failure_p"] for r in sweep] == [0.0, 0.5] and all(r["success_rate"] == 1.0 for r in sweep)
+    # Only the one-by-one PDDL episodes have per-episode rows.
+    lines = (Path(cfg.paths.output_dir) / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 300 and all(json.loads(x)["policy"] == "pddl" for x in lines)
+
+
 def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
     from src.utils.training import run_training
     from tests.conftest import compose_train
@@ -75,7 +91,8 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
 @pytest.mark.parametrize(
     "override,key",
     [("checkpoint=/nonexistent.ckpt", "checkpoint"), ("eval.failure_p=1.2", "eval.failure_p"),
-     ("eval.episodes=0", "eval.episodes"), ("env=nope", "env"), ("eval.baselines=[oracle]", "eval.baselines")],
+     ("eval.episodes=0", "eval.episodes"), ("env=nope", "env"), ("eval.baselines=[oracle]", "eval.baselines"),
+     ("eval.batched=sometimes", "eval.batched")],
 )  # fmt: skip
 def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):
     args = [

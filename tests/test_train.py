@@ -81,6 +81,28 @@ def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path
     assert torch.equal(first.splits["train"].obs, third.splits["train"].obs)
 
 
+def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_key(tmp_path):
+    """data.generator=batched: the same short recipe learns as well as on the reference data (its
+    episodes differ, its distribution does not), and its splits never collide with the reference
+    generator's cache entries."""
+    from src.data.datamodule import SwapDataModule
+    from src.data.encoding import DiscreteEncoder
+
+    acc = {}
+    for gen in ("reference", "batched"):
+        overrides = ["debug=tiny", "data.n_train=600", "data.n_val=200", "data.batch_size=16", "trainer.max_epochs=6",
+                     "model.optimizer.lr=0.01", "~logger", "test=false", f"data.generator={gen}"]  # fmt: skip
+        acc[gen] = run_training(compose_train(overrides, tmp_path / gen))["val/action_acc"]
+    assert acc["batched"] > 0.75 and abs(acc["batched"] - acc["reference"]) < 0.06, acc
+    kw = dict(n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path / "c"))
+    ref, bat = SwapDataModule(DiscreteEncoder(10), **kw), SwapDataModule(DiscreteEncoder(10), generator="batched", **kw)
+    ref.setup()
+    bat.setup()
+    assert set(bat.cache_status.values()) == {"built"}
+    assert not torch.equal(ref.splits["train"].obs, bat.splits["train"].obs)
+    assert len(list((tmp_path / "c").glob("*.npz"))) == 8
+
+
 EXPERIMENTS = sorted(p.stem for p in (REPO / "conf" / "experiment").glob("*.yaml"))
 
 
@@ -99,6 +121,7 @@ BAD_INPUTS = [
     ("data.disturb_p=-0.1", "data.disturb_p"),
     ("data.batch_size=0", "data.batch_size"),
     ("model=nope", "model"),
+    ("data.generator=fast", "data.generator"),
 ]
 
 

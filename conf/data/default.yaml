@@ -23,4 +23,8 @@ long_disturb_p: ${.disturb_p}
 batch_size: 4
 eval_batch_size: 500
 seed: ${seed}
+# reference: one episode at a time in src/data/world.py (~10k episodes/s; every run reported in the
+# README used it). batched: all episodes at once in src/data/batch_world.py (~150k episodes/s), the
+# same dynamics and distribution but other episodes for a seed, so it is opt-in.
+generator: reference
 cache_dir: ${paths.cache_dir}

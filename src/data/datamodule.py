@@ -16,7 +16,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, Sequent
 
 from src.data.cache import load_or_build
 from src.data.encoding import Encoder
-from src.data.generator import generate_episodes, pad_episodes
+from src.data.generator import GENERATORS, generate_episodes, generate_padded_batched, pad_episodes
 from src.data.world import MIN_EPISODE_LEN, PLACE, FailureModel
 
 log = logging.getLogger(__name__)
@@ -108,8 +108,12 @@ class SwapDataModule(L.LightningDataModule):
         eval_batch_size: int = 512,
         seed: int = 0,
         cache_dir: str | None = None,
+        generator: str = "reference",
     ):
         super().__init__()
+        if generator not in GENERATORS:
+            raise ValueError(f"data.generator must be one of {list(GENERATORS)}, got {generator!r}")
+        self.generator = generator
         self.encoder = encoder
         self.grid_size = grid_size
         pick = failure_p if pick_fail_p is None else pick_fail_p
@@ -131,7 +135,9 @@ class SwapDataModule(L.LightningDataModule):
         long = split == "long"
         failures = self.long_failures if long else self.failures
         lo, hi = self.long_range if long else (MIN_EPISODE_LEN, self.maxlen)
+        extra = {} if self.generator == "reference" else {"generator": self.generator}  # reference keys unchanged
         return {
+            **extra,
             "split": split,
             "n": self.sizes[split],
             "grid_size": self.grid_size,
@@ -143,6 +149,11 @@ class SwapDataModule(L.LightningDataModule):
 
     def build_split(self, split: str) -> dict[str, np.ndarray]:
         c = self.split_config(split)
+        if self.generator == "batched":
+            arrays = generate_padded_batched(
+                c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"]
+            )
+            return {k: arrays[k] for k in ("obs", "action", "place", "lengths")}
         episodes = generate_episodes(
             c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"]
         )
@@ -166,6 +177,13 @@ class SwapDataModule(L.LightningDataModule):
             batches = BatchSampler(SequentialSampler(ds), batch_size, drop_last=False)
         # batch_size=None: the sampler yields index lists and the dataset builds each batch.
         return DataLoader(ds, batch_size=None, sampler=batches)
+
+    def transfer_batch_to_device(self, batch, device, dataloader_idx):
+        # Batches are built on the CPU: skip Lightning's walk over the dict when training there
+        # (~0.1 ms of a ~3 ms step at batch 4).
+        if device.type == "cpu":
+            return batch
+        return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", self.batch_size, shuffle=True)

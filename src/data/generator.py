@@ -113,3 +113,84 @@ def pad_episodes(episodes: list[Episode], length: int) -> dict[str, np.ndarray]:
         place[i, :t] = ep.place
         lengths[i] = t
     return {"obs": obs, "action": action, "place": place, "lengths": lengths}
+
+
+# --- batched generator ------------------------------------------------------------------------------
+GENERATORS = ("reference", "batched")
+
+
+def simulate_batch(
+    n: int, grid_size: int, failures: FailureModel, rng: np.random.Generator, max_steps: int
+) -> dict[str, np.ndarray]:
+    """Run the expert in ``n`` episodes at once for up to ``max_steps`` decisions.
+
+    Returns obs [n, max_steps, 7], action [n, max_steps], place [n, max_steps, 2], event
+    [n, max_steps], disturbed [n, max_steps] (padded as `pad_episodes` pads, past each episode's
+    End), and lengths [n] (0 for an episode that did not say End within ``max_steps``).
+    """
+    from src.data import batch_world as bw
+
+    g = grid_size
+    obs = np.zeros((n, max_steps, world.OBS_DIM), dtype=np.int16)
+    action = np.full((n, max_steps), PAD_ACTION, dtype=np.int16)
+    place = np.full((n, max_steps, 2), NO_PLACE, dtype=np.int16)
+    event = np.zeros((n, max_steps), dtype=np.int8)
+    disturbed = np.zeros((n, max_steps), dtype=bool)
+    lengths = np.zeros(n, dtype=np.int32)
+    s = bw.sample_initial_states(n, g, rng)
+    live = np.arange(n)  # output rows of the episodes still running; `s` holds only their states
+    for t in range(max_steps):
+        a, p = bw.expert_actions(s)
+        p_xy = np.where(p[:, None] >= 0, np.stack(np.divmod(p, g), axis=1), NO_PLACE)
+        obs[live, t] = s.observation()
+        action[live, t] = a
+        place[live, t] = p_xy
+        ended = a == END
+        lengths[live[ended]] = t + 1
+        go = ~ended
+        if not go.any():
+            break
+        # Episodes that said End leave the batch (no action is applied, and no disturbance follows).
+        s, a, p_xy, live = s.take(go), a[go], p_xy[go], live[go]
+        u = rng.random((5, len(live)))
+        s, ev = bw.apply_actions(s, a, p_xy, failures, u[0], u[1])
+        s, moved = bw.disturb(s, failures.disturb_p, u[2], u[3], u[4])
+        event[live, t] = ev
+        disturbed[live, t] = moved
+    return {"obs": obs, "action": action, "place": place, "event": event, "disturbed": disturbed, "lengths": lengths}
+
+
+def generate_padded_batched(
+    n: int,
+    grid_size: int,
+    failures: FailureModel,
+    seed: int | list[int],
+    min_len: int = world.MIN_EPISODE_LEN,
+    max_len: int = 30,
+    chunk_cap: int = 16384,
+) -> dict[str, np.ndarray]:
+    """``n`` expert episodes of length ``min_len..max_len``, drawn many at a time, as padded arrays.
+
+    The same distribution as `generate_episodes` + `pad_episodes` (the same dynamics and expert,
+    see `src.data.batch_world`), but not the same episodes for a seed. Keys: obs, action, place,
+    lengths as `pad_episodes`, plus event and disturbed per step.
+    """
+    rng = np.random.default_rng(seed)
+    parts: list[dict[str, np.ndarray]] = []
+    have, attempts, rate = 0, 0, 1.0
+    while have < n:
+        if attempts > 1000 * max(n, 1) + 10_000:
+            raise RuntimeError(
+                f"could not draw {n} episodes of length {min_len}..{max_len} "
+                f"(kept {have} of {attempts}); widen the length range or raise failure_p"
+            )
+        # Size each round from the acceptance seen so far (deterministic for a seed).
+        size = int(min(chunk_cap, (n - have) / max(rate, 1e-3) * 1.1 + 64))
+        batch = simulate_batch(size, grid_size, failures, rng, max_len)
+        keep = (batch["lengths"] >= min_len) & (batch["lengths"] <= max_len)
+        attempts += size
+        rate = max((have + int(keep.sum())) / attempts, 1e-3)
+        take = np.flatnonzero(keep)[: n - have]
+        parts.append({k: v[take] for k, v in batch.items()})
+        have += len(take)
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -59,13 +59,6 @@ class PlannerModule(L.LightningModule):
         metrics = summarize(counts, self.arg_loss_weight)
         self.log_dict({f"{prefix}/{k}": v for k, v in metrics.items()}, prog_bar=False)
 
-    def transfer_batch_to_device(self, batch, device, dataloader_idx):
-        # Batches are built on the CPU; skip Lightning's walk over the dict when training there
-        # (~0.1 ms of a ~3 ms step at batch 4).
-        if device.type == "cpu":
-            return batch
-        return super().transfer_batch_to_device(batch, device, dataloader_idx)
-
     def training_step(self, batch, batch_idx):
         return self._step(batch, "train")
 

@@ -41,6 +41,8 @@ def validate_eval_config(cfg: DictConfig) -> None:
         raise ConfigError(f"eval.baselines={list(e.baselines)} is not allowed; choose from {list(BASELINES)}")
     if e.get("policy", "lstm") not in ("lstm", "expert"):
         raise ConfigError(f"eval.policy={e.policy!r} is not allowed; choose lstm or expert")
+    if not isinstance(e.get("batched", False), bool):
+        raise ConfigError(f"eval.batched={e.batched!r} is not allowed; eval.batched must be true or false")
     for key in ("failure_p", "disturb_p"):
         values = e.sweep.get(key)
         if values is not None and not all(isinstance(v, int | float) and 0 <= v < 1 for v in values):
@@ -89,6 +91,18 @@ def build_baseline(name: str, grid_size: int):
     return PDDLReplanner()
 
 
+def evaluate_grid(policy, episodes: int, fm: FailureModel, grid: int, e: DictConfig, record=None, progress=None):
+    """One policy in one condition. With ``eval.batched``, the network and the expert step all
+    episodes as one batch (`src.envs.batch_rollout`: other episodes for the seed, the same
+    distribution, no per-episode records or latencies); the PDDL replanner always runs one by one."""
+    if e.get("batched") and isinstance(policy, Planner | ExpertPolicy):
+        from src.envs.batch_rollout import BatchExpert, BatchPlanner, rollout_batch, summarize_batch
+
+        batch_policy = BatchPlanner(policy) if isinstance(policy, Planner) else BatchExpert(grid)
+        return summarize_batch(rollout_batch(batch_policy, episodes, fm, grid, e.max_steps, e.seed))
+    return evaluate_policy(policy, episodes, fm, grid, e.max_steps, e.seed, record=record, progress=progress)
+
+
 def run_evaluation(cfg: DictConfig) -> dict:
     validate_eval_config(cfg)
     if cfg.env.name != "grid":
@@ -116,9 +130,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     for name, policy in policies.items():
         rec = JsonlRecorder(recorder_path, name, condition)
         try:
-            results[name] = evaluate_policy(
-                policy, e.episodes, failure_model(e), grid, e.max_steps, e.seed, record=rec, progress=name
-            )
+            results[name] = evaluate_grid(policy, e.episodes, failure_model(e), grid, e, record=rec, progress=name)
         finally:
             rec.close()
         log.info("%s: success %.4f", name, results[name]["success_rate"])
@@ -146,9 +158,7 @@ def run_sweeps(cfg: DictConfig, policies: dict, grid: int) -> dict:
             rows = []
             for v in values:
                 fm = failure_model(e, failure_p=v) if key == "failure_p" else failure_model(e, disturb_p=v)
-                s = evaluate_policy(
-                    policy, e.sweep.episodes, fm, grid, e.max_steps, e.seed, progress=f"{name} {key}={v}"
-                )
+                s = evaluate_grid(policy, e.sweep.episodes, fm, grid, e, progress=f"{name} {key}={v}")
                 rows.append(
                     {
                         key: float(v),

@@ -14,6 +14,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from src.data.encoding import ENCODERS
+from src.data.generator import GENERATORS
 from src.data.world import MIN_EPISODE_LEN
 from src.models.networks import CELLS
 
@@ -58,6 +59,9 @@ def validate_train_config(cfg: DictConfig) -> None:
         _check_int(cfg, key, 1)
     lo = _check_int(cfg, "data.long_min_len", maxlen + 1, " (data.maxlen + 1: long sequences never occur in training)")
     _check_int(cfg, "data.long_max_len", lo, " (data.long_min_len)")
+    generator = _get(cfg, "data.generator")
+    if generator not in GENERATORS:
+        raise ConfigError(f"data.generator={generator!r} is not allowed; choose one of {list(GENERATORS)}")
     name = _get(cfg, "encoding.name")
     if name not in ENCODERS:
         raise ConfigError(f"encoding.name={name!r} is not allowed; choose one of {sorted(ENCODERS)}")

@@ -1,0 +1,198 @@
+"""The batched world is `src.data.world` on arrays: the same outcome, row by row, for the same draws.
+
+The scalar functions draw from an ``rng``; here they get a stand-in whose ``random()`` and
+``integers(n)`` replay given uniforms (``integers(n) = floor(u * n)``, as `batch_world` maps a
+uniform to a choice). Every branch is hit: slips, misplaces (with 0..8 free neighbours), invalid
+picks and places, End, disturbances of either cube.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from src.data import batch_world as bw
+from src.data import world
+from src.data.generator import EVENT_CODES, generate_episodes, generate_padded_batched, pad_episodes
+from src.data.world import FailureModel, WorldState
+from src.planner import ExpertPolicy
+
+G = 6  # a small grid: cubes are often next to each other and to the edges
+
+
+class ReplayRng:
+    """Answers ``random()`` and ``integers(n)`` from two queues of uniforms."""
+
+    def __init__(self, randoms, choices):
+        self.randoms, self.choices = list(randoms), list(choices)
+
+    def random(self):
+        return self.randoms.pop(0)
+
+    def integers(self, n):
+        return int(self.choices.pop(0) * n)
+
+
+def _random_states(n: int, rng: np.random.Generator) -> list[WorldState]:
+    states = []
+    for _ in range(n):
+        cells = rng.choice(G * G, size=5, replace=False)
+        a, b, t, a0, b0 = (divmod(int(c), G) for c in cells)
+        # Often put cubes on key cells, as real episodes do.
+        if rng.random() < 0.3:
+            a = a0
+        if rng.random() < 0.3 and a != b0:
+            b = b0
+        held = int(rng.choice([world.NONE, world.CUBE_A, world.CUBE_B]))
+        states.append(WorldState(G, a, b, t, a0, b0, held))
+    return states
+
+
+def _random_decisions(states, rng):
+    actions, places = [], []
+    for s in states:
+        action = int(rng.integers(4))
+        r = rng.random()
+        if r < 0.1:
+            place = None
+        elif r < 0.2:
+            place = (int(rng.integers(-1, G + 1)), int(rng.integers(-1, G + 1)))  # maybe off the grid
+        elif r < 0.3:
+            place = s.b if s.held == world.CUBE_A else s.a  # on the other cube: invalid
+        else:
+            place = divmod(int(rng.integers(G * G)), G)
+        actions.append(action)
+        places.append(place)
+    return actions, places
+
+
+def test_batch_state_round_trips_and_observes_like_world_state():
+    states = _random_states(200, np.random.default_rng(0))
+    batch = bw.BatchState.from_states(states)
+    assert [batch.row(i) for i in range(len(states))] == states
+    assert (batch.observation() == np.array([s.observation() for s in states])).all()
+    assert (batch.is_swapped() == np.array([s.is_swapped() for s in states])).all()
+
+
+def test_expert_actions_equal_world_expert_action():
+    states = _random_states(2000, np.random.default_rng(1))
+    action, place = bw.expert_actions(bw.BatchState.from_states(states))
+    for i, s in enumerate(states):
+        a, p = world.expert_action(s)
+        assert action[i] == a
+        assert place[i] == (-1 if p is None else p[0] * G + p[1])
+
+
+@pytest.mark.parametrize("p_fail", [0.0, 0.5, 1.0])
+def test_apply_actions_equals_world_apply_action(p_fail):
+    rng = np.random.default_rng(2)
+    failures = FailureModel(p_fail, p_fail, 0.0)
+    states = _random_states(3000, rng)
+    actions, places = _random_decisions(states, rng)
+    u_fail, u_choice = rng.random(len(states)), rng.random(len(states))
+    place_xy = np.array([p if p is not None else (-1, -1) for p in places])
+    nxt, event = bw.apply_actions(
+        bw.BatchState.from_states(states), np.array(actions), place_xy, failures, u_fail, u_choice
+    )
+    seen = set()
+    for i, s in enumerate(states):
+        expected, ev = world.apply_action(s, actions[i], places[i], ReplayRng([u_fail[i]], [u_choice[i]]), failures)
+        assert nxt.row(i) == expected, (i, s, actions[i], places[i])
+        assert event[i] == EVENT_CODES[ev]
+        seen.add(ev)
+    want = {world.OK, world.INVALID} | ({world.PICK_SLIP, world.MISPLACE} if p_fail > 0 else set())
+    assert seen == want
+
+
+def test_misplace_lands_where_world_would_for_every_choice():
+    """All 8 neighbour slots, edge and corner targets, and targets next to blocked cells."""
+    rng = np.random.default_rng(3)
+    failures = FailureModel(0.0, 1.0, 0.0)
+    states = [s for s in _random_states(4000, rng) if s.held != world.NONE]
+    places = []
+    for s in states:
+        other = s.b if s.held == world.CUBE_A else s.a
+        place = divmod(int(rng.integers(G * G)), G)
+        places.append(place if place != other else s.temp if s.temp != other else s.a0)
+    u = rng.random(len(states))
+    nxt, event = bw.apply_actions(bw.BatchState.from_states(states), np.full(len(states), world.PLACE),
+                                  np.array(places), failures, np.zeros(len(states)), u)  # fmt: skip
+    for i, s in enumerate(states):
+        expected, ev = world.apply_action(s, world.PLACE, places[i], ReplayRng([0.0], [u[i]]), failures)
+        assert nxt.row(i) == expected and event[i] == EVENT_CODES[ev]
+    assert (event == EVENT_CODES[world.MISPLACE]).mean() > 0.9
+
+
+def test_disturb_equals_world_disturb():
+    rng = np.random.default_rng(4)
+    states = _random_states(3000, rng)
+    u = rng.random((3, len(states)))
+    nxt, moved = bw.disturb(bw.BatchState.from_states(states), 0.5, u[0], u[1], u[2])
+    for i, s in enumerate(states):
+        expected, was_moved = world.disturb(s, ReplayRng([u[0, i]], [u[1, i], u[2, i]]), 0.5)
+        assert nxt.row(i) == expected and moved[i] == was_moved
+    assert 0.4 < moved.mean() < 0.6
+
+
+def test_apply_actions_rejects_unknown_action_ids():
+    s = bw.BatchState.from_states(_random_states(2, np.random.default_rng(5)))
+    with pytest.raises(ValueError, match="action must be one of"):
+        bw.apply_actions(s, np.array([0, 7]), np.zeros((2, 2), int), FailureModel(), np.zeros(2), np.zeros(2))
+
+
+def test_initial_states_are_distinct_and_uniform():
+    s = bw.sample_initial_states(60_000, 10, np.random.default_rng(6))
+    assert ((s.a != s.b) & (s.a != s.temp) & (s.b != s.temp)).all()
+    for cells in (s.a, s.b, s.temp):
+        counts = np.bincount(cells, minlength=100)
+        # 600 expected per cell; 5 sigma of a binomial is ~122.
+        assert counts.min() > 600 - 125 and counts.max() < 600 + 125
+
+
+@pytest.mark.parametrize("disturb_p", [0.0, 0.15])
+def test_batched_episodes_are_expert_episodes(disturb_p):
+    """The expert, fed each recorded observation sequence, makes exactly the recorded decisions,
+    and every episode ends swapped."""
+    d = generate_padded_batched(1500, 10, FailureModel(0.3, 0.3, disturb_p), seed=7)
+    expert = ExpertPolicy(10)
+    for i in range(len(d["lengths"])):
+        n = int(d["lengths"][i])
+        assert 7 <= n <= 30
+        assert (d["action"][i, n:] == -1).all() and (d["obs"][i, n:] == 0).all()
+        expert.reset()
+        for t in range(n):
+            ax, ay, bx, by, grip, tx, ty = (int(v) for v in d["obs"][i, t])
+            dec = expert.act({"cube_a": (ax, ay), "cube_b": (bx, by), "gripper_full": bool(grip), "temp": (tx, ty)})
+            assert dec.action_id == d["action"][i, t]
+            assert (dec.place or (-1, -1)) == tuple(d["place"][i, t])
+        a0, b0 = tuple(d["obs"][i, 0, :2]), tuple(d["obs"][i, 0, 2:4])
+        last = d["obs"][i, n - 1]
+        assert tuple(last[:2]) == b0 and tuple(last[2:4]) == a0 and last[4] == 0
+
+
+def test_batched_statistics_match_the_reference_generator():
+    """Failure rates at their probabilities (5 sigma), and the length distribution of the reference."""
+    p_pick, p_place = 0.2, 0.35
+    failures = FailureModel(p_pick, p_place, 0.0)
+    d = generate_padded_batched(20_000, 10, failures, seed=8)
+    real = d["action"] >= 0
+    action, event = d["action"][real], d["event"][real]
+    for kinds, code, p in (((world.PICK_A, world.PICK_B), "pick_slip", p_pick), ((world.PLACE,), "misplace", p_place)):
+        mask = np.isin(action, kinds)
+        observed = (event[mask] == EVENT_CODES[code]).mean()
+        assert abs(observed - p) < 5 * np.sqrt(p * (1 - p) / mask.sum()), (code, observed)
+    assert not (event == EVENT_CODES["invalid"]).any()
+    ref = pad_episodes(generate_episodes(4000, 10, failures, seed=8), 30)["lengths"]
+    # Mean lengths agree within 5 standard errors of the difference.
+    se = np.sqrt(d["lengths"].var() / len(d["lengths"]) + ref.var() / len(ref))
+    assert abs(d["lengths"].mean() - ref.mean()) < 5 * se
+
+
+def test_batched_generator_is_seeded_and_keeps_the_length_window():
+    failures = FailureModel(0.5, 0.5, 0.0)
+    one = generate_padded_batched(300, 10, failures, seed=[1, 3], min_len=31, max_len=100)
+    two = generate_padded_batched(300, 10, failures, seed=[1, 3], min_len=31, max_len=100)
+    other = generate_padded_batched(300, 10, failures, seed=[2, 3], min_len=31, max_len=100)
+    assert all((one[k] == two[k]).all() for k in one)
+    assert not (one["obs"] == other["obs"]).all()
+    assert one["lengths"].min() >= 31 and one["lengths"].max() <= 100 and len(one["lengths"]) == 300
