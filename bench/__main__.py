@@ -3,7 +3,7 @@
 Every figure is a median over repeats; ratios compare runs measured in the same invocation.
 
     python -m bench                  # everything quick (a few minutes)
-    python -m bench --full           # also a full 150-epoch paper run and time-to-accuracy runs
+    python -m bench --full           # also a full 150-epoch paper run and time-to-accuracy runs (~10 min more)
     python -m bench --only planner generator
 """
 
@@ -168,7 +168,7 @@ def bench_full_runs() -> None:
 
     for exp in ("paper", "fast"):
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "train.py", f"experiment={exp}", "threads=1", "callbacks.progress_bar=null",
+        proc = subprocess.run([sys.executable, "train.py", f"experiment={exp}", "callbacks.progress_bar=null",
                                "logger.experiment_name=bench", f"logger.run_name=bench-{exp}"],
                               cwd=REPO_ROOT, capture_output=True, text=True)  # fmt: skip
         wall = time.perf_counter() - t0
@@ -364,7 +364,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--only", nargs="*", choices=sorted(BENCHES), help="run only these groups")
-    p.add_argument("--full", action="store_true", help="also run full paper/fast trainings (about 20 min)")
+    p.add_argument("--full", action="store_true", help="also run full paper/fast trainings (about 10 min)")
     p.add_argument("--out", default=str(REPO_ROOT / "docs" / "benchmarks.md"))
     args = p.parse_args(argv)
     desc = machine()
