@@ -260,6 +260,23 @@ def bench_planner(calls: int = 20000) -> None:
         record("planner", f"act() latency, {label}, median / p99", f"{np.median(lat) / 1e3:.1f} / {np.percentile(lat, 99) / 1e3:.1f} us",
                "one thread; goal <= 100 us median")  # fmt: skip
 
+    # The same decision through nn.LSTM (one step, carried state, torch.inference_mode): the path
+    # `act()` replaced with NumPy, for the ratio.
+    for hidden, label in ((50, "lstm3 (50 units)"), (128, "lstm3_wide (128 units)")):
+        net = RecurrentPlanner(enc.input_size, 10, hidden_size=hidden).eval()
+        x1 = torch.from_numpy(enc.encode_one((3, 4, 7, 1, 0, 0, 9))).view(1, 1, -1)
+        lat, state = np.empty(calls // 4), None
+        with torch.inference_mode():
+            for i in range(len(lat)):
+                t0 = time.perf_counter_ns()
+                a, px, py, state = net(x1, state)
+                int(a[0, -1].argmax()), int(px[0, -1].argmax()), int(py[0, -1].argmax())
+                lat[i] = time.perf_counter_ns() - t0
+                if i % 50 == 0:
+                    state = None
+        record("planner", f"one step through nn.LSTM (inference_mode), {label}, median", f"{np.median(lat) / 1e3:.1f} us",
+               "one thread; what act() would cost without its NumPy path")  # fmt: skip
+
     net = RecurrentPlanner(enc.input_size, 10)
     batch = 4096
     x = torch.zeros(batch, 1, enc.input_size)
@@ -306,7 +323,7 @@ def bench_planner(calls: int = 20000) -> None:
         )
 
 
-def bench_batched_grid(episodes: int = 10000) -> None:
+def bench_batched_grid(episodes: int = 4000) -> None:
     """Closed-loop grid rollouts with all episodes stepped as one batch (`src.envs.batch_rollout`)."""
     from threadpoolctl import threadpool_limits
 
