@@ -136,11 +136,24 @@ def bench_training(epochs: int = 3, rounds: int = 3) -> None:
             times.append(time.perf_counter() - t0)
         return times[1:]
 
-    lightning, plain = [], []
+    def lstm_kernel_epochs() -> list[float]:
+        """Only the recurrent core's forward and backward on the same batches: the floor of a step."""
+        _, net, _ = build(cfg)
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            for batch in dm.train_dataloader():
+                h, _ = net.rnn(batch["obs"])
+                h.sum().backward()
+            times.append(time.perf_counter() - t0)
+        return times[1:]
+
+    lightning, plain, kernel = [], [], []
     for _ in range(rounds):
         L.seed_everything(0, verbose=False)
         lightning += lightning_epochs()
         plain += plain_epochs()
+        kernel += lstm_kernel_epochs()
     lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
     note = f"median of {len(lightning)} epochs; {threads} thread(s)"
     record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s", note)
@@ -159,6 +172,14 @@ def bench_training(epochs: int = 3, rounds: int = 3) -> None:
     record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s", note)
     record(
         "train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x", "goal <= 1.2x"
+    )
+    kernel_step = statistics.median(kernel) / steps_per_epoch
+    record(
+        "train",
+        "nn.LSTM forward + backward alone, per step (the bound)",
+        f"{1e3 * kernel_step:.2f} ms",
+        f"{kernel_step * steps_per_epoch / plain_epoch:.0%} of a plain-loop epoch; "
+        f"150 epochs of it alone: {150 * kernel_step * steps_per_epoch / 60:.1f} min",
     )
 
 
