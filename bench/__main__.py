@@ -194,7 +194,7 @@ def bench_full_runs() -> None:
                               cwd=REPO_ROOT, capture_output=True, text=True)  # fmt: skip
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
-            record("train", f"experiment={exp}", "FAILED", proc.stderr.strip().splitlines()[-1][:80])
+            record("full runs", f"experiment={exp}", "FAILED", proc.stderr.strip().splitlines()[-1][:80])
             continue
         from mlflow.tracking import MlflowClient
 
@@ -204,14 +204,14 @@ def bench_full_runs() -> None:
         )[0]
         m = run.data.metrics
         record(
-            "train",
+            "full runs",
             f"experiment={exp}: fit wall time",
             f"{m['time/fit_seconds'] / 60:.1f} min",
             f"whole command {wall / 60:.1f} min",
         )
         t = m.get("time/to_target_seconds")
         record(
-            "train",
+            "full runs",
             f"experiment={exp}: wall s to val/action_acc >= 0.973",
             f"{t:.0f} s" if t else "not reached",
             re.sub(r"\s+", " ", run.info.run_id[:8]),
@@ -311,18 +311,6 @@ def bench_planner(calls: int = 20000) -> None:
         "planner",
         f"batched step, {batch} episodes at once (nn.LSTM, lstm3)",
         f"{batch / statistics.median(ts):,.0f} decisions/s",
-        "one thread",
-    )
-    step = Planner(net, enc)._step
-    xb, state, ts = np.zeros((batch, enc.input_size), dtype=np.float32), step.initial_batch_state(batch), []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        _, state = step.batch(xb, state)
-        ts.append(time.perf_counter() - t0)
-    record(
-        "planner",
-        f"batched step, {batch} episodes at once (NumPy SingleStep.batch, lstm3)",
-        f"{batch / statistics.median(ts):,.0f} decisions/s",
         "one thread; what batched grid rollouts use",
     )
 
@@ -389,11 +377,36 @@ BENCHES = {
 }
 
 
-def write_markdown(path: Path, desc: str, argv: list[str]) -> None:
-    lines = ["# Benchmarks", "", f"Machine: {desc}", "", f"Command: `python -m bench {' '.join(argv)}`".replace("  ", " "),
-             f"Date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", "",
-             "| group | measure | value | note |", "|---|---|---|---|"]  # fmt: skip
-    lines += [f"| {g} | {m} | {v} | {n} |" for g, m, v, n in RESULTS]
+# Row groups each bench writes (the full runs write their own group).
+ROW_GROUPS = {"training": {"train"}, "generator": {"generator"}, "planner": {"planner", "grid"}, "grid": {"grid"},
+              "robosuite": {"robosuite"}, "full": {"full runs"}}  # fmt: skip
+HEADER = "| group | measure | value | note |"
+
+
+def write_markdown(path: Path, desc: str, argv: list[str], ran: list[str]) -> None:
+    """Write the table. With --only, rows of the groups not re-run are kept from the existing file,
+    and the list of runs says which invocation measured which groups."""
+    now = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    fresh = set().union(*(ROW_GROUPS[name] for name in ran))
+    runs, kept = [], []
+    if path.exists() and set(ran) != set(ROW_GROUPS):
+        text = path.read_text().splitlines()
+        runs = [line for line in text if line.startswith("- `python -m bench")]
+        in_table = False
+        for line in text:
+            if line == HEADER:
+                in_table = True
+            elif in_table and line.startswith("| ") and line.split(" | ")[0][2:] not in fresh:
+                kept.append(line)
+        # Drop earlier runs whose every group has been measured again.
+        runs = [r for r in runs if not set(r.split("groups: ")[-1].split(", ")) <= fresh]
+    runs.append(f"- `python -m bench {' '.join(argv)}`".replace(" `", "`").replace("bench`", "bench `")
+                + f" at {now}; {desc}; groups: {', '.join(sorted(fresh))}")  # fmt: skip
+    lines = ["# Benchmarks", "", "Written by `make bench` (`python -m bench [--full] [--only ...]`). Runs:", "", *runs,
+             "", "Values are medians over repeats; ratios compare runs of one invocation. This shared 2-core VM",
+             "drifts: the same code measured up to ~1.9x slower in one session's later hours, so compare",
+             "within a run, not across runs.", "", HEADER, "|---|---|---|---|"]  # fmt: skip
+    lines += kept + [f"| {g} | {m} | {v} | {n} |" for g, m, v, n in RESULTS]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
 
@@ -409,9 +422,11 @@ def main(argv=None) -> int:
     print(desc)
     for name in args.only or BENCHES:
         BENCHES[name]()
+    ran = list(args.only or BENCHES)
     if args.full:
         bench_full_runs()
-    write_markdown(Path(args.out), desc, argv)
+        ran.append("full")
+    write_markdown(Path(args.out), desc, argv, ran)
     print(f"wrote {args.out}")
     return 0
 

@@ -178,36 +178,6 @@ class SingleStep:
         logits = self.heads @ x + self.heads_b
         return np.split(logits, self.splits), new_state
 
-    def initial_batch_state(self, n: int):
-        zeros = np.zeros((n, self.hidden), dtype=np.float32)
-        return [(zeros, zeros) if self.cell == "lstm" else zeros for _ in self.layers]
-
-    def batch(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
-        """`__call__` for N episodes at once: x [N, input_size] -> ([action, x, y] logits [N, .], state).
-
-        State rows are episodes: (h [N, H], c [N, H]) per layer (LSTM) or h [N, H] (GRU).
-        """
-        hd, h3 = self.hidden, 3 * self.hidden
-        new_state = []
-        for layer, s in zip(self.layers, state, strict=True):
-            if self.cell == "lstm":
-                w, b = layer
-                h, c = s
-                gates = np.concatenate([x, h], axis=1) @ w.T + b
-                ifo = 1.0 / (1.0 + np.exp(-gates[:, :h3]))
-                c = ifo[:, hd : 2 * hd] * c + ifo[:, :hd] * np.tanh(gates[:, h3:])
-                x = ifo[:, 2 * hd :] * np.tanh(c)
-                new_state.append((x, c))
-            else:
-                w_ih, w_hh, b_ih, b_hh = layer
-                gi, gh = x @ w_ih.T + b_ih, s @ w_hh.T + b_hh
-                rz = 1.0 / (1.0 + np.exp(-(gi[:, : 2 * hd] + gh[:, : 2 * hd])))
-                n = np.tanh(gi[:, 2 * hd :] + rz[:, :hd] * gh[:, 2 * hd :])
-                x = (1.0 - rz[:, hd:]) * n + rz[:, hd:] * s
-                new_state.append(x)
-        logits = x @ self.heads.T + self.heads_b
-        return np.split(logits, self.splits, axis=1), new_state
-
 
 class Planner:
     """A trained network as an online planner (one episode at a time).

@@ -28,23 +28,31 @@ OUTCOMES = ("success", "premature_end", "timeout")
 
 
 class BatchPlanner:
-    """A `Planner`'s network and encoder, stepping N episodes at once (`SingleStep.batch`)."""
+    """A `Planner`'s network and encoder, stepping N episodes at once.
+
+    A batch step goes through the network itself (``nn.LSTM`` under ``torch.inference_mode``,
+    carrying its state): for thousands of rows its fused kernels beat `SingleStep`'s NumPy,
+    which wins only for one row (see docs/benchmarks.md).
+    """
 
     def __init__(self, planner: Planner):
-        self.step, self.encoder, self.grid_size = planner._step, planner.encoder, planner.grid_size
+        self.net, self.encoder, self.grid_size = planner.net, planner.encoder, planner.grid_size
         self.state = None
 
     def reset(self, n: int) -> None:
-        self.state = self.step.initial_batch_state(n)
+        self.state = None  # zeros, as `Planner.reset`
 
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64))).numpy().astype(np.float32, copy=False)
-        (a_logits, x_logits, y_logits), self.state = self.step.batch(x, self.state)
-        place = np.stack([x_logits.argmax(1), y_logits.argmax(1)], axis=1)
-        return a_logits.argmax(1), place
+        with torch.inference_mode():
+            x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64))).unsqueeze(1)  # [N, 1, F]
+            a_logits, x_logits, y_logits, self.state = self.net(x, self.state)
+            place = torch.stack([x_logits[:, 0].argmax(1), y_logits[:, 0].argmax(1)], dim=1)
+            return a_logits[:, 0].argmax(1).numpy(), place.numpy()
 
     def keep(self, mask: np.ndarray) -> None:
-        self.state = [tuple(t[mask] for t in s) if isinstance(s, tuple) else s[mask] for s in self.state]
+        rows = torch.from_numpy(mask)
+        # nn.LSTM state is (h, c), nn.GRU state is h; both [layers, N, H].
+        self.state = tuple(t[:, rows] for t in self.state) if isinstance(self.state, tuple) else self.state[:, rows]
 
 
 class BatchExpert:
