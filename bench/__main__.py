@@ -400,8 +400,8 @@ def write_markdown(path: Path, desc: str, argv: list[str], ran: list[str]) -> No
                 kept.append(line)
         # Drop earlier runs whose every group has been measured again.
         runs = [r for r in runs if not set(r.split("groups: ")[-1].split(", ")) <= fresh]
-    runs.append(f"- `python -m bench {' '.join(argv)}`".replace(" `", "`").replace("bench`", "bench `")
-                + f" at {now}; {desc}; groups: {', '.join(sorted(fresh))}")  # fmt: skip
+    command = " ".join(["python -m bench", *argv])
+    runs.append(f"- `{command}` at {now}; {desc}; groups: {', '.join(sorted(fresh))}")
     lines = ["# Benchmarks", "", "Written by `make bench` (`python -m bench [--full] [--only ...]`). Runs:", "", *runs,
              "", "Values are medians over repeats; ratios compare runs of one invocation. This shared 2-core VM",
              "drifts: the same code measured up to ~1.9x slower in one session's later hours, so compare",
