@@ -17,7 +17,7 @@ defaults:
 task_name: train
 seed: 0
 # Torch intra-op threads; null = all cores. 1 by default: the paper recipe's batch-4 steps are too
-# small to split, and one thread was faster than two (3.6 vs 4.7 ms per step, docs/benchmarks.md);
+# small to split, and one thread was faster than two (3.6 vs 4.7 ms per step, measured once);
 # it also keeps parallel sweep jobs from oversubscribing the cores. Large-batch recipes set null.
 threads: 1
 # Continue an interrupted run: resume=true finds the newest unfinished run with this same config

@@ -21,7 +21,7 @@ model:
     _partial_: true
     T_max: ${trainer.max_epochs}
     eta_min: 5.0e-5
-# Batches this large run faster on all cores (~25% per step on 2 cores, measured).
+# Batches this large run faster on all cores (~15% per step on 2 cores, measured once).
 threads: null
 trainer:
   max_epochs: 20
