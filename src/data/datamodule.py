@@ -16,7 +16,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, Sequent
 
 from src.data.cache import load_or_build
 from src.data.encoding import Encoder
-from src.data.generator import GENERATORS, generate_episodes, generate_padded_batched, pad_episodes
+from src.data.generator import GENERATORS
 from src.data.world import MIN_EPISODE_LEN, PLACE, FailureModel
 
 log = logging.getLogger(__name__)
@@ -149,15 +149,9 @@ class SwapDataModule(L.LightningDataModule):
 
     def build_split(self, split: str) -> dict[str, np.ndarray]:
         c = self.split_config(split)
-        if self.generator == "batched":
-            arrays = generate_padded_batched(
-                c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"]
-            )
-            return {k: arrays[k] for k in ("obs", "action", "place", "lengths")}
-        episodes = generate_episodes(
-            c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"]
-        )
-        return pad_episodes(episodes, c["max_len"])
+        generate = GENERATORS[self.generator]
+        arrays = generate(c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"])
+        return {k: arrays[k] for k in ("obs", "action", "place", "lengths")}
 
     def arrays(self, split: str) -> dict[str, np.ndarray]:
         arrays, status = load_or_build(self.cache_dir, self.split_config(split), lambda: self.build_split(split))

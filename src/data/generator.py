@@ -116,7 +116,6 @@ def pad_episodes(episodes: list[Episode], length: int) -> dict[str, np.ndarray]:
 
 
 # --- batched generator ------------------------------------------------------------------------------
-GENERATORS = ("reference", "batched")
 
 
 def simulate_batch(
@@ -141,7 +140,7 @@ def simulate_batch(
     live = np.arange(n)  # output rows of the episodes still running; `s` holds only their states
     for t in range(max_steps):
         a, p = bw.expert_actions(s)
-        p_xy = np.where(p[:, None] >= 0, np.stack(np.divmod(p, g), axis=1), NO_PLACE)
+        p_xy = np.where(p[:, None] >= 0, s.xy(p), NO_PLACE)
         obs[live, t] = s.observation()
         action[live, t] = a
         place[live, t] = p_xy
@@ -194,3 +193,19 @@ def generate_padded_batched(
         parts.append({k: v[take] for k, v in batch.items()})
         have += len(take)
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def generate_padded_reference(
+    n: int,
+    grid_size: int,
+    failures: FailureModel,
+    seed: int | list[int],
+    min_len: int = world.MIN_EPISODE_LEN,
+    max_len: int = 30,
+) -> dict[str, np.ndarray]:
+    """`generate_episodes` + `pad_episodes`: the reference generator's padded arrays."""
+    return pad_episodes(generate_episodes(n, grid_size, failures, seed, min_len, max_len), max_len)
+
+
+# data.generator -> a function (n, grid_size, failures, seed, min_len, max_len) -> padded arrays.
+GENERATORS = {"reference": generate_padded_reference, "batched": generate_padded_batched}

@@ -72,10 +72,11 @@ class BatchExpert:
         if self.a0 is None:
             self.a0, self.b0 = a.copy(), b.copy()
         held = np.where(obs[:, 4] == 1, self.last_pick, world.NONE)
-        action, place = bw.expert_actions(bw.BatchState(g, a, b, t, self.a0, self.b0, held))
+        state = bw.BatchState(g, a, b, t, self.a0, self.b0, held)
+        action, place = bw.expert_actions(state)
         picks = (action == world.PICK_A) | (action == world.PICK_B)
         self.last_pick = np.where(picks, np.where(action == world.PICK_A, world.CUBE_A, world.CUBE_B), self.last_pick)
-        return action, np.stack(np.divmod(place, g), axis=1)
+        return action, state.xy(place)
 
     def keep(self, mask: np.ndarray) -> None:
         self.a0, self.b0, self.last_pick = self.a0[mask], self.b0[mask], self.last_pick[mask]

@@ -147,8 +147,6 @@ def run_sweeps(cfg: DictConfig, policies: dict, grid: int) -> dict:
     """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included)."""
     e = cfg.eval
     sweeps = {}
-    if e.get("policy", "lstm") not in ("lstm", "expert"):
-        raise ConfigError(f"eval.policy={e.policy!r} is not allowed; choose lstm or expert")
     for key in ("failure_p", "disturb_p"):
         values = e.sweep.get(key)
         if not values:
