@@ -1,4 +1,4 @@
-"""Closed-loop evaluation of a trained planner: ``python evaluate.py checkpoint=... [overrides]``."""
+"""Closed-loop evaluation of a trained planner: ``python evaluate.py checkpoint=... [env=robosuite] [overrides]``."""
 
 from __future__ import annotations
 
@@ -8,15 +8,18 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-import src  # noqa: F401  (registers the ${repo_root:} resolver)
-from src.utils.validation import check_group_overrides, exit_on_config_error
+from src.config.checks import check_group_overrides
+from src.config.errors import exit_on_config_error
+from src.config.resolvers import register_resolvers
 
 CONF_DIR = Path(__file__).resolve().parent / "conf"
+# Before @hydra.main composes the config; at module level, so sweep workers that import this file get it too.
+register_resolvers()
 
 
 def evaluate(cfg: DictConfig) -> dict:
-    """Run the evaluation the config describes; return {policy: summary} (and sweeps)."""
-    from src.utils.eval_run import run_evaluation
+    """Run the evaluation the config describes (grid or arm); return {policy: summary} (and sweeps)."""
+    from src.evaluation.run import run_evaluation  # torch loads here, after argument checks
 
     return run_evaluation(cfg)
 

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
-import logging
 import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-import src  # noqa: F401  (registers the ${repo_root:} resolver)
-from src.utils.validation import check_group_overrides, exit_on_config_error
+from src.config.checks import check_group_overrides
+from src.config.errors import exit_on_config_error
+from src.config.resolvers import register_resolvers
 
-log = logging.getLogger(__name__)
 CONF_DIR = Path(__file__).resolve().parent / "conf"
+# Before @hydra.main composes the config; at module level, so sweep workers that import this file get it too.
+register_resolvers()
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
@@ -21,7 +22,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     Raises `ConfigError` before anything is generated or tracked if a value is invalid.
     """
-    from src.utils.training import run_training
+    from src.training.run import run_training  # torch and Lightning load here, after argument checks
 
     return run_training(cfg)
 

@@ -1,4 +1,4 @@
-# Closed-loop evaluation: `python evaluate.py checkpoint=<path or runs:/<run_id>> [overrides]`.
+# Closed-loop evaluation: `python evaluate.py checkpoint=<path or runs:/<run_id>> [env=robosuite] [overrides]`.
 defaults:
   - _self_
   - env: grid
@@ -14,6 +14,7 @@ threads: 1
 
 eval:
   episodes: 1000
+  # Injected failures, on the grid and on the arm alike; pick_fail_p / place_fail_p override per kind.
   failure_p: 0.2
   pick_fail_p: null
   place_fail_p: null
@@ -30,10 +31,5 @@ eval:
     failure_p: null
     disturb_p: null
     episodes: 1000
-  # Further checkpoints evaluated in the sweeps beside `checkpoint`, as {label: path}.
+  # Further checkpoints evaluated beside `checkpoint`, as {label: path}.
   compare_checkpoints: {}
-  # robosuite only: render the first episodes offscreen to mp4 (MUJOCO_GL=egl or osmesa).
-  video: false
-  video_episodes: 1
-  # robosuite only: which policy drives the arm (lstm: the checkpoint; expert: the oracle).
-  policy: lstm

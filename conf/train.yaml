@@ -4,6 +4,7 @@ defaults:
   - data: default
   - encoding: discrete
   - model: lstm3
+  - scheduler: none
   - trainer: default
   - callbacks: default
   - logger: mlflow
@@ -16,9 +17,8 @@ defaults:
 
 task_name: train
 seed: 0
-# Torch intra-op threads; null = all cores. 1 by default: the paper recipe's batch-4 steps are too
-# small to split, and one thread was faster than two (3.6 vs 4.7 ms per step, measured once);
-# it also keeps parallel sweep jobs from oversubscribing the cores. Large-batch recipes set null.
+# Torch intra-op threads; null = all cores. 1 by default: batch-4 steps are too small to split
+# (docs/benchmarks.md), and parallel sweep jobs do not oversubscribe the cores. Large-batch recipes set null.
 threads: 1
 # Continue an interrupted run: resume=true finds the newest unfinished run with this same config
 # (under paths.resume_search_dirs); ckpt_path=<.../last.ckpt> names one. Either continues the

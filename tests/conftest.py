@@ -10,7 +10,9 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
-import src  # noqa: F401  (registers resolvers)
+from src.config.resolvers import register_resolvers
+
+register_resolvers()
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -38,7 +40,7 @@ def tiny_overrides() -> list[str]:
 @pytest.fixture(scope="session")
 def tiny_checkpoint(tmp_path_factory) -> Path:
     """A real checkpoint from a 2-epoch train.py run (tiny data), shared by the planner tests."""
-    from src.utils.training import run_training
+    from src.training.run import run_training
 
     tmp = tmp_path_factory.mktemp("tiny_ckpt")
     cfg = compose_train(["debug=tiny", "~logger", "test=false"], tmp)

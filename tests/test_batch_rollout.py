@@ -6,19 +6,23 @@ import numpy as np
 import pytest
 import torch
 
-from src.data import world
 from src.data.encoding import ContinuousEncoder, DiscreteEncoder
-from src.data.world import FailureModel
-from src.envs.batch_rollout import OUTCOMES, BatchExpert, BatchPlanner, rollout_batch, summarize_batch
-from src.evaluation import evaluate_policy
-from src.models.networks import RecurrentPlanner
-from src.planner import Decision, ExpertPolicy, Planner
+from src.envs.grid import GridWorld
+from src.evaluation.evaluate import evaluate_policy
+from src.evaluation.rollout import OUTCOMES, rollout_batch
+from src.evaluation.summary import summarize_batch
+from src.models.networks import RecurrentNet
+from src.policies.expert import BatchExpert, ExpertPolicy
+from src.policies.lstm import BatchPlanner, Planner
+from src.task import world
+from src.task.decision import Decision
+from src.task.world import FailureModel
 
 
 def _planner(cell="lstm", encoder_cls=DiscreteEncoder, seed=0):
     torch.manual_seed(seed)
     enc = encoder_cls(10)
-    return Planner(RecurrentPlanner(enc.input_size, 10, cell=cell, hidden_size=16, num_layers=2), enc)
+    return Planner(RecurrentNet(enc.input_size, 10, cell=cell, hidden_size=16, num_layers=2), enc)
 
 
 def _random_obs(rng, n):
@@ -126,11 +130,11 @@ def test_batched_and_sequential_evaluators_agree_in_distribution():
     failures = FailureModel(0.2, 0.2, 0.1)
     keys = ("success_rate", "premature_end_rate", "timeout_rate")
     batched = summarize_batch(rollout_batch(_SloppyBatchExpert(0.05, 0), 20_000, failures, seed=4))
-    sequential = evaluate_policy(_SloppyExpert(0.05, 1), 2000, failures, seed=4)
+    sequential = evaluate_policy(_SloppyExpert(0.05, 1), GridWorld(10), 2000, failures, seed=4)
     assert 0.4 < batched["success_rate"] < 0.8
     _agree(batched, sequential, 20_000, 2000, keys)
     planner = _planner(seed=3)
     batched = summarize_batch(rollout_batch(BatchPlanner(planner), 4000, failures, max_steps=12, seed=4))
-    sequential = evaluate_policy(planner, 400, failures, max_steps=12, seed=4)
+    sequential = evaluate_policy(planner, GridWorld(10), 400, failures, max_steps=12, seed=4)
     assert 0.05 < batched["premature_end_rate"] < 0.95
     _agree(batched, sequential, 4000, 400, keys)

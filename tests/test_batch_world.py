@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from src.data import batch_world as bw
-from src.data import world
-from src.data.generator import EVENT_CODES, generate_episodes, generate_padded_batched, pad_episodes
-from src.data.world import FailureModel, WorldState
-from src.planner import ExpertPolicy
+from src.data.generator import generate_episodes, generate_padded_batched, pad_episodes
+from src.policies.expert import ExpertPolicy
+from src.task import batch_world as bw
+from src.task import world
+from src.task.events import Event
+from src.task.world import FailureModel, WorldState
 
 G = 6  # a small grid: cubes are often next to each other and to the edges
 
@@ -98,9 +99,9 @@ def test_apply_actions_equals_world_apply_action(p_fail):
     for i, s in enumerate(states):
         expected, ev = world.apply_action(s, actions[i], places[i], ReplayRng([u_fail[i]], [u_choice[i]]), failures)
         assert nxt.row(i) == expected, (i, s, actions[i], places[i])
-        assert event[i] == EVENT_CODES[ev]
+        assert event[i] == ev
         seen.add(ev)
-    want = {world.OK, world.INVALID} | ({world.PICK_SLIP, world.MISPLACE} if p_fail > 0 else set())
+    want = {Event.OK, Event.INVALID} | ({Event.PICK_SLIP, Event.MISPLACE} if p_fail > 0 else set())
     assert seen == want
 
 
@@ -119,8 +120,8 @@ def test_misplace_lands_where_world_would_for_every_choice():
                                   np.array(places), failures, np.zeros(len(states)), u)  # fmt: skip
     for i, s in enumerate(states):
         expected, ev = world.apply_action(s, world.PLACE, places[i], ReplayRng([0.0], [u[i]]), failures)
-        assert nxt.row(i) == expected and event[i] == EVENT_CODES[ev]
-    assert (event == EVENT_CODES[world.MISPLACE]).mean() > 0.9
+        assert nxt.row(i) == expected and event[i] == ev
+    assert (event == Event.MISPLACE).mean() > 0.9
 
 
 def test_disturb_equals_world_disturb():
@@ -177,11 +178,14 @@ def test_batched_statistics_match_the_reference_generator():
     d = generate_padded_batched(20_000, 10, failures, seed=8)
     real = d["action"] >= 0
     action, event = d["action"][real], d["event"][real]
-    for kinds, code, p in (((world.PICK_A, world.PICK_B), "pick_slip", p_pick), ((world.PLACE,), "misplace", p_place)):
+    for kinds, code, p in (
+        ((world.PICK_A, world.PICK_B), Event.PICK_SLIP, p_pick),
+        ((world.PLACE,), Event.MISPLACE, p_place),
+    ):
         mask = np.isin(action, kinds)
-        observed = (event[mask] == EVENT_CODES[code]).mean()
+        observed = (event[mask] == code).mean()
         assert abs(observed - p) < 5 * np.sqrt(p * (1 - p) / mask.sum()), (code, observed)
-    assert not (event == EVENT_CODES["invalid"]).any()
+    assert not (event == Event.INVALID).any()
     ref = pad_episodes(generate_episodes(4000, 10, failures, seed=8), 30)["lengths"]
     # Mean lengths agree within 5 standard errors of the difference.
     se = np.sqrt(d["lengths"].var() / len(d["lengths"]) + ref.var() / len(ref))

@@ -8,7 +8,7 @@ import torch
 
 from src.data.encoding import ContinuousEncoder, DiscreteEncoder, build_encoder
 from src.data.generator import run_expert_episode
-from src.data.world import FailureModel
+from src.task.world import FailureModel
 
 
 @pytest.mark.parametrize("cls,size", [(DiscreteEncoder, 61), (ContinuousEncoder, 7)])

@@ -13,7 +13,7 @@ from hydra.core.global_hydra import GlobalHydra
 from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
-from src.utils.eval_run import run_evaluation
+from src.evaluation.run import run_evaluation
 from tests.conftest import REPO
 
 
@@ -70,7 +70,7 @@ def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoin
 
 
 def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
-    from src.utils.training import run_training
+    from src.training.run import run_training
     from tests.conftest import compose_train
 
     metrics = run_training(compose_train([*tiny_overrides, "test=false"], tmp_path / "train"))

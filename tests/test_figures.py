@@ -5,7 +5,7 @@ from __future__ import annotations
 from mlflow.tracking import MlflowClient
 
 import figures  # the repo-root script
-from src.utils.training import run_training
+from src.training.run import run_training
 from tests.conftest import compose_train
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from src.data import world
-from src.data.generator import EVENT_CODES, generate_episodes, run_expert_episode
-from src.data.world import CUBE_A, CUBE_B, END, PICK_A, PICK_B, PLACE, FailureModel, WorldState
+from src.data.generator import generate_episodes, run_expert_episode
+from src.task import world
+from src.task.events import Event
+from src.task.world import CUBE_A, CUBE_B, END, PICK_A, PICK_B, PLACE, FailureModel, WorldState
 
 
 def _replay_states(ep) -> list[tuple]:
@@ -49,11 +50,11 @@ def test_failure_frequency_matches_failure_p():
     event = np.concatenate([e.event for e in eps])
     picks = np.isin(action, (PICK_A, PICK_B))
     places = action == PLACE
-    for mask, code, p in ((picks, EVENT_CODES["pick_slip"], p_pick), (places, EVENT_CODES["misplace"], p_place)):
+    for mask, code, p in ((picks, Event.PICK_SLIP, p_pick), (places, Event.MISPLACE, p_place)):
         n = mask.sum()
         observed = (event[mask] == code).mean()
         assert abs(observed - p) < 5 * np.sqrt(p * (1 - p) / n), (observed, p, n)
-    assert not (event == EVENT_CODES["invalid"]).any(), "the expert never issues an impossible action"
+    assert not (event == Event.INVALID).any(), "the expert never issues an impossible action"
 
 
 def test_disturbance_frequency_matches_disturb_p():
@@ -70,11 +71,11 @@ def test_failed_pick_is_retried_and_misplace_is_repicked():
     for _ in range(300):
         ep = run_expert_episode(10, rng, FailureModel(0.3, 0.3, 0.0))
         for t in range(len(ep) - 1):
-            if ep.event[t] == EVENT_CODES["pick_slip"]:
+            if ep.event[t] == Event.PICK_SLIP:
                 seen_slip = True
                 assert ep.action[t + 1] == ep.action[t]
                 assert (ep.obs[t + 1] == ep.obs[t]).all()
-            if ep.event[t] == EVENT_CODES["misplace"]:
+            if ep.event[t] == Event.MISPLACE:
                 seen_misplace = True
                 held_before = ep.action[t - 1]  # the pick that led to this place
                 assert ep.action[t + 1] == held_before
@@ -111,9 +112,9 @@ def test_apply_action_rejects_impossible_decisions():
     rng = np.random.default_rng(0)
     s = WorldState(grid_size=5, a=(0, 0), b=(4, 4), temp=(2, 2), a0=(0, 0), b0=(4, 4))
     none = FailureModel(0.0, 0.0, 0.0)
-    assert world.apply_action(s, PLACE, (1, 1), rng, none) == (s, world.INVALID)  # nothing held
+    assert world.apply_action(s, PLACE, (1, 1), rng, none) == (s, Event.INVALID)  # nothing held
     held = world.apply_action(s, PICK_B, None, rng, none)[0]
     assert held.held == CUBE_B
-    assert world.apply_action(held, PICK_A, None, rng, none) == (held, world.INVALID)
-    assert world.apply_action(held, PLACE, (0, 0), rng, none) == (held, world.INVALID)  # on cube A
+    assert world.apply_action(held, PICK_A, None, rng, none) == (held, Event.INVALID)
+    assert world.apply_action(held, PLACE, (0, 0), rng, none) == (held, Event.INVALID)  # on cube A
     assert held.held != CUBE_A

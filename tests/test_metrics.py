@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from src.models.metrics import count_dict, step_stats, summarize
+from src.models.metrics import count_dict, epoch_metrics, step_stats
 
 
 def _batch(lengths, t_max, grid=10, seed=0):
@@ -34,7 +34,7 @@ def test_padding_is_masked_out_of_loss_and_accuracy():
                     head[i, t] = -10.0
                     head[i, t, batch["place"][i, t, col]] = 10.0
     _, _, vec = step_stats(*logits, batch)
-    m, counts = summarize(vec), count_dict(vec)
+    m, counts = epoch_metrics(vec), count_dict(vec)
     assert m["action_acc"] == 1.0 and m["arg_acc"] == 1.0 and m["seq_acc"] == 1.0
     assert int(counts["steps"]) == sum(lengths)
 
@@ -57,5 +57,5 @@ def test_wrong_step_fails_its_sequence_only():
     logits = torch.zeros(2, 4, 4)
     logits[..., 0] = 1.0
     logits[1, 2, 0], logits[1, 2, 3] = 0.0, 5.0  # one wrong action in sequence 1
-    m = summarize(step_stats(logits, torch.zeros(2, 4, 10), torch.zeros(2, 4, 10), batch)[2])
+    m = epoch_metrics(step_stats(logits, torch.zeros(2, 4, 10), torch.zeros(2, 4, 10), batch)[2])
     assert m["action_acc"] == 7 / 8 and m["seq_acc"] == 0.5

@@ -5,8 +5,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from src.baselines.pddl_replanner import Decision, PDDLReplanner, build_problem, parse_domain, problem_pddl
-from src.data import world
+from src.policies.pddl import Decision, PDDLReplanner, build_problem, parse_domain, problem_pddl
+from src.task import world
+from src.task.events import Event
 
 GRID = 10
 MAX_STEPS = 100
@@ -47,9 +48,9 @@ def run_episode(planner: PDDLReplanner, state: world.WorldState, rng, failures, 
         if action == world.END:
             return state, True, surprises, disturbances
         state, event = world.apply_action(state, action, cell, rng, failures)
-        assert event != world.INVALID, f"planner chose an impossible action {action} {cell} in {state}"
+        assert event != Event.INVALID, f"planner chose an impossible action {action} {cell} in {state}"
         state, moved = world.disturb(state, rng, disturb_p)
-        surprises += event in (world.PICK_SLIP, world.MISPLACE) or moved
+        surprises += event in (Event.PICK_SLIP, Event.MISPLACE) or moved
         disturbances += moved
     return state, False, surprises, disturbances
 
@@ -89,7 +90,7 @@ def test_nominal_episode_is_six_actions_and_end(planner):
         if action == world.END:
             break
         state, event = world.apply_action(state, action, cell, rng, NO_FAILURES)
-        assert event == world.OK
+        assert event == Event.OK
     assert len(decisions) == world.MIN_EPISODE_LEN
     assert state.is_swapped()
     assert planner.n_replans == replans_before
@@ -105,7 +106,7 @@ def test_replans_after_pick_slip(planner):
     first = planner.act(obs_of(state))
     assert first.action in ("PickA", "PickB")
     state, event = world.apply_action(state, *to_world(first), rng, world.FailureModel(1.0, 0.0, 0.0))
-    assert event == world.PICK_SLIP
+    assert event == Event.PICK_SLIP
     retry = planner.act(obs_of(state))
     assert planner.n_replans == before + 1
     assert retry == first  # from the same state, the same pick is the way on
@@ -121,7 +122,7 @@ def test_replans_after_misplace_and_tracks_the_held_cube(planner):
     place = planner.act(obs_of(state))
     assert place.action == "Place" and (place.x, place.y) == state.temp
     state, event = world.apply_action(state, *to_world(place), rng, world.FailureModel(0.0, 1.0, 0.0))
-    assert event == world.MISPLACE
+    assert event == Event.MISPLACE
     decisions = []
     for _ in range(MAX_STEPS):
         decisions.append(planner.act(obs_of(state)))
@@ -129,7 +130,7 @@ def test_replans_after_misplace_and_tracks_the_held_cube(planner):
         if action == world.END:
             break
         state, event = world.apply_action(state, action, cell, rng, NO_FAILURES)
-        assert event == world.OK
+        assert event == Event.OK
     assert state.is_swapped()
     # One replan for the misplace, then none: the gripper only says "full", so had the planner believed
     # it held the other cube, its model would have moved the wrong cube on Place and the world would
@@ -148,7 +149,7 @@ def test_replans_when_a_person_moves_a_cube(planner):
     before = planner.n_replans
     for _ in range(4):  # A to TEMP, B to A's start (or the mirror plan)
         state, event = world.apply_action(state, *to_world(planner.act(obs_of(state))), rng, NO_FAILURES)
-        assert event == world.OK
+        assert event == Event.OK
     moved = replace(state, a=(0, 9)) if state.a != state.b0 else replace(state, b=(0, 9))
     decision = planner.act(obs_of(moved))
     assert planner.n_replans == before + 1
@@ -162,7 +163,7 @@ def test_full_gripper_without_own_pick_is_rejected(planner):
 
 
 def test_problem_has_only_the_cells_that_matter():
-    from src.baselines.pddl_replanner import _State
+    from src.policies.pddl import _State
 
     domain = parse_domain()
     nominal = build_problem(domain, _State((1, 1), (8, 8)), (1, 1), (8, 8), (5, 5))

@@ -6,14 +6,18 @@ import numpy as np
 import pytest
 import torch
 
-from src.data import world
 from src.data.encoding import ContinuousEncoder, DiscreteEncoder
 from src.data.generator import run_expert_episode
-from src.data.world import FailureModel
 from src.envs.grid import GridWorld
-from src.envs.rollout import rollout_episode
-from src.models.networks import RecurrentPlanner
-from src.planner import CheckpointError, Decision, ExpertPolicy, Planner, observation_dict
+from src.evaluation.rollout import rollout_episode
+from src.models.networks import RecurrentNet
+from src.policies.checkpoint import CheckpointError
+from src.policies.expert import ExpertPolicy
+from src.policies.lstm import Planner
+from src.task import world
+from src.task.decision import Decision
+from src.task.observation import observation_dict
+from src.task.world import FailureModel
 
 
 def _obs_dicts(ep):
@@ -28,7 +32,7 @@ def _obs_dicts(ep):
 def test_step_by_step_equals_full_sequence(encoder_cls, cell):
     torch.manual_seed(0)
     enc = encoder_cls(10)
-    net = RecurrentPlanner(enc.input_size, 10, cell=cell, hidden_size=16, num_layers=3)
+    net = RecurrentNet(enc.input_size, 10, cell=cell, hidden_size=16, num_layers=3)
     ep = run_expert_episode(10, np.random.default_rng(0), FailureModel(0.3, 0.3, 0.1))
     with torch.no_grad():
         a, x, y, _ = net(enc.encode(torch.from_numpy(ep.obs.astype(np.int64)))[None])
@@ -113,11 +117,11 @@ def test_grid_world_driven_by_expert_reproduces_generator_episodes(disturb_p):
         while True:
             d = expert.act(obs)
             obs, info = env.step(d)
-            if info["done"]:
+            if info.done:
                 break
             seen.append(obs)
         assert seen == _obs_dicts(ep)
-        assert info["success"]
+        assert info.success
 
 
 def test_success_rejects_end_before_the_swap():
@@ -135,9 +139,9 @@ def test_success_rejects_end_before_the_swap():
             return Decision("End") if self.t == 5 else self.expert.act(obs)
 
     env = GridWorld(10, FailureModel(0.0, 0.0, 0.0))
-    ep = rollout_episode(env, EndsEarly(), max_steps=100, seed=3)
+    ep = rollout_episode(EndsEarly(), env, max_steps=100, seed=3)
     assert not ep["success"] and ep["outcome"] == "premature_end" and ep["steps"] == 5
-    ok = rollout_episode(env, ExpertPolicy(10), max_steps=100, seed=3)
+    ok = rollout_episode(ExpertPolicy(10), env, max_steps=100, seed=3)
     assert ok["success"] and ok["steps"] == 7
 
     # A planner that never says End fails by timeout exactly at the budget.
@@ -146,7 +150,7 @@ def test_success_rejects_end_before_the_swap():
             d = self.expert.act(obs)
             return Decision("PickA") if d.action == "End" else d
 
-    late = rollout_episode(env, NeverEnds(), max_steps=20, seed=3)
+    late = rollout_episode(NeverEnds(), env, max_steps=20, seed=3)
     assert late["outcome"] == "timeout" and late["steps"] == 20 and not late["success"]
 
 

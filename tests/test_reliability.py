@@ -75,7 +75,7 @@ def test_kill_9_then_resume_continues_the_same_run_exactly(tmp_path):
 
 @pytest.mark.slow
 def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
-    from src.planner import Planner
+    from src.policies.lstm import Planner
 
     proc = subprocess.Popen(_args(tmp_path, "run", "t", "trainer.max_epochs=50"), cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip

@@ -13,9 +13,12 @@ import pytest
 
 robosuite = pytest.importorskip("robosuite")
 
-from src.data.world import CUBE_A, END, NONE, _neighbours, expert_action, sample_initial_state  # noqa: E402
-from src.envs import primitives as P  # noqa: E402
-from src.envs.robosuite_swap import SwapCubes  # noqa: E402
+from src.envs.arm import motion as M  # noqa: E402
+from src.envs.arm import primitives as P  # noqa: E402
+from src.envs.arm.observer import SceneObserver  # noqa: E402
+from src.envs.arm.scene import SwapCubes  # noqa: E402
+from src.task.events import Event  # noqa: E402
+from src.task.world import CUBE_A, END, NONE, expert_action, neighbours, sample_initial_state  # noqa: E402
 
 HEADLESS = dict(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
 
@@ -68,7 +71,7 @@ def test_reset_draws_like_the_symbolic_world():
             assert (e.a0, e.b0, e.temp) == (want.a0, want.b0, want.temp)
             np.testing.assert_allclose(e.cube_pose("A").pos[:2], e.cell_to_world(want.a)[:2], atol=1e-6)
             np.testing.assert_allclose(e.cube_pose("B").pos[:2], e.cell_to_world(want.b)[:2], atol=1e-6)
-        assert not e._check_success()
+        assert not e.is_swapped()
     finally:
         e.close()
 
@@ -88,7 +91,7 @@ def test_out_of_reach_grid_is_rejected(kwargs):
 
 def test_encoder_reports_tipped_off_grid_and_nan(env):
     env.reset_to((2, 2), (6, 6), (0, 9))
-    enc = P.ObservationEncoder(env)
+    enc = SceneObserver(env)
     first = enc()
     assert first.failure is None
     assert first.obs == {"cube_a": (2, 2), "cube_b": (6, 6), "gripper_full": False, "temp": (0, 9)}
@@ -114,10 +117,10 @@ def test_encoder_reports_tipped_off_grid_and_nan(env):
 
     # NaN anywhere in the state: the guard says so.
     env.sim.data.qvel[0] = np.nan
-    assert P.check_health(env) == "nan_state"
+    assert M.check_health(env) == "nan_state"
     assert enc().failure == "nan_state"
     env.reset_to((2, 2), (6, 6), (0, 9))
-    assert P.check_health(env) is None
+    assert M.check_health(env) is None
 
 
 def test_pick_refuses_when_full_and_place_when_empty(env):
@@ -130,7 +133,7 @@ def test_pick_refuses_when_full_and_place_when_empty(env):
 @pytest.mark.slow
 def test_scripted_expert_completes_the_swap(env):
     env.reset_to((1, 2), (7, 6), (4, 8))
-    enc = P.ObservationEncoder(env)
+    enc = SceneObserver(env)
     trace = []
     for _ in range(12):
         encoded = enc()
@@ -142,7 +145,7 @@ def test_scripted_expert_completes_the_swap(env):
         trace.append((action, cell, out.reason, out.steps))
         assert out.success, trace
     assert [a for a, *_ in trace] == [0, 2, 1, 2, 0, 2]  # PickA Place PickB Place PickA Place
-    assert env._check_success()
+    assert env.is_swapped()
     assert env.reward() == pytest.approx(1.0)
     final = enc()
     assert final.obs["cube_a"] == env.b0 and final.obs["cube_b"] == env.a0 and not final.obs["gripper_full"]
@@ -155,7 +158,7 @@ REACH_CELLS = [(0, 0), (4, 0), (9, 0), (9, 5), (9, 9), (5, 9), (0, 9), (0, 4), (
 
 def _pick_with_neighbour_then_place(env, cell, rng, dest) -> None:
     """Pick A from ``cell`` with B on a random 8-neighbour (B must not move), then place A on ``dest``."""
-    nbrs = _neighbours(cell, env.grid_size)
+    nbrs = neighbours(cell, env.grid_size)
     other = nbrs[int(rng.integers(len(nbrs)))]
     if dest == other:  # keep the destination free
         dest = cell
@@ -192,9 +195,9 @@ def test_pick_and_place_reach_full_grid(env):
 @pytest.mark.slow
 def test_injected_slip_is_observed(env):
     env.reset_to((3, 3), (6, 6), (0, 9))
-    enc = P.ObservationEncoder(env)
+    enc = SceneObserver(env)
     out = P.pick(env, "A", failure_p=1.0, rng=np.random.default_rng(0))
-    assert (out.success, out.reason, out.injected) == (False, P.SLIP, P.SLIP)
+    assert (out.success, out.reason, out.injected) == (False, "pick_slip", Event.PICK_SLIP)
     seen = enc()
     assert seen.failure is None
     assert seen.obs["gripper_full"] is False and seen.held == NONE
@@ -206,16 +209,16 @@ def test_injected_slip_is_observed(env):
 @pytest.mark.slow
 def test_injected_misplace_is_observed(env):
     env.reset_to((3, 3), (6, 6), (0, 9))
-    enc = P.ObservationEncoder(env)
+    enc = SceneObserver(env)
     assert P.pick(env, "A").success
     assert enc().held == CUBE_A
     target = (5, 2)
     out = P.place(env, target, failure_p=1.0, rng=np.random.default_rng(0))
-    assert (out.success, out.reason) == (False, P.MISPLACE)
+    assert (out.success, out.reason, out.injected) == (False, "misplace", Event.MISPLACE)
     seen = enc()
     assert seen.failure is None and not seen.obs["gripper_full"]
     assert seen.obs["cube_a"] != target
-    assert seen.obs["cube_a"] in _neighbours(target, env.grid_size)
+    assert seen.obs["cube_a"] in neighbours(target, env.grid_size)
     assert seen.obs["cube_a"] not in env.world_state.key_cells() | {(6, 6)}
     assert seen.obs["cube_a"] == out.cell
 
@@ -226,9 +229,53 @@ def test_unreachable_target_fails_within_budget(env):
     assert P.pick(env, "A").success
     budget = 200
     out = P.place_at(env, np.array([1.6, 0.0, 0.9]), max_steps=budget)  # ~2.2 m from the base
-    assert not out.success and out.reason.startswith(P.UNREACHED)
+    assert not out.success and out.reason.startswith(M.UNREACHED)
     assert 0 < out.steps <= budget
     # A budget too small for any pick ends the primitive with BUDGET, not a hang.
     env.reset_to((4, 4), (6, 6), (0, 9))
     out = P.pick(env, "A", max_steps=10)
-    assert (out.success, out.reason, out.steps) == (False, P.BUDGET, 10)
+    assert (out.success, out.reason, out.steps) == (False, M.BUDGET, 10)
+
+
+@pytest.fixture(scope="module")
+def arm_env():
+    from src.envs.arm.env import ArmEnv
+
+    e = ArmEnv(robot="Panda", grid_size=10)
+    yield e
+    e.close()
+
+
+@pytest.mark.slow
+def test_arm_env_follows_the_grid_contract(arm_env):
+    """The same layout as the grid world for a seed, and injected failures reported as the grid reports them."""
+    from src.envs.grid import GridWorld
+    from src.task.decision import Decision
+    from src.task.world import FailureModel
+
+    grid = GridWorld(10)
+    for seed in ([4, 0], [4, 1]):
+        assert arm_env.reset(seed=seed) == grid.reset(seed=seed)
+        assert arm_env.state == grid.state
+    arm_env.failures = FailureModel(1.0, 1.0, 0.0)
+    obs = arm_env.reset(seed=[4, 2])
+    obs, info = arm_env.step(Decision("PickA"))
+    assert (info.event, info.abort, obs["gripper_full"]) == (Event.PICK_SLIP, None, False)
+    assert info.extras["primitive"] == "pick" and info.extras["wall_s"] > 0
+    arm_env.failures = FailureModel(0.0, 1.0, 0.0)
+    obs, info = arm_env.step(Decision("PickA"))
+    assert info.event == Event.OK and obs["gripper_full"] is True
+    target = arm_env.state.temp
+    obs, info = arm_env.step(Decision("Place", *target))
+    assert info.event == Event.MISPLACE and obs["cube_a"] in neighbours(target, 10)
+    obs, info = arm_env.step(Decision("Place", 0, 0))
+    assert info.event == Event.INVALID  # nothing held
+    _, info = arm_env.step(Decision("End"))
+    assert info.done and not info.success
+    # A disturbance moves a resting cube to another free cell, and the observation sees it there.
+    arm_env.failures = FailureModel(0.0, 0.0, 1.0)
+    before = arm_env.reset(seed=[4, 3])
+    obs, info = arm_env.step(Decision("Place", 0, 0))  # invalid (nothing held), then the disturbance
+    assert info.disturbed and info.abort is None
+    moved = [k for k in ("cube_a", "cube_b") if obs[k] != before[k]]
+    assert len(moved) == 1 and obs[moved[0]] not in arm_env.state.key_cells()

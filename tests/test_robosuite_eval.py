@@ -1,4 +1,4 @@
-"""evaluate.py env=robosuite: the closed loop on the arm, with an offscreen video."""
+"""evaluate.py env=robosuite: the same pipeline as the grid (baselines, sweeps, summaries), plus a video."""
 
 from __future__ import annotations
 
@@ -14,26 +14,44 @@ from mlflow.tracking import MlflowClient
 from tests.conftest import REPO
 
 
-@pytest.mark.slow
-def test_expert_swaps_on_the_arm_with_injected_failures_and_a_video(tiny_checkpoint, tmp_path):
-    out = tmp_path / "ev"
+def _evaluate(tmp_path, name: str, *overrides: str) -> dict:
+    out = tmp_path / name
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.run(
-        [sys.executable, "evaluate.py", "env=robosuite", f"checkpoint={tiny_checkpoint}", "eval.policy=expert",
-         "eval.episodes=1", "eval.video=true", "env.video_every=5", "env.video_width=160", "env.video_height=120",
-         "env.failure_p=0.3", "eval.seed=3", f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"],
+        [sys.executable, "evaluate.py", *overrides, f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    summary = json.loads((out / "summary.json").read_text())["expert"]
-    assert summary["success_rate"] == 1.0, summary
-    assert summary["primitives"] >= 6
-    episode = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
-    assert episode["reason"] == "success" and episode["wall_s"] > 0
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.slow
+def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(tiny_checkpoint, tmp_path):
+    common = [f"checkpoint={tiny_checkpoint}", "eval.failure_p=0.3", "eval.seed=3", "eval.baselines=[expert]",
+              "eval.max_steps=15", "eval.sweep.failure_p=[0.0,0.5]", "eval.sweep.episodes=1"]  # fmt: skip
+    grid = _evaluate(tmp_path, "grid", *common, "eval.episodes=20")
+    arm = _evaluate(tmp_path, "arm", *common, "env=robosuite", "eval.episodes=2", "env.video.episodes=1",
+                    "env.video.policy=expert", "env.video.every=5", "env.video.width=160", "env.video.height=120")  # fmt: skip
+
+    assert set(arm) == set(grid) == {"condition", "lstm", "expert", "sweeps"}
+    for policy in ("lstm", "expert"):
+        assert set(grid[policy]) <= set(arm[policy]), set(grid[policy]) - set(arm[policy])
+    assert {"physical_failures", "pick_wall_s_median", "place_wall_s_median"} <= set(arm["expert"])
+    assert arm["condition"]["env"] == "robosuite" and arm["condition"]["failure_p"] == 0.3
+    expert = arm["expert"]
+    assert expert["success_rate"] == 1.0, expert
+    assert expert["injected_pick_slip"] + expert["injected_misplace"] > 0  # eval.failure_p reaches the arm
+    assert expert["recovered_pick_slip"] == expert["injected_pick_slip"]
+    assert [r["failure_p"] for r in arm["sweeps"]["failure_p"]["expert"]] == [0.0, 0.5]
+
+    out = tmp_path / "arm"
+    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert {r["policy"] for r in rows} == {"lstm", "expert"}
+    assert set(rows[0]) == set(json.loads((tmp_path / "grid" / "episodes.jsonl").read_text().splitlines()[0])) | {
+        "primitive_wall_s", "sim_s"}  # fmt: skip
     frames = imageio.mimread(out / "episode_000.mp4", memtest=False)
     assert len(frames) > 20 and frames[0].shape == (120, 160, 3)
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
-    (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
-    arts = {a.path for a in client.list_artifacts(run.info.run_id)}
-    assert {"episode_000.mp4", "episode_000_final.png", "summary.json"} <= arts
-    assert run.data.tags["env"] == "robosuite"
+    runs = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id], "tags.env = 'robosuite'")
+    arts = {a.path for a in client.list_artifacts(runs[0].info.run_id)}
+    assert {"episode_000.mp4", "episode_000_final.png", "summary.json", "sweep_failure_p.png"} <= arts

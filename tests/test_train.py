@@ -10,7 +10,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from src.utils.training import run_training
+from src.training.run import run_training
 from tests.conftest import REPO, compose_train
 
 EPOCH_METRICS = [f"{split}/{name}" for split in ("train", "val")
@@ -47,8 +47,8 @@ def test_short_run_logs_metrics_config_and_checkpoint(tmp_path, tiny_overrides):
     assert {"config.yaml", "checkpoints"} <= names
     ckpt_dir = Path(client.download_artifacts(run.info.run_id, "checkpoints", str(tmp_path / "dl")))
     ckpt = torch.load(ckpt_dir / "best.ckpt", map_location="cpu", weights_only=False)
-    assert ckpt["planner"]["encoder"] == {"name": "discrete", "grid_size": 10}
-    assert ckpt["planner"]["net"]["num_layers"] == 3
+    assert ckpt["policy_spec"]["encoder"] == {"name": "discrete", "grid_size": 10}
+    assert ckpt["policy_spec"]["net"]["num_layers"] == 3
 
 
 def test_seed_fixes_metrics(tmp_path, tiny_overrides):

@@ -4,7 +4,7 @@ defaults:
   - default
 
 grid_rollout:
-  _target_: src.callbacks.rollout.GridRollout
+  _target_: src.training.callbacks.GridRollout
   episodes: 200
   every_n_epochs: 1
   failure_p: ${data.failure_p}

@@ -23,8 +23,8 @@ long_disturb_p: ${.disturb_p}
 batch_size: 4
 eval_batch_size: 500
 seed: ${seed}
-# reference: one episode at a time in src/data/world.py (~10k episodes/s; every run reported in the
-# README used it). batched: all episodes at once in src/data/batch_world.py (~150k episodes/s), the
-# same dynamics and distribution but other episodes for a seed, so it is opt-in.
+# reference: one episode at a time (src/task/world.py; every run in the README used it). batched: all
+# episodes at once (src/task/batch_world.py), the same distribution but other episodes for a seed,
+# so it is opt-in. Speeds: docs/benchmarks.md, "generator".
 generator: reference
 cache_dir: ${paths.cache_dir}

@@ -1,2 +1,3 @@
 # The symbolic grid world (src/envs/grid.py): the generator's own dynamics, in closed loop.
-name: grid
+_target_: src.envs.grid.GridWorld
+grid_size: null         # null: the checkpoint's grid size

@@ -1,15 +1,19 @@
-# The swap-cubes task on a simulated arm (src/envs/robosuite_swap.py), driven by the same planner.
-name: robosuite
-robot: Panda            # Panda (default); UR5e works with gripper: PandaGripper; Baxter builds but its arm stops short
+# The swap-cubes task on a simulated arm (src/envs/arm/), driven by the same planner and rollout loop.
+# Geometry choices and their measurements: docs/arm.md.
+_target_: src.envs.arm.env.ArmEnv
+robot: Panda            # Panda (default); UR5e works with gripper: PandaGripper
 gripper: default
 controller: BASIC       # robosuite 1.5 composite controller; the arm part is OSC_POSE
 control_freq: 20
 horizon: 100000         # primitives carry their own step budgets
 grid_size: null         # null: the checkpoint's grid size
-cell_size: 0.04         # m; 3 cm cubes on 4 cm cells keep neighbours apart (see the env docstring)
+cell_size: 0.04         # m; 3 cm cubes on 4 cm cells keep neighbours apart
 grid_origin: null       # world (x, y) of cell (0, 0); null centres the grid in the arm's reach
-failure_p: 0.2          # injected failures: slip during lift, misplace by one cell
 camera: frontview
-video_width: 480
-video_height: 360
-video_every: 2          # record every n-th control step
+# Offscreen mp4 + final PNG of the first `episodes` episodes of `policy` (MUJOCO_GL=egl or osmesa); 0: none.
+video:
+  episodes: 0
+  policy: lstm
+  width: 480
+  height: 360
+  every: 2              # record every n-th control step

@@ -2,11 +2,11 @@
 # Our recipe for the paper's accuracy in little wall time on 2 CPU cores: the paper's own network
 # (3 LSTM layers x 50 units), 10x the data (the generator is free), batch 32 instead of 4 and a
 # 10x learning rate (1e-2) annealed by cosine; stop as soon as validation action accuracy passes
-# 0.9995. One thread: at batch 32 a 50-unit step is still too small to split across cores
-# (2.3 vs 3.3 s per epoch, measured).
+# 0.9995. One thread: at batch 32 a 50-unit step is still too small to split (docs/benchmarks.md).
 defaults:
   - override /encoding: discrete
   - override /model: lstm3
+  - override /scheduler: cosine
   - override /callbacks: early_stopping
 
 data:
@@ -16,11 +16,6 @@ data:
 model:
   optimizer:
     lr: 0.01
-  scheduler:
-    _target_: torch.optim.lr_scheduler.CosineAnnealingLR
-    _partial_: true
-    T_max: ${trainer.max_epochs}
-    eta_min: 1.0e-4
 threads: 1
 trainer:
   max_epochs: 20

@@ -6,6 +6,7 @@
 defaults:
   - override /encoding: discrete
   - override /model: lstm3_wide
+  - override /scheduler: cosine
   - override /callbacks: rollout
 
 data:
@@ -16,12 +17,9 @@ data:
 model:
   optimizer:
     lr: 0.003
-  scheduler:
-    _target_: torch.optim.lr_scheduler.CosineAnnealingLR
-    _partial_: true
-    T_max: ${trainer.max_epochs}
-    eta_min: 5.0e-5
-# Batches this large run faster on all cores (~15% per step on 2 cores, measured once).
+scheduler:
+  eta_min: 5.0e-5
+# Batches this large run faster on all cores (docs/benchmarks.md).
 threads: null
 trainer:
   max_epochs: 20

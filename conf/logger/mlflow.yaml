@@ -1,5 +1,5 @@
 # MLflow tracking. Point tracking_uri at a server (http://host:5000) to log there instead.
-_target_: src.utils.loggers.EpochMLFlowLogger
+_target_: src.tracking.logger.EpochMLFlowLogger
 tracking_uri: sqlite:///${paths.mlruns_dir}/mlflow.db
 experiment_name: swap-cubes
 artifact_location: ${paths.mlruns_dir}/artifacts

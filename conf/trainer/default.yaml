@@ -10,4 +10,4 @@ log_every_n_steps: 50
 deterministic: true
 enable_model_summary: false
 plugins:
-  - _target_: src.utils.checkpoint_io.AtomicCheckpointIO
+  - _target_: src.training.checkpoint_io.AtomicCheckpointIO

@@ -17,7 +17,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, Sequent
 from src.data.cache import load_or_build
 from src.data.encoding import Encoder
 from src.data.generator import GENERATORS
-from src.data.world import MIN_EPISODE_LEN, PLACE, FailureModel
+from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from src.data.world import OBS_DIM
+from src.task.world import OBS_DIM
 
 COORD_COLUMNS = (0, 1, 2, 3, 5, 6)  # ax, ay, bx, by, tx, ty
 GRIPPER_COLUMN = 4

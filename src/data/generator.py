@@ -1,6 +1,6 @@
 """The expert dataset generator: seeded episodes of (observation, target) pairs.
 
-An episode is the expert acting in `src.data.world` until it says End. Each timestep pairs the
+An episode is the expert acting in `src.task.world` until it says End. Each timestep pairs the
 observation the robot sees with the expert's decision (action, and the place cell on Place steps).
 """
 
@@ -10,11 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from src.data import world
-from src.data.world import END, FailureModel, WorldState
+from src.task import batch_world as bw
+from src.task import world
+from src.task.events import Event
+from src.task.world import END, FailureModel, WorldState
 
-# Event codes stored per step, for statistics and tests.
-EVENT_CODES = {world.OK: 0, world.PICK_SLIP: 1, world.MISPLACE: 2, world.INVALID: 3}
 NO_PLACE = -1  # place target on non-Place steps (and on padding)
 PAD_ACTION = -1  # action target on padding
 
@@ -24,7 +24,7 @@ class Episode:
     """One expert episode of length T.
 
     obs: [T, 7] int, see `world.OBS_FIELDS`; action: [T] int; place: [T, 2] int (-1 off Place);
-    event: [T] int (outcome of that step's action, see `EVENT_CODES`); disturbed: [T] bool (a
+    event: [T] int (outcome of that step's action, an `Event` value); disturbed: [T] bool (a
     disturbance happened after that step); final: the state after End.
     """
 
@@ -51,12 +51,12 @@ def run_expert_episode(
         actions.append(action)
         places.append(place if place is not None else (NO_PLACE, NO_PLACE))
         if action == END:
-            events.append(EVENT_CODES[world.OK])
+            events.append(Event.OK)
             disturbed.append(False)
             break
         state, event = world.apply_action(state, action, place, rng, failures)
         state, moved = world.disturb(state, rng, failures.disturb_p)
-        events.append(EVENT_CODES[event])
+        events.append(event)
         disturbed.append(moved)
     else:  # pragma: no cover - the expert ends with probability 1; this guards the loop
         raise RuntimeError(f"expert did not finish within {max_steps} steps")
@@ -127,8 +127,6 @@ def simulate_batch(
     [n, max_steps], disturbed [n, max_steps] (padded as `pad_episodes` pads, past each episode's
     End), and lengths [n] (0 for an episode that did not say End within ``max_steps``).
     """
-    from src.data import batch_world as bw
-
     g = grid_size
     obs = np.zeros((n, max_steps, world.OBS_DIM), dtype=np.int16)
     action = np.full((n, max_steps), PAD_ACTION, dtype=np.int16)
@@ -171,7 +169,7 @@ def generate_padded_batched(
     """``n`` expert episodes of length ``min_len..max_len``, drawn many at a time, as padded arrays.
 
     The same distribution as `generate_episodes` + `pad_episodes` (the same dynamics and expert,
-    see `src.data.batch_world`), but not the same episodes for a seed. Keys: obs, action, place,
+    see `src.task.batch_world`), but not the same episodes for a seed. Keys: obs, action, place,
     lengths as `pad_episodes`, plus event and disturbed per step.
     """
     rng = np.random.default_rng(seed)

@@ -1,6 +1,6 @@
 """The symbolic grid world in closed loop: the generator's dynamics, one planner decision at a time.
 
-It steps `src.data.world` (the generator's transition, failure and disturbance code), so a planner
+It steps `src.task.world` (the generator's transition, failure and disturbance code), so a planner
 meets exactly the world its training data came from.
 """
 
@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from src.data import world
-from src.data.world import FailureModel, WorldState
-from src.planner import Decision, observation_dict
+from src.envs.base import StepInfo
+from src.task import world
+from src.task.decision import Decision
+from src.task.observation import observation_dict
+from src.task.world import FailureModel, WorldState
 
 
 class GridWorld:
-    """Seeded swap-cubes world. ``reset(seed)`` starts an episode; ``step(decision)`` applies one."""
+    """Seeded swap-cubes world (an `Env`). ``reset(seed)`` starts an episode; ``step(decision)`` applies one."""
+
+    name = "grid"
 
     def __init__(self, grid_size: int = 10, failures: FailureModel | None = None, seed: int | None = None):
         self.grid_size = grid_size
@@ -29,17 +33,16 @@ class GridWorld:
         self.state = world.sample_initial_state(self.grid_size, self.rng)
         return observation_dict(self.state)
 
-    def step(self, decision: Decision) -> tuple[dict, dict]:
-        """Apply the decision, then maybe a disturbance. Returns (observation, info).
-
-        info: ``event`` (world.OK / PICK_SLIP / MISPLACE / INVALID), ``disturbed`` (bool),
-        ``done`` (the planner said End), ``success`` (End with the swap complete).
-        """
+    def step(self, decision: Decision) -> tuple[dict, StepInfo]:
+        """Apply the decision, then maybe a disturbance (none after End)."""
         action = decision.action_id
         self.state, event = world.apply_action(self.state, action, decision.place, self.rng, self.failures)
         done = action == world.END
         disturbed = False
         if not done:
             self.state, disturbed = world.disturb(self.state, self.rng, self.failures.disturb_p)
-        info = {"event": event, "disturbed": disturbed, "done": done, "success": done and self.state.is_swapped()}
+        info = StepInfo(event=event, disturbed=disturbed, done=done, success=done and self.state.is_swapped())
         return observation_dict(self.state), info
+
+    def close(self) -> None:
+        pass

@@ -56,7 +56,7 @@ def count_dict(counts: torch.Tensor) -> dict[str, float]:
     return dict(zip(COUNT_KEYS, counts.tolist(), strict=True))
 
 
-def summarize(counts: torch.Tensor, arg_loss_weight: float = 1.0) -> dict[str, float]:
+def epoch_metrics(counts: torch.Tensor, arg_loss_weight: float = 1.0) -> dict[str, float]:
     """Epoch metrics from summed counts (names without the split prefix)."""
     c = count_dict(counts)
     steps, places = max(c["steps"], 1.0), max(c["places"], 1.0)

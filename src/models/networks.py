@@ -5,12 +5,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from src.data.world import NUM_ACTIONS
+from src.task.world import NUM_ACTIONS
 
 CELLS = {"lstm": nn.LSTM, "gru": nn.GRU}
 
 
-class RecurrentPlanner(nn.Module):
+class RecurrentNet(nn.Module):
     """``num_layers`` recurrent layers of ``hidden_size`` units, then three linear heads.
 
     The heads output logits; softmax/argmax is applied by the loss and the planner.

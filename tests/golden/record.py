@@ -35,9 +35,19 @@ def _untimed(summary: dict) -> dict:
 def record(tmp: Path) -> dict:
     from mlflow.tracking import MlflowClient
 
-    _run("train.py", tmp, "train", "debug=tiny", "seed=3", "data.n_train=3000", "data.n_val=200", "trainer.max_epochs=6",
-         "data.batch_size=16",
-         "model.optimizer.lr=0.01", "logger.experiment_name=golden")
+    _run(
+        "train.py",
+        tmp,
+        "train",
+        "debug=tiny",
+        "seed=3",
+        "data.n_train=3000",
+        "data.n_val=200",
+        "trainer.max_epochs=6",
+        "data.batch_size=16",
+        "model.optimizer.lr=0.01",
+        "logger.experiment_name=golden",
+    )
     client = MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
     exp = client.get_experiment_by_name("golden")
     (run,) = client.search_runs([exp.experiment_id])

@@ -1,0 +1,120 @@
+"""Training step cost: Lightning beside a plain PyTorch loop and the nn.LSTM kernel alone, on the paper recipe."""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import torch
+
+from bench.common import Recorder, build, compose
+
+GROUPS = ("train",)
+
+
+def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
+    """Lightning and a plain PyTorch loop on the same data, network, optimizer and thread count.
+
+    The two alternate for ``rounds`` rounds of ``epochs`` epochs each (the first epoch of each round
+    is a warm-up and is dropped), so that a slow spell of a shared machine hits both alike.
+    """
+    import hydra
+    import lightning as L
+
+    from src.models.lit_module import TeacherForcingModule
+    from src.models.metrics import step_stats
+
+    cfg = compose(["experiment=paper"])  # the paper's data, network and optimizer; the Trainer is built here
+    threads = cfg.threads or os.cpu_count()
+    torch.set_num_threads(threads)
+    dm, _, enc = build(cfg)
+    steps_per_epoch = len(dm.train_dataloader())
+    make_optimizer = hydra.utils.instantiate(cfg.model.optimizer)
+
+    class EpochTimer(L.Callback):
+        def __init__(self):
+            self.times, self._t = [], 0.0
+
+        def on_train_epoch_start(self, trainer, module):
+            self._t = time.perf_counter()
+
+        def on_train_epoch_end(self, trainer, module):
+            self.times.append(time.perf_counter() - self._t)
+
+    def lightning_epochs() -> list[float]:
+        _, net, _ = build(cfg)
+        module = TeacherForcingModule(net, optimizer=make_optimizer, encoder_config=enc.config())
+        timer = EpochTimer()
+        trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                            deterministic=True, callbacks=[timer])  # fmt: skip
+        trainer.fit(module, datamodule=dm)
+        # Train epoch time includes the validation pass that Lightning runs inside it.
+        return timer.times[1:]
+
+    def plain_epochs() -> list[float]:
+        _, net, _ = build(cfg)
+        opt = make_optimizer(params=net.parameters())
+        times = []
+        for _ in range(epochs):
+            t0 = time.perf_counter()
+            net.train()
+            for batch in dm.train_dataloader():
+                a, x, y, _ = net(batch["obs"])
+                al, gl, _ = step_stats(a, x, y, batch)
+                opt.zero_grad()
+                (al + gl).backward()
+                opt.step()
+            net.eval()
+            with torch.inference_mode():
+                for batch in dm.val_dataloader():
+                    step_stats(*net(batch["obs"])[:3], batch)
+            times.append(time.perf_counter() - t0)
+        return times[1:]
+
+    def lstm_kernel_epochs() -> list[float]:
+        """Only the recurrent core's forward and backward on the same batches: the floor of a step."""
+        _, net, _ = build(cfg)
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            for batch in dm.train_dataloader():
+                h, _ = net.rnn(batch["obs"])
+                h.sum().backward()
+            times.append(time.perf_counter() - t0)
+        return times[1:]
+
+    lightning, plain, kernel = [], [], []
+    for _ in range(rounds):
+        L.seed_everything(0, verbose=False)
+        lightning += lightning_epochs()
+        plain += plain_epochs()
+        kernel += lstm_kernel_epochs()
+    lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
+    note = f"median of {len(lightning)} epochs; {threads} thread(s)"
+    record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s", note)
+    record(
+        "train",
+        "paper recipe: optimizer steps per second at batch 4",
+        f"{steps_per_epoch / lightning_epoch:.0f}/s",
+        f"{steps_per_epoch} steps/epoch",
+    )
+    record(
+        "train",
+        "paper recipe: 150 epochs, extrapolated from the epoch median",
+        f"{150 * lightning_epoch / 60:.1f} min",
+        "goal <= 5 min; without per-epoch checkpointing and MLflow logging",
+    )
+    record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s", note)
+    record(
+        "train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x", "goal <= 1.2x"
+    )
+    kernel_step = statistics.median(kernel) / steps_per_epoch
+    record(
+        "train",
+        "nn.LSTM forward + backward alone, per step (the bound)",
+        f"{1e3 * kernel_step:.2f} ms",
+        f"{kernel_step * steps_per_epoch / plain_epoch:.0%} of a plain-loop epoch; "
+        f"150 epochs of it alone: {150 * kernel_step * steps_per_epoch / 60:.1f} min",
+    )

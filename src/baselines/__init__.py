@@ -1,1 +1,0 @@
-"""Non-learned baselines the LSTM planner is compared against."""

@@ -1,0 +1,76 @@
+"""Generic checks of config values, each raising a one-line `ConfigError` naming the key and what is allowed.
+
+The project-specific validation (which keys, which choices) lives beside the code that reads them:
+`src.training.validation` and `src.evaluation.validation`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from numbers import Integral, Real
+from pathlib import Path
+
+from src.config.errors import ConfigError
+
+
+def get_key(cfg, key: str):
+    """``cfg["a"]["b"]`` for ``key="a.b"``."""
+    node = cfg
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+def check_prob(cfg, key: str) -> None:
+    """A probability in [0, 1), or null."""
+    v = get_key(cfg, key)
+    if v is None:
+        return
+    if isinstance(v, bool) or not isinstance(v, Real) or not 0.0 <= v < 1.0:
+        raise ConfigError(f"{key}={v!r} is not allowed; {key} must be a number in [0, 1)")
+
+
+def check_int(cfg, key: str, minimum: int, why: str = "") -> int:
+    v = get_key(cfg, key)
+    if isinstance(v, bool) or not isinstance(v, Integral) or v < minimum:
+        raise ConfigError(f"{key}={v!r} is not allowed; {key} must be an integer >= {minimum}{why}")
+    return int(v)
+
+
+def check_choice(cfg, key: str, allowed: Iterable) -> None:
+    v = get_key(cfg, key)
+    allowed = list(allowed)
+    if v not in allowed:
+        raise ConfigError(f"{key}={v!r} is not allowed; choose one of {allowed}")
+
+
+def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
+    """Reject ``group=option`` overrides naming an option that has no file in ``conf/<group>/``.
+
+    Hydra would fail too, but with a multi-line report; this gives the one-line error early.
+    Sweep values (``a,b``) are checked one by one; Hydra's own groups (``hydra/...``) are left to it.
+    """
+    for arg in argv:
+        if arg.startswith("-") or "=" not in arg:
+            continue
+        key, value = arg.split("=", 1)
+        key = key.lstrip("+")
+        group_dir = conf_dir / key
+        if key.startswith(("hydra", "~")) or "." in key or not group_dir.is_dir():
+            continue
+        if "(" in value:  # sweep functions like choice(...) are expanded by Hydra
+            continue
+        allowed = sorted(p.stem for p in group_dir.glob("*.yaml"))
+        for option in value.split(","):
+            if option not in ("null", "") and option not in allowed:
+                raise ConfigError(f"{key}={option!r} is not a known option; allowed: {', '.join(allowed)}")
+
+
+def check_checkpoint_path(path) -> Path:
+    if path is None or str(path) == "":
+        raise ConfigError("checkpoint is not set; pass checkpoint=<path to a .ckpt file>")
+    p = Path(os.path.expanduser(str(path)))
+    if not p.is_file():
+        raise ConfigError(f"checkpoint={str(path)!r} does not exist; pass the path of a .ckpt file")
+    return p

@@ -1,0 +1,144 @@
+"""`ArmEnv`: the robosuite arm behind the same `Env` contract as the grid world.
+
+A decision runs as a motion primitive (`src.envs.arm.primitives`), the scene is read back into the planner's
+observation (`src.envs.arm.observer`), and failures and disturbances are drawn from the episode's generator
+with the rates of `FailureModel`, as the grid world draws them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from src.envs.arm.motion import NAN_STATE, OFF_TABLE
+from src.envs.arm.observer import SceneObservation, SceneObserver
+from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action
+from src.envs.arm.scene import SwapCubes
+from src.envs.base import EnvConfigError, StepInfo
+from src.task import world
+from src.task.decision import Decision
+from src.task.events import Event
+from src.task.world import FailureModel, WorldState
+
+log = logging.getLogger(__name__)
+
+
+def build_scene(
+    robot: str,
+    grid_size: int,
+    cell_size: float,
+    grid_origin=None,
+    gripper: str = "default",
+    controller: str = "BASIC",
+    control_freq: int = 20,
+    horizon: int = 100_000,
+    offscreen: bool = False,
+) -> SwapCubes:
+    """The robosuite ``SwapCubes`` scene; a robot robosuite does not know, or a grid off the table or out of
+    the arm's reach, raises `EnvConfigError` before anything is simulated."""
+    import robosuite  # SwapCubes is registered with robosuite.make by being defined (imported above)
+
+    if robot not in robosuite.ALL_ROBOTS:
+        raise EnvConfigError(
+            f"env.robot={robot!r} is not a robosuite robot; choose one of {sorted(robosuite.ALL_ROBOTS)}"
+        )
+    kwargs = dict(
+        robots=robot,
+        controller_configs=robosuite.load_composite_controller_config(controller=controller),
+        control_freq=control_freq,
+        horizon=horizon,
+        grid_size=grid_size,
+        cell_size=cell_size,
+        has_offscreen_renderer=offscreen,
+    )
+    if grid_origin is not None:
+        kwargs["grid_origin"] = tuple(grid_origin)
+    if gripper not in (None, "default"):
+        kwargs["gripper_types"] = gripper
+    return robosuite.make("SwapCubes", **kwargs)
+
+
+class ArmEnv:
+    """The swap task on a robosuite arm (an `Env`). Keyword arguments are the ``env=robosuite`` config's.
+
+    ``reset(seed)`` lays out the episode that `GridWorld.reset(seed)` lays out. ``step`` returns the grid's
+    `StepInfo`, with the primitive in ``extras`` (name, wall and simulated seconds, why it failed) and an
+    ``abort`` reason when the scene can no longer be read as a grid state (a tipped or lost cube, NaN physics,
+    a simulator error).
+    """
+
+    name = "robosuite"
+
+    def __init__(self, robot: str = "Panda", grid_size: int = 10, cell_size: float = 0.04, grid_origin=None,
+                 gripper: str = "default", controller: str = "BASIC", control_freq: int = 20, horizon: int = 100_000,
+                 camera: str = "frontview", video: dict | None = None, failures: FailureModel | None = None):  # fmt: skip
+        self.video = dict(video or {})
+        self.camera = camera
+        self.robot = robot
+        self.grid_size = int(grid_size)
+        self.scene = build_scene(robot, self.grid_size, cell_size, grid_origin, gripper, controller, control_freq,
+                                 horizon, offscreen=self.video.get("episodes", 0) > 0)  # fmt: skip
+        self.observer = SceneObserver(self.scene)
+        self.failures = failures or FailureModel()
+        self.rng = np.random.default_rng()
+        self._seen: SceneObservation | None = None
+
+    @property
+    def state(self) -> WorldState:
+        """The observed cells, the grasp check's held cube, and the episode's start and TEMP cells."""
+        return self._seen.world_state(self.scene)
+
+    def reset(self, seed=None) -> dict:
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        start = world.sample_initial_state(self.grid_size, self.rng)
+        self.scene.reset_to(start.a, start.b, start.temp)
+        self.observer.reset()
+        self._seen = self.observer()
+        return self._seen.obs
+
+    def step(self, decision: Decision) -> tuple[dict, StepInfo]:
+        if decision.action_id == world.END:
+            return self._seen.obs, StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
+        t0 = time.perf_counter()
+        try:
+            outcome = execute_action(self.scene, decision.action_id, decision.place, failures=self.failures,
+                                     rng=self.rng)  # fmt: skip
+        except Exception as exc:  # a simulator error ends this episode, not the evaluation; the log keeps it
+            log.exception("primitive %s crashed", decision)
+            return self._seen.obs, StepInfo(event=Event.PHYSICAL_FAILURE, abort=f"error:{type(exc).__name__}")
+        extras = {
+            "primitive": "place" if decision.action_id == world.PLACE else "pick",
+            "wall_s": time.perf_counter() - t0,
+            "sim_s": outcome.steps / self.scene.control_freq,
+            "reason": outcome.reason,
+        }
+        if outcome.injected is not None:
+            event = outcome.injected
+        elif outcome.success:
+            event = Event.OK
+        else:
+            event = Event.INVALID if outcome.reason in PRECONDITION_FAILURES else Event.PHYSICAL_FAILURE
+        abort = f"physics:{outcome.reason}" if outcome.reason.startswith((NAN_STATE, OFF_TABLE)) else None
+        self._seen = self.observer()
+        if abort is None and self._seen.failure:
+            abort = f"scene:{self._seen.failure}"
+        disturbed = False
+        if abort is None:
+            disturbed = self._disturb()
+        return self._seen.obs, StepInfo(event=event, disturbed=disturbed, abort=abort, extras=extras)
+
+    def _disturb(self) -> bool:
+        """`world.disturb` on the observed state; a moved cube is lifted to its new cell at rest."""
+        before = self.state
+        after, moved = world.disturb(before, self.rng, self.failures.disturb_p)
+        if moved:
+            label, cell = ("A", after.a) if after.a != before.a else ("B", after.b)
+            self.scene.move_cube(label, cell)
+            self._seen = self.observer()
+        return moved
+
+    def close(self) -> None:
+        self.scene.close()

@@ -1,0 +1,266 @@
+"""Motion primitives for `SwapCubes`: pick and place, each under a step budget, with failures injected on request.
+
+pick: up to transit height, over the cube, down to 6 cm above it, down to grasp, close, lift.
+place: up, over the target (turning the held cube square to the grid), down to 6 cm, down to release, open,
+retreat. The wrist yaw is chosen so the fingers close across the direction to the other cube.
+
+Every primitive returns a `PrimitiveOutcome`; none can loop forever. Success is read from the simulator
+(robosuite's grasp check for picks, the cube's resting cell for places), never assumed. Injected failures
+mirror `src.task.world.apply_action`: a pick *slips* (the gripper opens just after lift-off and the cube drops
+back onto its cell), a place *misplaces* (the target moves to a free 8-neighbour that is not a key cell).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from src.envs.arm.motion import (
+    APPROACH_HEIGHT,
+    DESCENT_SPEED,
+    PICK_BUDGET_S,
+    PLACE_BUDGET_S,
+    PLACE_CLEARANCE,
+    SAFE_HEIGHT,
+    SLIP_HEIGHT,
+    Abort,
+    Driver,
+    closing_axis_local,
+    grip_orientation,
+    heading,
+)
+from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg, yaw_of
+from src.task.events import Event
+from src.task.world import CUBE_A, CUBE_B, END, NONE, NUM_ACTIONS, PICK_A, PICK_B, PLACE, Cell, FailureModel, neighbours
+
+# Why a primitive failed physically (stable strings so callers can count them); injected failures are `Event`s.
+OK = "ok"
+NOT_GRASPED = "not_grasped"
+DROPPED = "dropped"
+GRIPPER_FULL = "gripper_full"
+GRIPPER_EMPTY = "gripper_empty"
+OFF_GRID = "off_grid"
+TIPPED = "tipped"
+NOT_ON_TABLE = "not_on_table"
+WRONG_CELL = "wrong_cell"
+# Decisions the state does not allow: the world calls them `Event.INVALID`.
+PRECONDITION_FAILURES = (GRIPPER_FULL, GRIPPER_EMPTY, OFF_GRID)
+
+
+@dataclass(frozen=True)
+class PrimitiveOutcome:
+    """What a primitive did. ``success`` is read from the simulator; ``reason`` is `OK` or why not.
+
+    ``injected`` is the injected failure (`Event.PICK_SLIP`/`Event.MISPLACE`) when one was applied, and then
+    ``reason`` is its label; ``cell`` is where the cube came to rest (place) or the cell it was picked from
+    (pick), when known.
+    """
+
+    success: bool
+    reason: str
+    steps: int
+    injected: Event | None = None
+    cell: Cell | None = None
+
+
+def _cube_label(env: SwapCubes, cube) -> str:
+    return "A" if env.cube_object(cube) is env.cube_a else "B"
+
+
+def _budget(env: SwapCubes, max_steps: int | None, seconds: float) -> int:
+    return int(max_steps) if max_steps is not None else int(seconds * env.control_freq)
+
+
+def _draw(rng: np.random.Generator | None, p: float) -> bool:
+    """One Bernoulli(p) draw; like `world.apply_action`, a draw is consumed whenever an rng is given."""
+    if rng is None:
+        return False
+    return bool(rng.random() < p)
+
+
+def held_cube(env: SwapCubes) -> int:
+    """`CUBE_A`, `CUBE_B` or `NONE`, by robosuite's grasp check."""
+    if env.is_grasping("A"):
+        return CUBE_A
+    if env.is_grasping("B"):
+        return CUBE_B
+    return NONE
+
+
+def pick(
+    env: SwapCubes,
+    cube,
+    *,
+    failure_p: float = 0.0,
+    rng: np.random.Generator | None = None,
+    max_steps: int | None = None,
+) -> PrimitiveOutcome:
+    """Pick ``cube`` ("A"/"B", `CUBE_A`/`CUBE_B` or the BoxObject) top-down and lift it to transit height.
+
+    Waypoints: up to transit height, over the cube, descend, close, lift. The gripper's yaw is aligned with
+    the cube's faces first. With probability ``failure_p`` (drawn from ``rng``) the pick slips: the gripper
+    opens at `SLIP_HEIGHT` during the lift and the cube drops back; the outcome is then ``(False, "pick_slip")``.
+    """
+    label = _cube_label(env, cube)
+    drv = Driver(env, _budget(env, max_steps, PICK_BUDGET_S))
+    if held_cube(env) != NONE:
+        return PrimitiveOutcome(False, GRIPPER_FULL, 0)
+    slip = _draw(rng, failure_p)
+    start_cell = env.world_to_cell(env.cube_pose(label).pos)
+    table_z = env.table_top_z
+    try:
+        pose = env.cube_pose(label)
+        other = env.cube_pose("B" if label == "A" else "A").pos
+        rot = grip_orientation(env, drv, yaw_of(pose.quat), pose.pos, other)
+        drv.grip = -1.0
+        if drv.eef_pos[2] < table_z + SAFE_HEIGHT - 0.02:  # never sweep sideways at cube height
+            drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], drv.sp_rot, tol="transit", name="up")
+        drv.move(np.r_[pose.pos[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="over")
+        drv.move(np.r_[pose.pos[:2], table_z + APPROACH_HEIGHT], rot, tol="approach", name="above")
+        pose = env.cube_pose(label)  # re-read: the cube may have been nudged
+        drv.move(pose.pos, rot, tol="precise", name="grasp", speed=DESCENT_SPEED)
+        drv.actuate(+1.0)
+        if slip:
+            drv.move(np.r_[drv.sp_pos[:2], table_z + SLIP_HEIGHT], rot, tol="transit", name="lift")
+            drv.actuate(-1.0)
+            drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="retreat")
+            drv.wait_for_rest(("A", "B"))
+            return PrimitiveOutcome(False, Event.PICK_SLIP.label, drv.steps, injected=Event.PICK_SLIP, cell=start_cell)
+        drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="lift")
+        for _ in range(3):  # a few steps at the top so that a marginal grasp shows itself before we report
+            drv.step()
+    except Abort as abort:
+        return PrimitiveOutcome(False, abort.reason, drv.steps, cell=start_cell)
+    lifted = env.cube_pose(label).pos[2] > table_z + env.cube_half_size + 0.03
+    if env.is_grasping(label) and lifted:
+        return PrimitiveOutcome(True, OK, drv.steps, cell=start_cell)
+    return PrimitiveOutcome(False, NOT_GRASPED if not lifted else DROPPED, drv.steps, cell=start_cell)
+
+
+def misplace_target(env: SwapCubes, cell: Cell, other: Cell | None, rng: np.random.Generator) -> Cell | None:
+    """A free 8-neighbour of ``cell`` that is not a key cell nor ``other``, drawn like `world.apply_action`."""
+    blocked = set(env.world_state.key_cells()) if env.world_state is not None else set()
+    if other is not None:
+        blocked.add(other)
+    free = [c for c in neighbours(cell, env.grid_size) if c not in blocked]
+    return free[int(rng.integers(len(free)))] if free else None
+
+
+def place(
+    env: SwapCubes,
+    cell: Cell,
+    *,
+    failure_p: float = 0.0,
+    rng: np.random.Generator | None = None,
+    max_steps: int | None = None,
+) -> PrimitiveOutcome:
+    """Place the held cube on ``cell``: over the target at transit height, descend, open, retreat.
+
+    With probability ``failure_p`` the target moves to a free neighbour (see `misplace_target`); the outcome is
+    then ``(False, "misplace")`` with the cell the cube actually rests on.
+    """
+    cell = (int(cell[0]), int(cell[1]))
+    if not (0 <= cell[0] < env.grid_size and 0 <= cell[1] < env.grid_size):
+        return PrimitiveOutcome(False, OFF_GRID, 0)
+    held = held_cube(env)
+    if held == NONE:
+        return PrimitiveOutcome(False, GRIPPER_EMPTY, 0)
+    label = "A" if held == CUBE_A else "B"
+    other = env.world_to_cell(env.cube_pose("B" if label == "A" else "A").pos)
+    target, injected = cell, None
+    if _draw(rng, failure_p):
+        moved = misplace_target(env, cell, other, rng)
+        if moved is not None:
+            target, injected = moved, Event.MISPLACE
+    return _place_held(env, label, env.cell_to_world(target)[:2], target, injected, max_steps)
+
+
+def place_at(env: SwapCubes, world_pos, *, max_steps: int | None = None) -> PrimitiveOutcome:
+    """Place the held cube with its centre at world ``xy`` (z is ignored: it goes onto the table).
+
+    The low-level half of `place`, usable with any world point (an unreachable one fails within budget).
+    """
+    held = held_cube(env)
+    if held == NONE:
+        return PrimitiveOutcome(False, GRIPPER_EMPTY, 0)
+    target_xy = np.asarray(world_pos, dtype=float)[:2]
+    return _place_held(env, "A" if held == CUBE_A else "B", target_xy, env.world_to_cell(target_xy), None, max_steps)
+
+
+def _place_held(
+    env: SwapCubes, label: str, target_xy: np.ndarray, expect: Cell | None, injected: Event | None, max_steps
+) -> PrimitiveOutcome:
+    """Carry cube ``label`` (held) to ``target_xy`` and release it; ``expect`` is the cell it should land on."""
+    drv = Driver(env, _budget(env, max_steps, PLACE_BUDGET_S))
+    drv.grip = +1.0
+    table_z = env.table_top_z
+    try:
+        # Square the held cube to the grid on the way: turning the gripper by -yaw (plus any quarter turn, the
+        # cube is symmetric) does it, and `grip_orientation` picks the quarter turn that keeps the fingers
+        # clear of the other cube at the target.
+        held_pose = env.cube_pose(label)
+        face_yaw = heading(drv.eef_rot, closing_axis_local(env, drv)) - yaw_of(held_pose.quat)
+        other = env.cube_pose("B" if label == "A" else "A").pos
+        rot = grip_orientation(env, drv, face_yaw, target_xy, other)
+        if drv.eef_pos[2] < table_z + SAFE_HEIGHT - 0.02:
+            drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], drv.sp_rot, tol="transit", name="up")
+        # The cube may sit off-centre in the fingers: carry that offset (turned with the wrist) so that the
+        # *cube* lands on the target, and re-measure it once the arm has settled above the target.
+        turn = rot @ drv.eef_rot.T
+        offset = turn @ (env.cube_pose(label).pos - drv.eef_pos)
+        drv.move(np.r_[target_xy - offset[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="over")
+        drv.move(np.r_[target_xy - offset[:2], table_z + APPROACH_HEIGHT], rot, tol="approach", name="above")
+        offset = env.cube_pose(label).pos - drv.eef_pos
+        release_z = table_z + env.cube_half_size + PLACE_CLEARANCE - offset[2]
+        drv.move(np.r_[target_xy - offset[:2], release_z], rot, tol="precise", name="descend", speed=DESCENT_SPEED)
+        drv.actuate(-1.0)
+        drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="retreat")
+        drv.wait_for_rest((label,))
+    except Abort as abort:
+        return PrimitiveOutcome(False, abort.reason, drv.steps, injected=injected)
+    pose = env.cube_pose(label)
+    landed = env.world_to_cell(pose.pos)
+    if env.is_grasping(label):
+        reason = GRIPPER_FULL  # the cube stuck to the fingers
+    elif landed is None:
+        reason = OFF_GRID
+    elif tilt_deg(pose.quat) > TILT_TOL_DEG:
+        reason = TIPPED
+    elif abs(pose.pos[2] - (table_z + env.cube_half_size)) > 0.01:
+        reason = NOT_ON_TABLE
+    elif injected is not None:
+        reason = injected.label
+    elif landed != expect:
+        reason = WRONG_CELL
+    else:
+        reason = OK
+    return PrimitiveOutcome(reason == OK, reason, drv.steps, injected=injected, cell=landed)
+
+
+def execute_action(
+    env: SwapCubes,
+    action: int,
+    place_cell: Cell | None = None,
+    *,
+    failures: FailureModel | None = None,
+    rng: np.random.Generator | None = None,
+) -> PrimitiveOutcome:
+    """Run a planner decision (`src.task.world` action ids) as a primitive. End is a no-op success.
+
+    Picks slip with ``failures.pick_fail_p`` and places misplace with ``failures.place_fail_p``, drawn from
+    ``rng``; with no ``failures`` nothing is injected.
+    """
+    pick_p = failures.pick_fail_p if failures is not None else 0.0
+    place_p = failures.place_fail_p if failures is not None else 0.0
+    if action == PICK_A:
+        return pick(env, "A", failure_p=pick_p, rng=rng)
+    if action == PICK_B:
+        return pick(env, "B", failure_p=pick_p, rng=rng)
+    if action == PLACE:
+        if place_cell is None:
+            return PrimitiveOutcome(False, OFF_GRID, 0)
+        return place(env, place_cell, failure_p=place_p, rng=rng)
+    if action == END:
+        return PrimitiveOutcome(True, OK, 0)
+    raise ValueError(f"action must be one of {list(range(NUM_ACTIONS))}, got {action!r}")

@@ -1,0 +1,489 @@
+"""`SwapCubes`: the swap-cubes task as a robosuite (1.5) manipulation environment.
+
+Two cubes, A (red) and B (green), rest on cells of a ``grid_size`` x ``grid_size`` grid on the table: cell
+``(x, y)`` has its centre at ``grid_origin + (x, y) * cell_size`` in world xy. A third cell, TEMP, is the
+swap's parking spot. The class follows robosuite's own ``Lift``/``Stack`` envs; defining it registers
+``"SwapCubes"`` with ``robosuite.make`` (robosuite's ``EnvMeta`` registers every ``MujocoEnv`` subclass).
+Why the default geometry (cell size, cube size, reach): docs/arm.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.objects import BoxObject
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.mjcf_utils import CustomMaterial
+from robosuite.utils.observables import Observable, sensor
+from robosuite.utils.transform_utils import convert_quat, quat2mat
+
+from src.envs.base import EnvConfigError
+from src.task.world import Cell, WorldState, sample_initial_state
+
+# Defaults, measured for the Panda (docs/arm.md).
+DEFAULT_GRID_SIZE = 10
+DEFAULT_CELL_SIZE = 0.04
+DEFAULT_CUBE_HALF_SIZE = 0.015
+# Distance in front of the robot base (world x) of the default grid's centre, per robot model (others: Panda's).
+GRID_CENTRE_FROM_BASE = {"Panda": 0.47, "UR5e": 0.56}
+
+# Horizontal distance (m) from the robot base within which top-down picks at table height succeeded in our
+# reach sweeps (grasp-site 1.5 cm above the table, approached from 10 cm); a grid with any cell outside this
+# annulus is rejected at construction. Robots not listed get the Panda's numbers.
+# UR5e: measured with gripper_types="PandaGripper"; its default Robotiq85 does not close in robosuite 1.5.
+REACH = {
+    "Panda": (0.25, 0.72),
+    "UR5e": (0.33, 0.85),
+}
+
+# Tolerances used by `_check_success` and the observation encoder.
+REST_LIN_VEL = 0.02  # m/s: below this a cube counts as at rest
+REST_ANG_VEL = 0.2  # rad/s
+TILT_TOL_DEG = 15.0  # a cube is flat on a face when some body axis is within this of vertical
+ON_TABLE_TOL = 0.01  # m: |cube z - (table top + half size)| below this counts as resting on the table
+
+
+@dataclass(frozen=True)
+class CubePose:
+    """World pose and motion of one cube, read from the simulator."""
+
+    pos: np.ndarray  # (3,) world position of the body
+    quat: np.ndarray  # (4,) xyzw, robosuite's convention
+    lin_vel: np.ndarray  # (3,) world frame
+    ang_vel: np.ndarray  # (3,)
+
+
+def tilt_deg(quat_xyzw: np.ndarray) -> float:
+    """Angle (degrees) between world up and the cube's body axis nearest to it.
+
+    A cube is symmetric, so "upright" is any face down: this is 0 for a cube lying flat on any face and 45-55
+    for one balanced on an edge or corner. Its z axis alone is the rest of the quaternion check.
+    """
+    rot = quat2mat(np.asarray(quat_xyzw, dtype=float))
+    # Row 2 of R holds the world-z component of each body axis.
+    cos_best = float(np.max(np.abs(rot[2, :])))
+    return float(np.degrees(np.arccos(np.clip(cos_best, -1.0, 1.0))))
+
+
+def yaw_of(quat_xyzw: np.ndarray) -> float:
+    """Yaw (rad) of a flat-lying cube about world z, modulo its 90 degree symmetry, in (-pi/4, pi/4]."""
+    rot = quat2mat(np.asarray(quat_xyzw, dtype=float))
+    # Take the body axis lying most horizontally along world x-y and read its heading.
+    horizontal = [rot[:, i] for i in range(3) if abs(rot[2, i]) < 0.7]
+    axis = horizontal[0] if horizontal else rot[:, 0]
+    yaw = float(np.arctan2(axis[1], axis[0]))
+    return wrap_quarter_turn(yaw)
+
+
+def wrap_quarter_turn(angle: float) -> float:
+    """Wrap an angle to (-pi/4, pi/4], the range that matters for a shape with 90 degree symmetry."""
+    return float(-((-angle + np.pi / 4) % (np.pi / 2) - np.pi / 4))
+
+
+class SwapCubes(ManipulationEnv):
+    """Swap two cubes on a table grid with a single arm.
+
+    Args (beyond robosuite's usual ``Lift`` args, which keep their meaning):
+        grid_size: cells per side, as in `src.task.world`.
+        cell_size: metres between neighbouring cell centres.
+        grid_origin: world ``(x, y)`` of cell ``(0, 0)``'s centre; ``None`` centres the grid
+            `GRID_CENTRE_FROM_BASE` in front of the robot base (and on the table's y centre).
+        cube_half_size: half the cube's edge (m).
+        success_tol: how far (m, in xy) a cube may rest from the other's start-cell centre and still count as
+            swapped; defaults to 0.4 * ``cell_size``.
+        seed: seeds both robosuite's ``rng`` (robot initialisation noise) and a separate generator for the cells,
+            so the n-th `reset` lays out ``sample_initial_state(grid_size, np.random.default_rng(seed))``'s n-th
+            draw whatever else consumes ``self.rng``.
+
+    Differences from robosuite's defaults, and why: ``use_camera_obs`` and ``has_offscreen_renderer`` default to
+    False (the planner reads a symbolic observation); ``hard_reset`` defaults to False (the model never
+    changes between episodes, and re-compiling the MJCF costs ~0.3 s per reset); ``ignore_done`` defaults to
+    True because the motion primitives carry their own step budgets.
+
+    Raises:
+        EnvConfigError: when a cell of the grid lies off the table or outside the robot's reach (`REACH`).
+    """
+
+    def __init__(
+        self,
+        robots,
+        env_configuration="default",
+        controller_configs=None,
+        gripper_types="default",
+        base_types="default",
+        initialization_noise="default",
+        table_full_size=(0.8, 0.8, 0.05),
+        table_friction=(1.0, 5e-3, 1e-4),
+        grid_size: int = DEFAULT_GRID_SIZE,
+        cell_size: float = DEFAULT_CELL_SIZE,
+        grid_origin=None,
+        cube_half_size: float = DEFAULT_CUBE_HALF_SIZE,
+        success_tol: float | None = None,
+        use_camera_obs=False,
+        use_object_obs=True,
+        reward_scale=1.0,
+        reward_shaping=False,
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        render_camera="frontview",
+        render_collision_mesh=False,
+        render_visual_mesh=True,
+        render_gpu_device_id=-1,
+        control_freq=20,
+        lite_physics=True,
+        horizon=1000,
+        ignore_done=True,
+        hard_reset=False,
+        camera_names="agentview",
+        camera_heights=256,
+        camera_widths=256,
+        camera_depths=False,
+        camera_segmentations=None,
+        renderer="mjviewer",
+        renderer_config=None,
+        seed=None,
+    ):
+        if grid_size < 2:
+            raise EnvConfigError(f"grid_size must be >= 2 to hold A, B and TEMP on distinct cells, got {grid_size}")
+        if cell_size <= 2 * cube_half_size:
+            raise EnvConfigError(
+                f"env.cell_size={cell_size} must exceed the cube's edge {2 * cube_half_size}, or cubes on "
+                "neighbouring cells overlap"
+            )
+        self.table_full_size = table_full_size
+        self.table_friction = table_friction
+        self.table_offset = np.array((0, 0, 0.8))
+        self.grid_size = int(grid_size)
+        self.cell_size = float(cell_size)
+        self.cube_half_size = float(cube_half_size)
+        self.success_tol = 0.4 * self.cell_size if success_tol is None else float(success_tol)
+        self._grid_origin_arg = None if grid_origin is None else np.asarray(grid_origin, dtype=float)[:2]
+        self.grid_origin = self._grid_origin_arg  # resolved once the robot base is known (`_load_model`)
+
+        self.reward_scale = reward_scale
+        self.reward_shaping = reward_shaping
+        self.use_object_obs = use_object_obs
+
+        self._cell_seed = seed
+        self._cell_rng = np.random.default_rng(seed)
+        self._requested_state: WorldState | None = None
+        self.world_state: WorldState | None = None
+        self.home_eef_rot: np.ndarray | None = None
+
+        super().__init__(
+            robots=robots,
+            env_configuration=env_configuration,
+            controller_configs=controller_configs,
+            base_types=base_types,
+            gripper_types=gripper_types,
+            initialization_noise=initialization_noise,
+            use_camera_obs=use_camera_obs,
+            has_renderer=has_renderer,
+            has_offscreen_renderer=has_offscreen_renderer,
+            render_camera=render_camera,
+            render_collision_mesh=render_collision_mesh,
+            render_visual_mesh=render_visual_mesh,
+            render_gpu_device_id=render_gpu_device_id,
+            control_freq=control_freq,
+            lite_physics=lite_physics,
+            horizon=horizon,
+            ignore_done=ignore_done,
+            hard_reset=hard_reset,
+            camera_names=camera_names,
+            camera_heights=camera_heights,
+            camera_widths=camera_widths,
+            camera_depths=camera_depths,
+            camera_segmentations=camera_segmentations,
+            renderer=renderer,
+            renderer_config=renderer_config,
+            seed=seed,
+        )
+        # Construction ran `_reset_internal` once and drew a layout; restart the cell generator so the first
+        # user-visible `reset()` is draw number one (see the class docstring).
+        self._cell_rng = np.random.default_rng(seed)
+        try:
+            self._validate_grid()
+        except EnvConfigError:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------ grid geometry
+
+    @property
+    def table_top_z(self) -> float:
+        return float(self.table_offset[2])
+
+    def cell_to_world(self, cell: Cell) -> np.ndarray:
+        """World position (3,) of a cube resting at the centre of ``cell`` (z is the cube's centre)."""
+        x, y = cell
+        xy = self.grid_origin + self.cell_size * np.array([x, y], dtype=float)
+        return np.array([xy[0], xy[1], self.table_top_z + self.cube_half_size])
+
+    def world_to_cell(self, xy) -> Cell | None:
+        """The cell whose centre is nearest to world ``xy`` (the first two entries are used); None off the grid."""
+        rel = (np.asarray(xy, dtype=float)[:2] - self.grid_origin) / self.cell_size
+        if not np.all(np.isfinite(rel)):
+            return None
+        ix, iy = (int(v) for v in np.rint(rel))
+        if 0 <= ix < self.grid_size and 0 <= iy < self.grid_size:
+            return ix, iy
+        return None
+
+    def corner_cells(self) -> list[Cell]:
+        g = self.grid_size - 1
+        return [(0, 0), (g, 0), (0, g), (g, g)]
+
+    def _validate_grid(self) -> None:
+        """Reject a grid with a cell off the table or outside the robot's top-down reach annulus (`REACH`)."""
+        half_x, half_y = self.table_full_size[0] / 2, self.table_full_size[1] / 2
+        margin = self.cube_half_size + 0.01
+        robot = self.robots[0]
+        name = type(robot.robot_model).__name__
+        base_xy = np.asarray(robot.base_pos, dtype=float)[:2]
+        r_min, r_max = REACH.get(name, REACH["Panda"])
+        fix = f"adjust env.cell_size={self.cell_size} or env.grid_origin={tuple(np.round(self.grid_origin, 4))}"
+        for cell in self.corner_cells():
+            p = self.cell_to_world(cell)
+            dx, dy = p[0] - self.table_offset[0], p[1] - self.table_offset[1]
+            if abs(dx) > half_x - margin or abs(dy) > half_y - margin:
+                raise EnvConfigError(
+                    f"grid corner {cell} at world xy ({p[0]:.3f}, {p[1]:.3f}) is off the table "
+                    f"(table half sizes {half_x:.3f} x {half_y:.3f}); {fix}"
+                )
+            far = float(np.linalg.norm(p[:2] - base_xy))
+            if far > r_max:
+                raise EnvConfigError(
+                    f"grid corner {cell} at world xy ({p[0]:.3f}, {p[1]:.3f}) is {far:.3f} m from the {name} base, "
+                    f"beyond its top-down reach of {r_max} m; {fix}"
+                )
+        # The grid point nearest the base may be an edge's midpoint, not a corner: clamp the base into the
+        # rectangle spanned by the cell centres.
+        lo, hi = self.cell_to_world((0, 0))[:2], self.cell_to_world((self.grid_size - 1,) * 2)[:2]
+        near = float(np.linalg.norm(np.clip(base_xy, lo, hi) - base_xy))
+        if near < r_min:
+            raise EnvConfigError(
+                f"part of the grid is {near:.3f} m from the {name} base, closer than its top-down reach allows "
+                f"({r_min} m: the elbow folds to its limit); {fix}"
+            )
+
+    # ------------------------------------------------------------------ robosuite hooks
+
+    def reward(self, action=None):
+        """Sparse: ``reward_scale`` once the cubes are swapped (`_check_success`), else 0.
+
+        With ``reward_shaping``, an unfinished swap earns ``0.9 * reward_scale`` times the mean over both cubes
+        of ``1 - tanh(10 d)``, d the xy distance (m) to the other cube's start cell, so only a finished swap
+        earns the full reward.
+        """
+        if self._check_success():
+            reward = 1.0
+        elif self.reward_shaping and self.world_state is not None:
+            a_goal = self.cell_to_world(self.world_state.b0)[:2]
+            b_goal = self.cell_to_world(self.world_state.a0)[:2]
+            d_a = np.linalg.norm(self.cube_pose("A").pos[:2] - a_goal)
+            d_b = np.linalg.norm(self.cube_pose("B").pos[:2] - b_goal)
+            reward = 0.5 * float((1 - np.tanh(10 * d_a)) + (1 - np.tanh(10 * d_b))) * 0.9
+        else:
+            reward = 0.0
+        if self.reward_scale is not None:
+            reward *= self.reward_scale
+        return reward
+
+    def _load_model(self):
+        """Table arena, the robot at the table's edge, and the two cubes (placed later by `_reset_internal`)."""
+        super()._load_model()
+
+        xpos = self.robots[0].robot_model.base_xpos_offset["table"](self.table_full_size[0])
+        self.robots[0].robot_model.set_base_xpos(xpos)
+        if self._grid_origin_arg is None:
+            # Centre the grid in front of the base; xpos is relative to the world origin (arena origin is 0).
+            ahead = GRID_CENTRE_FROM_BASE.get(type(self.robots[0].robot_model).__name__, GRID_CENTRE_FROM_BASE["Panda"])
+            centre = np.array([xpos[0] + ahead, self.table_offset[1]])
+            self.grid_origin = centre - self.cell_size * (self.grid_size - 1) / 2
+        else:
+            self.grid_origin = self._grid_origin_arg
+
+        mujoco_arena = TableArena(
+            table_full_size=self.table_full_size,
+            table_friction=self.table_friction,
+            table_offset=self.table_offset,
+        )
+        mujoco_arena.set_origin([0, 0, 0])
+
+        tex_attrib = {"type": "cube"}
+        mat_attrib = {"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"}
+        redwood = CustomMaterial(
+            texture="WoodRed", tex_name="redwood", mat_name="redwood_mat", tex_attrib=tex_attrib, mat_attrib=mat_attrib
+        )
+        greenwood = CustomMaterial(
+            texture="WoodGreen",
+            tex_name="greenwood",
+            mat_name="greenwood_mat",
+            tex_attrib=tex_attrib,
+            mat_attrib=mat_attrib,
+        )
+        h = [self.cube_half_size] * 3
+        self.cube_a = BoxObject(name="cubeA", size_min=h, size_max=h, rgba=[1, 0, 0, 1], material=redwood)
+        self.cube_b = BoxObject(name="cubeB", size_min=h, size_max=h, rgba=[0, 1, 0, 1], material=greenwood)
+
+        self.model = ManipulationTask(
+            mujoco_arena=mujoco_arena,
+            mujoco_robots=[robot.robot_model for robot in self.robots],
+            mujoco_objects=[self.cube_a, self.cube_b],
+        )
+
+    def _setup_references(self):
+        super()._setup_references()
+        self.cube_a_body_id = self.sim.model.body_name2id(self.cube_a.root_body)
+        self.cube_b_body_id = self.sim.model.body_name2id(self.cube_b.root_body)
+
+    def _setup_observables(self):
+        """Cube poses and gripper-to-cube vectors, as in ``Stack`` (names: ``cube_a_pos``, ``cube_a_quat``, ...)."""
+        observables = super()._setup_observables()
+        if not self.use_object_obs:
+            return observables
+        modality = "object"
+
+        @sensor(modality=modality)
+        def cube_a_pos(obs_cache):
+            return np.array(self.sim.data.body_xpos[self.cube_a_body_id])
+
+        @sensor(modality=modality)
+        def cube_a_quat(obs_cache):
+            return convert_quat(np.array(self.sim.data.body_xquat[self.cube_a_body_id]), to="xyzw")
+
+        @sensor(modality=modality)
+        def cube_b_pos(obs_cache):
+            return np.array(self.sim.data.body_xpos[self.cube_b_body_id])
+
+        @sensor(modality=modality)
+        def cube_b_quat(obs_cache):
+            return convert_quat(np.array(self.sim.data.body_xquat[self.cube_b_body_id]), to="xyzw")
+
+        sensors = [cube_a_pos, cube_a_quat, cube_b_pos, cube_b_quat]
+        arm_prefixes = self._get_arm_prefixes(self.robots[0], include_robot_name=False)
+        full_prefixes = self._get_arm_prefixes(self.robots[0])
+        sensors += [
+            self._get_obj_eef_sensor(full_pf, f"{cube}_pos", f"{arm_pf}gripper_to_{cube}", modality)
+            for arm_pf, full_pf in zip(arm_prefixes, full_prefixes, strict=True)
+            for cube in ("cube_a", "cube_b")
+        ]
+        for s in sensors:
+            observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
+        return observables
+
+    def _reset_internal(self):
+        """Reset the robot, draw (or take the requested) A/B/TEMP cells and put the cubes on them, at rest."""
+        super()._reset_internal()
+        if self.deterministic_reset:  # restoring from an xml/state: the cube poses come with it
+            return
+        if self._requested_state is not None:
+            state, self._requested_state = self._requested_state, None
+        else:
+            state = sample_initial_state(self.grid_size, self._cell_rng)
+        self.world_state = state
+        for obj, cell in ((self.cube_a, state.a), (self.cube_b, state.b)):
+            self._put_cube(obj, cell)
+        # The primitives choose wrist yaws relative to the reset pose, so rotations never accumulate over an
+        # episode towards the wrist's joint limit; forward() makes the site pose reflect the new joint state.
+        self.sim.forward()
+        arm = self.robots[0].arms[0]
+        self.home_eef_rot = np.array(self.sim.data.site_xmat[self.robots[0].eef_site_id[arm]]).reshape(3, 3)
+
+    def reset_to(self, a: Cell, b: Cell, temp: Cell):
+        """Reset with chosen cells instead of a random draw (tests, replays); does not consume the cell rng."""
+        cells = (tuple(a), tuple(b), tuple(temp))
+        if len(set(cells)) != 3 or not all(0 <= c < self.grid_size for cell in cells for c in cell):
+            raise ValueError(f"a, b, temp must be distinct cells of a {self.grid_size}-grid, got {cells}")
+        self._requested_state = WorldState(
+            grid_size=self.grid_size, a=cells[0], b=cells[1], temp=cells[2], a0=cells[0], b0=cells[1]
+        )
+        return self.reset()
+
+    # ------------------------------------------------------------------ task state
+
+    @property
+    def a0(self) -> Cell:
+        return self.world_state.a0
+
+    @property
+    def b0(self) -> Cell:
+        return self.world_state.b0
+
+    @property
+    def temp(self) -> Cell:
+        return self.world_state.temp
+
+    def cube_object(self, cube) -> BoxObject:
+        """The BoxObject for ``cube``: "A"/"B" (any case), `src.task.world.CUBE_A`/``CUBE_B``, or the object."""
+        if isinstance(cube, BoxObject):
+            return cube
+        if cube in ("A", "a", 0):
+            return self.cube_a
+        if cube in ("B", "b", 1):
+            return self.cube_b
+        raise ValueError(f"cube must be 'A', 'B', CUBE_A, CUBE_B or a BoxObject, got {cube!r}")
+
+    def cube_pose(self, cube) -> CubePose:
+        obj = self.cube_object(cube)
+        body = self.cube_a_body_id if obj is self.cube_a else self.cube_b_body_id
+        qvel = np.array(self.sim.data.get_joint_qvel(obj.joints[0]))
+        return CubePose(
+            pos=np.array(self.sim.data.body_xpos[body]),
+            quat=convert_quat(np.array(self.sim.data.body_xquat[body]), to="xyzw"),
+            lin_vel=qvel[:3],
+            ang_vel=qvel[3:],
+        )
+
+    def is_grasping(self, cube) -> bool:
+        """robosuite's grasp check: both finger pads touch the cube."""
+        return bool(self._check_grasp(gripper=self.robots[0].gripper, object_geoms=self.cube_object(cube)))
+
+    def cube_resting(self, cube) -> bool:
+        """At rest, flat on a face, on the table top and not held."""
+        p = self.cube_pose(cube)
+        return bool(
+            np.linalg.norm(p.lin_vel) < REST_LIN_VEL
+            and np.linalg.norm(p.ang_vel) < REST_ANG_VEL
+            and tilt_deg(p.quat) < TILT_TOL_DEG
+            and abs(p.pos[2] - (self.table_top_z + self.cube_half_size)) < ON_TABLE_TOL
+            and not self.is_grasping(cube)
+        )
+
+    def is_swapped(self) -> bool:
+        """Both cubes rest within ``success_tol`` (xy) of the other's start cell."""
+        return self._check_success()
+
+    def move_cube(self, cube, cell: Cell) -> None:
+        """Put a resting cube on ``cell`` at rest, as a person would (a disturbance); the arm is not stepped."""
+        self._put_cube(self.cube_object(cube), cell)
+        self.sim.forward()
+
+    def _put_cube(self, obj: BoxObject, cell: Cell) -> None:
+        """Square on the cell's centre, at rest, a hair above the table so the first contact is gentle."""
+        pos = self.cell_to_world(cell)
+        pos[2] += 0.001
+        self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([pos, [1.0, 0.0, 0.0, 0.0]]))  # wxyz
+        self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
+
+    def _check_success(self):
+        """robosuite's success hook: see `is_swapped`."""
+        if self.world_state is None:
+            return False
+        for cube, goal in (("A", self.world_state.b0), ("B", self.world_state.a0)):
+            if not self.cube_resting(cube):
+                return False
+            if np.linalg.norm(self.cube_pose(cube).pos[:2] - self.cell_to_world(goal)[:2]) > self.success_tol:
+                return False
+        return True
+
+    def visualize(self, vis_settings):
+        super().visualize(vis_settings=vis_settings)
+        if vis_settings["grippers"]:
+            self._visualize_gripper_to_target(gripper=self.robots[0].gripper, target=self.cube_a)
+
+
+__all__ = ["SwapCubes", "EnvConfigError", "CubePose", "tilt_deg", "yaw_of", "wrap_quarter_turn", "REACH"]

@@ -1,0 +1,140 @@
+"""The rollout loops: `rollout_episode` for any `Env` and `Policy`, `rollout_batch` as the grid's fast path."""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import numpy as np
+
+from src.envs.base import Env, StepInfo
+from src.policies.base import BatchPolicy, Policy
+from src.task import batch_world as bw
+from src.task import world
+from src.task.decision import Decision
+from src.task.events import INJECTED_FAILURES, Event
+from src.task.world import FailureModel
+
+OUTCOMES = ("success", "premature_end", "timeout", "aborted")
+
+
+class ExpertShadow:
+    """Records where a policy first departs from what the expert would do in the env's true state.
+
+    The true state includes the held cube and the start cells, so the first departure in a failed episode
+    says at which step, and after which event, the planner went wrong.
+    """
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.first_deviation: dict | None = None
+        self._step, self._last_event = 0, "start"
+
+    def before_step(self, state: world.WorldState, decision: Decision) -> None:
+        if self.first_deviation is None:
+            action, place = world.expert_action(state)
+            if decision.action_id != action or (action == world.PLACE and decision.place != place):
+                self.first_deviation = {
+                    "step": self._step,
+                    "after": self._last_event,
+                    "expert": world.ACTIONS[action] + (f"{place}" if place else ""),
+                    "planner": str(decision),
+                }
+
+    def after_step(self, info: StepInfo) -> None:
+        self._step += 1
+        self._last_event = "disturbance" if info.disturbed else info.event.label
+
+
+def rollout_episode(policy: Policy, env: Env, seed=None, max_steps: int = 100) -> dict:
+    """Run ``policy`` in ``env`` until it says End, the env aborts, or ``max_steps`` decisions pass.
+
+    Success means the policy said End with the swap complete within the budget. Returns: success, outcome
+    (one of `OUTCOMES`), abort (why, or None), steps, injected (failures per kind), disturbances, invalid
+    (impossible decisions), physical_failures, first_deviation, wall_s, latencies_ns, and, where the env
+    reports them (the arm), primitive_wall_s per primitive kind and sim_s.
+    """
+    t_episode = time.perf_counter()
+    obs = env.reset(seed=seed)
+    policy.reset()
+    shadow = ExpertShadow()
+    events: Counter = Counter()
+    disturbances, latencies = 0, []
+    primitive_wall: dict[str, list[float]] = {}
+    sim_s = 0.0
+    outcome, abort, steps = "timeout", None, 0
+    for steps in range(1, max_steps + 1):
+        t0 = time.perf_counter_ns()
+        decision = policy.act(obs)
+        latencies.append(time.perf_counter_ns() - t0)
+        shadow.before_step(env.state, decision)
+        obs, info = env.step(decision)
+        shadow.after_step(info)
+        events[info.event] += 1
+        disturbances += info.disturbed
+        if "primitive" in info.extras:
+            primitive_wall.setdefault(info.extras["primitive"], []).append(info.extras["wall_s"])
+            sim_s += info.extras["sim_s"]
+        if info.abort is not None:
+            outcome, abort = "aborted", info.abort
+            break
+        if info.done:
+            outcome = "success" if info.success else "premature_end"
+            break
+    episode = {
+        "success": outcome == "success",
+        "outcome": outcome,
+        "abort": abort,
+        "steps": steps,
+        "injected": {kind.label: events[kind] for kind in INJECTED_FAILURES},
+        "disturbances": disturbances,
+        "invalid": events[Event.INVALID],
+        "physical_failures": events[Event.PHYSICAL_FAILURE],
+        "first_deviation": shadow.first_deviation,
+        "wall_s": time.perf_counter() - t_episode,
+        "latencies_ns": latencies,
+    }
+    if primitive_wall:
+        episode.update(primitive_wall_s=primitive_wall, sim_s=sim_s)
+    return episode
+
+
+def rollout_batch(policy: BatchPolicy, episodes: int, failures: FailureModel, grid_size: int = 10,
+                  max_steps: int = 100, seed: int = 0) -> dict[str, np.ndarray | float]:  # fmt: skip
+    """Run ``policy`` in ``episodes`` grid episodes at once until each says End or uses ``max_steps``.
+
+    The world and the network step all N episodes together (`src.task.batch_world`): one matrix product per
+    layer per step instead of N matvecs. The episodes are drawn from ``np.random.default_rng(seed)`` as a
+    batch, so they are not those of `rollout_episode` for the same seed: the two agree in distribution, not
+    episode by episode. Returns per-episode arrays [N]: success (bool), outcome (index into `OUTCOMES`), steps,
+    pick_slip, misplace, invalid, disturbances; and wall_s, the seconds the loop took.
+    """
+    rng = np.random.default_rng(seed)
+    s = bw.sample_initial_states(episodes, grid_size, rng)
+    out = {k: np.zeros(episodes, dtype=np.int64) for k in ("steps", "pick_slip", "misplace", "invalid", "disturbances")}
+    outcome = np.full(episodes, OUTCOMES.index("timeout"))
+    live = np.arange(episodes)
+    t0 = time.perf_counter()
+    policy.reset(episodes)
+    for step in range(1, max_steps + 1):
+        action, place = policy.act(s.observation())
+        u = rng.random((5, len(live)))
+        s, event = bw.apply_actions(s, action, place, failures, u[0], u[1])
+        out["steps"][live] = step
+        for kind in (Event.PICK_SLIP, Event.MISPLACE, Event.INVALID):
+            out[kind.label][live] += event == kind
+        ended = action == world.END
+        outcome[live[ended]] = np.where(
+            s.is_swapped()[ended], OUTCOMES.index("success"), OUTCOMES.index("premature_end")
+        )
+        go = ~ended
+        if not go.any():
+            break
+        s, live = s.take(go), live[go]
+        policy.keep(go)
+        s, moved = bw.disturb(s, failures.disturb_p, u[2][go], u[3][go], u[4][go])
+        out["disturbances"][live] += moved
+    wall = time.perf_counter() - t0
+    return {**out, "outcome": outcome, "success": outcome == OUTCOMES.index("success"), "wall_s": wall}

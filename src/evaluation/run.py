@@ -1,0 +1,206 @@
+"""The evaluation run behind ``evaluate.py``: policies x conditions in one env -> summaries -> MLflow.
+
+The grid and the arm go through the same steps: build the env from ``cfg.env``, evaluate every policy on the
+same seeded episodes (`evaluate_policy`), sweep, write the reports, log the run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from pathlib import Path
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from src.config.errors import ConfigError
+from src.envs.base import EnvConfigError
+from src.evaluation.evaluate import evaluate_batch, evaluate_policy
+from src.evaluation.recording import FrameRecorder, JsonlRecorder
+from src.evaluation.report import NOT_POLICIES, SWEEP_COLUMNS, plot_sweeps, write_reports
+from src.evaluation.validation import validate_eval_config
+from src.policies.checkpoint import CheckpointError
+from src.policies.expert import BatchExpert, ExpertPolicy
+from src.policies.lstm import BatchPlanner, Planner
+from src.task.world import FailureModel
+from src.tracking.store import ensure_experiment, run_tags
+
+log = logging.getLogger(__name__)
+
+
+def load_planner(checkpoint, cfg: DictConfig) -> Planner:
+    """The checkpoint (a path or ``runs:/<id>``) as a `Planner`; any problem with it is a `ConfigError`."""
+    if checkpoint is None or str(checkpoint) == "":
+        raise ConfigError("checkpoint is not set; pass checkpoint=<path to a .ckpt file> or checkpoint=runs:/<run id>")
+    tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
+    try:
+        return Planner.from_checkpoint(checkpoint, tracking_uri=tracking_uri)
+    except CheckpointError as exc:
+        raise ConfigError(f"checkpoint={str(checkpoint)!r}: {exc}") from exc
+
+
+def failure_model(e: DictConfig, failure_p=None, disturb_p=None) -> FailureModel:
+    """``eval.*`` rates; a swept ``failure_p`` replaces both per-kind rates."""
+    p = e.failure_p if failure_p is None else failure_p
+    pick = p if e.get("pick_fail_p") is None or failure_p is not None else e.pick_fail_p
+    place = p if e.get("place_fail_p") is None or failure_p is not None else e.place_fail_p
+    return FailureModel(pick, place, e.disturb_p if disturb_p is None else disturb_p)
+
+
+def build_baseline(name: str, grid_size: int):
+    if name == "expert":
+        return ExpertPolicy(grid_size)
+    from src.policies.pddl import PDDLReplanner  # unified-planning takes a second to import
+
+    return PDDLReplanner()
+
+
+def build_env(cfg: DictConfig, grid_size: int):
+    """``cfg.env`` instantiated for the checkpoint's grid; a scene that cannot be built is a `ConfigError`."""
+    if cfg.env.get("grid_size") not in (None, grid_size):
+        raise ConfigError(f"env.grid_size={cfg.env.grid_size} differs from the checkpoint's grid size {grid_size}")
+    try:
+        return hydra.utils.instantiate(cfg.env, grid_size=grid_size, _convert_="all")
+    except EnvConfigError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConfig, **episode_kwargs) -> dict:
+    """One policy in one condition. With ``eval.batched`` (grid only), the network and the expert step all
+    episodes as one batch (other episodes for the seed, the same distribution, no per-episode records or
+    latencies); the PDDL replanner always runs one episode at a time."""
+    if e.get("batched") and isinstance(policy, Planner | ExpertPolicy):
+        batch = BatchPlanner(policy) if isinstance(policy, Planner) else BatchExpert(env.grid_size)
+        return evaluate_batch(batch, episodes, fm, env.grid_size, e.max_steps, e.seed)
+    return evaluate_policy(policy, env, episodes, fm, e.max_steps, e.seed, **episode_kwargs)
+
+
+def video_watch(env, out_dir: Path):
+    """``watch(i)`` for `evaluate_policy`: records episodes ``i < env.video.episodes`` on the arm, else None."""
+    video = getattr(env, "video", None) or {}
+    if video.get("episodes", 0) <= 0:
+        return None
+
+    @contextlib.contextmanager
+    def watch(i: int):
+        if i >= video["episodes"]:
+            yield
+            return
+        recorder = FrameRecorder(env.scene, env.camera, video["width"], video["height"], video["every"])
+        try:
+            yield
+        finally:
+            recorder.close()
+            recorder.write(out_dir / f"episode_{i:03d}.mp4", out_dir / f"episode_{i:03d}_final.png")
+
+    return watch
+
+
+def run_evaluation(cfg: DictConfig) -> dict:
+    validate_eval_config(cfg)
+    planner = load_planner(cfg.checkpoint, cfg)
+    extra = {label: load_planner(path, cfg) for label, path in (cfg.eval.compare_checkpoints or {}).items()}
+    threads = cfg.threads or os.cpu_count() or 1
+    torch.set_num_threads(threads)
+    # The planner's hot path is NumPy: keep BLAS on the same thread budget (latency is per thread).
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(threads)
+    e = cfg.eval
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    policies = {"lstm": planner, **extra}
+    policies.update({name: build_baseline(name, planner.grid_size) for name in e.baselines or []})
+
+    env = build_env(cfg, planner.grid_size)
+    if e.batched and env.name != "grid":
+        env.close()
+        raise ConfigError(f"eval.batched=true steps grid episodes as arrays; it does not run on env={env.name}")
+    try:
+        condition = {"failure_p": e.failure_p, "disturb_p": e.disturb_p}
+        results: dict = {
+            "condition": {"env": env.name, **condition, "episodes": e.episodes, "max_steps": e.max_steps,
+                          "seed": e.seed, **({"robot": env.robot} if hasattr(env, "robot") else {})},
+        }  # fmt: skip
+        watch = video_watch(env, out_dir)
+        filmed = getattr(env, "video", {}).get("policy", "lstm")
+        for name, policy in policies.items():
+            rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
+            try:
+                results[name] = evaluate_condition(policy, env, e.episodes, failure_model(e), e, record=rec,
+                                                   progress=f"{env.name} {name}", watch=watch if name == filmed else None)  # fmt: skip
+            finally:
+                rec.close()
+            log.info("%s: success %.4f", name, results[name]["success_rate"])
+        sweeps = run_sweeps(e, policies, env)
+    finally:
+        env.close()
+    if sweeps:
+        results["sweeps"] = sweeps
+    # The numbers first: written and logged before any figure is drawn, so a plot can never lose them.
+    reports = write_reports(results, out_dir)
+    log_to_mlflow(cfg, planner, results, out_dir, reports)
+    return results
+
+
+def run_sweeps(e: DictConfig, policies: dict, env) -> dict:
+    """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included)."""
+    sweeps = {}
+    for key in ("failure_p", "disturb_p"):
+        values = e.sweep.get(key)
+        if not values:
+            continue
+        table = {}
+        for name, policy in policies.items():
+            rows = []
+            for v in values:
+                fm = failure_model(e, failure_p=v) if key == "failure_p" else failure_model(e, disturb_p=v)
+                s = evaluate_condition(policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}")
+                rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
+            table[name] = rows
+        sweeps[key] = table
+    return sweeps
+
+
+def log_to_mlflow(cfg: DictConfig, planner: Planner, results: dict, out_dir: Path, reports: list[Path]) -> str | None:
+    """An evaluation run, tagged with the training run it evaluates: metrics and reports first, then plots."""
+    if cfg.get("logger") is None:
+        plot_sweeps(results, out_dir)
+        return None
+    from mlflow.tracking import MlflowClient
+
+    exp_id = ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
+    client = MlflowClient(cfg.logger.tracking_uri)
+    env_name = results["condition"]["env"]
+    tags = {**run_tags(), "run_type": "eval", "env": env_name}
+    train_run = planner.metadata.get("mlflow_run_id")
+    if train_run:
+        tags["training_run_id"] = train_run
+    run = client.create_run(exp_id, run_name=f"eval-{env_name}", tags=tags)
+    rid = run.info.run_id
+    try:
+        flat = OmegaConf.to_container(cfg, resolve=True)
+        params = {f"eval.{k}": str(v) for k, v in flat["eval"].items()}
+        params.update({f"env.{k}": str(v) for k, v in flat["env"].items() if k != "_target_"})
+        params["checkpoint"] = str(cfg.checkpoint)
+        for k, v in params.items():
+            client.log_param(rid, k, v[:6000])
+        for name, summary in results.items():
+            if name in NOT_POLICIES or not isinstance(summary, dict):
+                continue
+            for k, v in summary.items():
+                if isinstance(v, int | float) and not isinstance(v, bool):
+                    client.log_metric(rid, f"{name}/{k}", float(v))
+        for path in [*reports, out_dir / "episodes.jsonl", *sorted(out_dir.glob("episode_*"))]:
+            if path.exists():
+                client.log_artifact(rid, str(path))
+        for path in plot_sweeps(results, out_dir):
+            client.log_artifact(rid, str(path))
+        client.set_terminated(rid, "FINISHED")
+    except BaseException:
+        client.set_terminated(rid, "FAILED")
+        raise
+    results["mlflow_run_id"] = rid
+    return rid

@@ -1,0 +1,107 @@
+"""One summary format for every evaluation: from `rollout_episode` dicts (any env) or a `rollout_batch` result.
+
+Both give the headline keys (success with its 95% interval, steps, outcome rates, injected and recovered
+failures per kind, invalid decisions, disturbances). Episode summaries add decision latency and where failed
+episodes first left the expert's path; the arm adds physical failures and wall seconds per primitive; batched
+ones add throughput.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections import Counter
+
+import numpy as np
+
+from src.evaluation.rollout import OUTCOMES
+from src.task.events import INJECTED_FAILURES
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval for a success rate (sane at 0 and 1, unlike the normal one)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _headline(n: int, wins: int, steps: np.ndarray, outcomes: list[str] | np.ndarray) -> dict:
+    lo, hi = wilson_interval(wins, n)
+    outcomes = np.asarray(outcomes)
+    return {
+        "episodes": n,
+        "success_rate": wins / n if n else 0.0,
+        "success_ci_low": lo,
+        "success_ci_high": hi,
+        "steps_mean": float(steps.mean()) if n else 0.0,
+        "steps_median": float(np.median(steps)) if n else 0.0,
+        **{f"{o}_rate": float((outcomes == o).sum()) / max(n, 1) for o in OUTCOMES[1:]},
+    }
+
+
+def summarize_episodes(episodes: list[dict], latencies_ns: np.ndarray) -> dict:
+    """The summary of `rollout_episode` results (``latencies_ns``: every decision's, all episodes)."""
+    n = len(episodes)
+    wins = sum(e["success"] for e in episodes)
+    summary = _headline(n, wins, np.array([e["steps"] for e in episodes]), [e["outcome"] for e in episodes])
+    summary.update(
+        invalid_decisions=int(sum(e["invalid"] for e in episodes)),
+        disturbances=int(sum(e["disturbances"] for e in episodes)),
+        latency_median_us=float(np.median(latencies_ns) / 1e3) if len(latencies_ns) else 0.0,
+        latency_p99_us=float(np.percentile(latencies_ns, 99) / 1e3) if len(latencies_ns) else 0.0,
+    )
+    for kind in INJECTED_FAILURES:
+        summary[f"injected_{kind.label}"] = int(sum(e["injected"][kind.label] for e in episodes))
+        summary[f"recovered_{kind.label}"] = int(sum(e["injected"][kind.label] for e in episodes if e["success"]))
+    deviations = [e["first_deviation"] for e in episodes if not e["success"] and e.get("first_deviation")]
+    summary["failure_contexts"] = _count(d["after"] for d in deviations)
+    summary["failure_steps"] = _count(str(d["step"]) for d in deviations)
+    summary["failure_reasons"] = _count(e["abort"] or e["outcome"] for e in episodes if not e["success"])
+    if any("primitive_wall_s" in e for e in episodes):
+        summary.update(_arm_extras(episodes))
+    return summary
+
+
+def _arm_extras(episodes: list[dict]) -> dict:
+    """Physical failures and timings: what only a simulated arm has."""
+    walls = [e["wall_s"] for e in episodes]
+    sims = [e.get("sim_s", 0.0) for e in episodes]
+    per_kind: dict[str, list[float]] = {}
+    for e in episodes:
+        for kind, times in e.get("primitive_wall_s", {}).items():
+            per_kind.setdefault(kind, []).extend(times)
+    extras = {
+        "physical_failures": int(sum(e["physical_failures"] for e in episodes)),
+        "recovered_physical_failures": int(sum(e["physical_failures"] for e in episodes if e["success"])),
+        "primitives_per_episode": sum(len(t) for t in per_kind.values()) / max(len(episodes), 1),
+        "wall_s_median": statistics.median(walls) if walls else 0.0,
+        "sim_s_median": statistics.median(sims) if sims else 0.0,
+        "real_time_factor": sum(sims) / sum(walls) if sum(walls) else 0.0,
+    }
+    for kind in ("pick", "place"):
+        extras[f"{kind}_wall_s_median"] = statistics.median(per_kind[kind]) if per_kind.get(kind) else 0.0
+    return extras
+
+
+def summarize_batch(r: dict) -> dict:
+    """The summary of a `rollout_batch` result: the headline keys, plus throughput."""
+    n, wins = len(r["success"]), int(r["success"].sum())
+    summary = _headline(n, wins, r["steps"], np.asarray(OUTCOMES)[r["outcome"]])
+    summary.update(
+        invalid_decisions=int(r["invalid"].sum()),
+        disturbances=int(r["disturbances"].sum()),
+        episodes_per_s=n / r["wall_s"],
+        decisions_per_s=float(r["steps"].sum()) / r["wall_s"],
+    )
+    for kind in INJECTED_FAILURES:
+        summary[f"injected_{kind.label}"] = int(r[kind.label].sum())
+        summary[f"recovered_{kind.label}"] = int(r[kind.label][r["success"]].sum())
+    return summary
+
+
+def _count(items) -> dict[str, int]:
+    return dict(sorted(Counter(items).items(), key=lambda kv: -kv[1]))

@@ -1,0 +1,44 @@
+"""Start-up checks of an evaluation config: every key evaluate.py reads, before any env, data or MLflow run."""
+
+from __future__ import annotations
+
+from numbers import Integral, Real
+
+from omegaconf import DictConfig, ListConfig
+
+from src.config.checks import check_int, check_prob
+from src.config.errors import ConfigError
+
+BASELINES = ("expert", "pddl")
+
+
+def validate_eval_config(cfg: DictConfig) -> None:
+    """Raise `ConfigError` for the first invalid ``eval.*`` key."""
+    e = cfg.eval
+    for key in ("failure_p", "pick_fail_p", "place_fail_p", "disturb_p"):
+        check_prob(cfg, f"eval.{key}")
+    for key in ("episodes", "max_steps"):
+        check_int(cfg, f"eval.{key}", 1)
+    check_int(cfg, "eval.seed", 0)
+    baselines = e.baselines or []
+    if not isinstance(baselines, list | ListConfig):
+        raise ConfigError(f"eval.baselines={baselines!r} is not allowed; give a list, e.g. eval.baselines=[expert]")
+    unknown = [b for b in baselines if b not in BASELINES]
+    if unknown:
+        raise ConfigError(f"eval.baselines={list(baselines)} is not allowed; choose from {list(BASELINES)}")
+    if not isinstance(e.get("batched", False), bool):
+        raise ConfigError(f"eval.batched={e.batched!r} is not allowed; eval.batched must be true or false")
+    for key in ("failure_p", "disturb_p"):
+        values = e.sweep.get(key)
+        if values is None:
+            continue
+        if not isinstance(values, list | ListConfig) or not all(
+            isinstance(v, Real) and not isinstance(v, bool) and 0 <= v < 1 for v in values
+        ):
+            raise ConfigError(
+                f"eval.sweep.{key}={values!r} is not allowed; give a list of numbers in [0, 1), e.g. [0.0,0.2]"
+            )
+    if any(e.sweep.get(k) for k in ("failure_p", "disturb_p")):
+        v = e.sweep.episodes
+        if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
+            raise ConfigError(f"eval.sweep.episodes={v!r} is not allowed; eval.sweep.episodes must be an integer >= 1")

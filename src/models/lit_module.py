@@ -1,0 +1,99 @@
+"""LightningModule that trains a `RecurrentNet` on expert sequences with teacher forcing."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import lightning as L
+import torch
+from torch import nn
+
+from src.models.metrics import epoch_metrics, step_stats
+
+# The test stage runs two dataloaders, in this order (see `SwapDataModule.test_dataloader`).
+TEST_PREFIXES = ("test", "long")
+CHECKPOINT_FORMAT = 1
+# The checkpoint entry that rebuilds the policy (`src.policies.checkpoint`); "planner" in older checkpoints.
+SPEC_KEY = "policy_spec"
+
+
+class TeacherForcingModule(L.LightningModule):
+    """Cross-entropy on the action head over real steps, and on the x/y heads over Place steps.
+
+    Logs per epoch, for prefix in train/val (and test/long in the test stage): loss, action_loss,
+    arg_loss, action_acc, arg_acc (per coordinate), place_acc (both), seq_acc (whole sequence).
+    The checkpoint carries what `src.policies.lstm.Planner` needs: the encoder and network configs.
+    """
+
+    def __init__(
+        self,
+        net: nn.Module,
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable | None = None,
+        arg_loss_weight: float = 1.0,
+        encoder_config: dict | None = None,
+        net_config: dict | None = None,
+    ):
+        super().__init__()
+        self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"], logger=False)
+        self.net = net
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.arg_loss_weight = arg_loss_weight
+        self._counts: dict[str, torch.Tensor] = {}  # per split: the summed counts vector
+
+    def forward(self, x, state=None):
+        return self.net(x, state)
+
+    def _step(self, batch, prefix: str) -> torch.Tensor:
+        action_logits, x_logits, y_logits, _ = self.net(batch["obs"])
+        action_loss, arg_loss, counts = step_stats(action_logits, x_logits, y_logits, batch)
+        if prefix in self._counts:
+            self._counts[prefix] += counts
+        else:
+            self._counts[prefix] = counts
+        return action_loss + self.arg_loss_weight * arg_loss
+
+    def _log_epoch(self, prefix: str) -> None:
+        counts = self._counts.pop(prefix, None)
+        if counts is None:
+            return
+        metrics = epoch_metrics(counts, self.arg_loss_weight)
+        self.log_dict({f"{prefix}/{k}": v for k, v in metrics.items()}, prog_bar=False)
+
+    def training_step(self, batch, batch_idx):
+        return self._step(batch, "train")
+
+    def on_train_epoch_end(self):
+        self._log_epoch("train")
+
+    def validation_step(self, batch, batch_idx):
+        self._step(batch, "val")
+
+    def on_validation_epoch_end(self):
+        if self.trainer.sanity_checking:
+            self._counts.pop("val", None)
+            return
+        self._log_epoch("val")
+
+    def test_step(self, batch, batch_idx, dataloader_idx: int = 0):
+        self._step(batch, TEST_PREFIXES[dataloader_idx])
+
+    def on_test_epoch_end(self):
+        for prefix in TEST_PREFIXES:
+            self._log_epoch(prefix)
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": self.scheduler_factory(optimizer=optimizer)}}
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint[SPEC_KEY] = {
+            "format": CHECKPOINT_FORMAT,
+            "encoder": self.hparams.encoder_config,
+            "net": self.hparams.net_config,
+            # Lets evaluate.py link its runs to the training run.
+            "mlflow_run_id": getattr(self.logger, "run_id", None),
+        }

@@ -1,0 +1,78 @@
+"""train.py checkpoints as policies: where to find one (a path or ``runs:/<id>``), and what it must hold."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from src.data.encoding import Encoder, build_encoder
+from src.models.lit_module import SPEC_KEY
+from src.models.networks import RecurrentNet
+
+LEGACY_SPEC_KEY = "planner"  # checkpoints written before the policy spec was renamed
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot serve as a planner (missing, unreadable, foreign, or mismatching)."""
+
+
+def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path:
+    """A local ``.ckpt`` path, or ``runs:/<run_id>``: that run's ``checkpoints/best*.ckpt``, fetched from MLflow."""
+    if isinstance(ref, str) and ref.startswith("runs:/"):
+        import mlflow
+
+        run_id = ref.removeprefix("runs:/").strip("/").split("/")[0]
+        try:
+            path = mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path="checkpoints", tracking_uri=tracking_uri
+            )
+        except Exception as exc:  # MLflow raises several types for an unknown run or store
+            raise CheckpointError(f"{ref!r}: no checkpoints artifact for that run ({exc})") from exc
+        found = sorted(Path(path).glob("best*.ckpt"))
+        if not found:
+            raise CheckpointError(f"{ref!r}: the run has no best*.ckpt artifact")
+        return found[0]
+    path = Path(ref).expanduser()
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(ref)!r} does not exist or is not a file; pass a .ckpt file")
+    return path
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """The checkpoint dict, or a `CheckpointError` saying why it cannot be a planner checkpoint."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist or is not a file")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch.load raises anything from KeyError to UnpicklingError on a foreign file
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} could not be read (truncated or not a torch file): {type(exc).__name__}"
+        ) from exc
+    if isinstance(ckpt, dict) and SPEC_KEY not in ckpt and LEGACY_SPEC_KEY in ckpt:
+        ckpt[SPEC_KEY] = ckpt.pop(LEGACY_SPEC_KEY)
+    if not isinstance(ckpt, dict) or SPEC_KEY not in ckpt or "state_dict" not in ckpt:
+        raise CheckpointError(f"checkpoint {str(path)!r} is not a planner checkpoint from train.py (no policy spec)")
+    spec = ckpt[SPEC_KEY]
+    if not isinstance(spec, dict) or not {"encoder", "net"} <= set(spec):
+        raise CheckpointError(f"checkpoint {str(path)!r} has an incomplete policy spec; retrain with train.py")
+    return ckpt
+
+
+def policy_spec(ckpt: dict) -> dict:
+    """What the checkpoint says about its policy: encoder and net configs, the training run id."""
+    return ckpt[SPEC_KEY]
+
+
+def net_from_checkpoint(ckpt: dict) -> tuple[RecurrentNet, Encoder]:
+    spec = policy_spec(ckpt)
+    net_kwargs = {k: v for k, v in spec["net"].items() if k not in ("target", "_target_")}
+    net = RecurrentNet(**net_kwargs)
+    state = {k.removeprefix("net."): v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
+    try:
+        net.load_state_dict(state)
+    except RuntimeError as exc:
+        raise CheckpointError(f"checkpoint weights do not match its network config: {exc}") from exc
+    enc = spec["encoder"]
+    return net.eval(), build_encoder(enc["name"], enc["grid_size"])

@@ -1,0 +1,170 @@
+"""The online planner: the contract a robot loop embeds (``reset()`` + ``act(obs)``).
+
+    from src.policies.lstm import Planner
+    planner = Planner.from_checkpoint("best.ckpt")   # CPU; or "runs:/<training run id>"
+    planner.reset()                                    # new episode: clears the LSTM state
+    d = planner.act({"cube_a": (3, 4), "cube_b": (7, 1), "gripper_full": False, "temp": (0, 9)})
+    d.action, d.x, d.y                                 # "Place", 2, 5   (x, y are None off Place)
+
+`act` steps the recurrent core by one observation and carries its state; it never re-runs the
+history. Observations use integer cells; the checkpoint's encoder (discrete or continuous) maps them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from src.data.encoding import Encoder
+from src.models.networks import RecurrentNet
+from src.policies.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    net_from_checkpoint,
+    policy_spec,
+    resolve_checkpoint,
+)
+from src.task import world
+from src.task.decision import Decision
+from src.task.observation import validate_observation
+
+
+class SingleStep:
+    """One recurrent step of a `RecurrentNet` in NumPy, for online decisions.
+
+    A single observation through ``nn.LSTM`` costs hundreds of microseconds of framework overhead
+    on CPU; the same arithmetic on the extracted weights costs tens. The math is the PyTorch cell's,
+    in float32 like the network, so decisions match a full forward pass. Per layer, input and recurrent weights are
+    stacked into one matrix (one matvec on [x; h]) and LSTM gate rows are reordered to (i, f, o, g)
+    so that one sigmoid covers three gates. State: a list of (h, c) per layer (LSTM) or h (GRU).
+    """
+
+    def __init__(self, net: RecurrentNet):
+        rnn = net.rnn
+        self.cell, self.hidden = net.cell, rnn.hidden_size
+        h = self.hidden
+        self.layers = []
+        for k in range(rnn.num_layers):
+            w_ih, w_hh, b_ih, b_hh = (
+                getattr(rnn, f"{name}_l{k}").detach().float().numpy()
+                for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+            )
+            if self.cell == "lstm":
+                order = np.r_[0 : 2 * h, 3 * h : 4 * h, 2 * h : 3 * h]  # i, f, g, o -> i, f, o, g
+                self.layers.append((np.hstack([w_ih, w_hh])[order], (b_ih + b_hh)[order]))
+            else:
+                self.layers.append((w_ih, w_hh, b_ih, b_hh))
+        heads = (net.action_head, net.x_head, net.y_head)
+        self.heads = torch.cat([m.weight for m in heads]).detach().float().numpy()
+        self.heads_b = torch.cat([m.bias for m in heads]).detach().float().numpy()
+        self.splits = np.cumsum([m.out_features for m in heads[:2]])
+
+    def initial_state(self):
+        zeros = np.zeros(self.hidden, dtype=np.float32)
+        return [(zeros, zeros) if self.cell == "lstm" else zeros for _ in self.layers]
+
+    def __call__(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
+        """x: [input_size] -> ([action, x, y] logits, new state)."""
+        h3 = 3 * self.hidden
+        new_state = []
+        for layer, s in zip(self.layers, state, strict=True):
+            if self.cell == "lstm":
+                w, b = layer
+                h, c = s
+                gates = w @ np.concatenate([x, h]) + b
+                ifo = 1.0 / (1.0 + np.exp(-gates[:h3]))
+                c = ifo[self.hidden : 2 * self.hidden] * c + ifo[: self.hidden] * np.tanh(gates[h3:])
+                x = ifo[2 * self.hidden :] * np.tanh(c)
+                new_state.append((x, c))
+            else:
+                w_ih, w_hh, b_ih, b_hh = layer
+                gi, gh = w_ih @ x + b_ih, w_hh @ s + b_hh
+                hh = self.hidden
+                rz = 1.0 / (1.0 + np.exp(-(gi[: 2 * hh] + gh[: 2 * hh])))
+                n = np.tanh(gi[2 * hh :] + rz[:hh] * gh[2 * hh :])
+                x = (1.0 - rz[hh:]) * n + rz[hh:] * s
+                new_state.append(x)
+        logits = self.heads @ x + self.heads_b
+        return np.split(logits, self.splits), new_state
+
+
+class Planner:
+    """A trained network as an online planner (one episode at a time).
+
+    ``net`` maps [B, T, input_size] to three logit heads and a recurrent state; ``encoder`` maps the
+    7 observation integers to the network input. `act` runs one step through `SingleStep`.
+    """
+
+    def __init__(self, net: RecurrentNet, encoder: Encoder, metadata: dict | None = None):
+        self.net = net.eval()
+        self.encoder = encoder
+        self.grid_size = encoder.grid_size
+        self.metadata = metadata or {}
+        self._step = SingleStep(self.net)
+        self._state = self._step.initial_state()
+
+    @classmethod
+    def from_checkpoint(cls, ref: str | Path, encoding: str | None = None, tracking_uri: str | None = None) -> Planner:
+        """Load a train.py checkpoint on CPU: a path, or ``runs:/<run_id>`` from the MLflow store at
+        ``tracking_uri``. ``encoding``, if given, must match the checkpoint's."""
+        path = resolve_checkpoint(ref, tracking_uri)
+        ckpt = load_checkpoint(path)
+        net, encoder = net_from_checkpoint(ckpt)
+        if encoding is not None and encoding != encoder.name:
+            raise CheckpointError(
+                f"checkpoint {str(ref)!r} was trained with encoding={encoder.name!r}, not the requested {encoding!r}"
+            )
+        meta = {k: v for k, v in policy_spec(ckpt).items() if k not in ("net",)}
+        return cls(net, encoder, meta)
+
+    def reset(self) -> None:
+        """Start a new episode: forget the recurrent state."""
+        self._state = self._step.initial_state()
+
+    @property
+    def state(self) -> list:
+        """The recurrent state after the last `act` (zeros after `reset`)."""
+        return self._state
+
+    def act(self, obs: dict) -> Decision:
+        """Validate ``obs``, step the network once, and return the decision.
+
+        A bad observation raises ValueError and leaves the recurrent state as it was.
+        """
+        values = validate_observation(obs, self.grid_size)
+        x = self.encoder.encode_one(values)
+        (action_logits, x_logits, y_logits), self._state = self._step(x, self._state)
+        action = int(action_logits.argmax())
+        if action == world.PLACE:
+            return Decision("Place", int(x_logits.argmax()), int(y_logits.argmax()))
+        return Decision(world.ACTIONS[action])
+
+
+class BatchPlanner:
+    """A `Planner`'s network and encoder, stepping N episodes at once (a `BatchPolicy`).
+
+    A batch step goes through the network itself (``nn.LSTM`` under ``torch.inference_mode``, carrying its
+    state): for thousands of rows its fused kernels beat `SingleStep`'s NumPy, which wins only for one row
+    (docs/benchmarks.md, "planner").
+    """
+
+    def __init__(self, planner: Planner):
+        self.net, self.encoder, self.grid_size = planner.net, planner.encoder, planner.grid_size
+        self.state = None
+
+    def reset(self, n: int) -> None:
+        self.state = None  # zeros, as `Planner.reset`
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64))).unsqueeze(1)  # [N, 1, F]
+            a_logits, x_logits, y_logits, self.state = self.net(x, self.state)
+            place = torch.stack([x_logits[:, 0].argmax(1), y_logits[:, 0].argmax(1)], dim=1)
+            return a_logits[:, 0].argmax(1).numpy(), place.numpy()
+
+    def keep(self, mask: np.ndarray) -> None:
+        rows = torch.from_numpy(mask)
+        # nn.LSTM state is (h, c), nn.GRU state is h; both [layers, N, H].
+        self.state = tuple(t[:, rows] for t in self.state) if isinstance(self.state, tuple) else self.state[:, rows]

@@ -1,0 +1,76 @@
+"""Lightning callbacks of a training run: closed-loop rollouts for checkpoint selection, and wall-clock timing."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import lightning as L
+
+from src.data.encoding import build_encoder
+from src.envs.grid import GridWorld
+from src.evaluation.evaluate import evaluate_policy
+from src.policies.lstm import Planner
+from src.task.world import FailureModel
+
+
+class GridRollout(L.Callback):
+    """Every ``every_n_epochs`` epochs, run ``episodes`` seeded grid episodes with the current net.
+
+    Logs ``rollout/success_rate`` and ``rollout/mean_steps`` (before ModelCheckpoint reads them, so
+    ``callbacks.model_checkpoint.monitor=rollout/success_rate`` selects on closed-loop success).
+    The episodes are the same every time (``seed``), so epochs are compared on equal terms.
+    """
+
+    def __init__(self, episodes: int = 200, every_n_epochs: int = 1, failure_p: float = 0.2,
+                 disturb_p: float = 0.0, max_steps: int = 100, seed: int = 12345):  # fmt: skip
+        self.episodes, self.every = episodes, every_n_epochs
+        self.failures = FailureModel(failure_p, failure_p, disturb_p)
+        self.max_steps, self.seed = max_steps, seed
+
+    def on_validation_epoch_end(self, trainer, pl_module):
+        if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every:
+            return
+        enc_cfg = pl_module.hparams.encoder_config
+        encoder = build_encoder(enc_cfg["name"], enc_cfg["grid_size"])
+        # A CPU copy: the planner's NumPy step reads the weights once, and training goes on with the original.
+        planner = Planner(copy.deepcopy(pl_module.net).cpu(), encoder)
+        env = GridWorld(encoder.grid_size, self.failures)
+        summary = evaluate_policy(planner, env, self.episodes, self.failures, self.max_steps, self.seed)
+        pl_module.log("rollout/success_rate", summary["success_rate"])
+        pl_module.log("rollout/mean_steps", summary["steps_mean"])
+
+
+class TimeToTarget(L.Callback):
+    """Logs ``time/epoch_seconds`` each epoch and ``time/to_target_seconds`` once ``monitor`` >= ``target``.
+
+    Wall time counts from the start of fitting (data already generated), validation included.
+    """
+
+    def __init__(self, monitor: str = "val/action_acc", target: float = 0.973):
+        self.monitor, self.target = monitor, target
+        self.reached_at: float | None = None
+        self._fit_start = self._epoch_start = 0.0
+
+    def on_fit_start(self, trainer, pl_module):
+        self._fit_start = time.perf_counter()
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        self._epoch_start = time.perf_counter()
+
+    def on_validation_epoch_end(self, trainer, pl_module):
+        if trainer.sanity_checking:
+            return
+        now = time.perf_counter()
+        pl_module.log("time/epoch_seconds", now - self._epoch_start)
+        value = trainer.callback_metrics.get(self.monitor)
+        if self.reached_at is None and value is not None and float(value) >= self.target:
+            self.reached_at = now - self._fit_start
+            pl_module.log("time/to_target_seconds", self.reached_at)
+            pl_module.log("time/to_target_epoch", float(trainer.current_epoch))
+
+    def state_dict(self):
+        return {"reached_at": self.reached_at}
+
+    def load_state_dict(self, state_dict):
+        self.reached_at = state_dict.get("reached_at")
