@@ -24,6 +24,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
 from src import REPO_ROOT  # noqa: E402
+from src.tracking.figures import history, save_figure  # noqa: E402
+from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
 
 DEFAULT_URI = f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db"
 PAPER = {"val_action_acc": 0.973, "val_arg_acc": 0.995, "long_action_acc": 0.91}
@@ -39,49 +41,17 @@ RECIPES = {
     "robust": "python train.py experiment=robust",
     "disturbances": "python train.py experiment=disturbances",
 }
-PAPER_FIGURES = {  # name: (title, metric, y label)
-    "fig6a_action_accuracy": ("Fig. 6a: action accuracy", "action_acc", "accuracy"),
-    "fig6b_argument_accuracy": ("Fig. 6b: single argument accuracy", "arg_acc", "accuracy"),
-    "fig7a_action_loss": ("Fig. 7a: action loss", "action_loss", "cross-entropy"),
-    "fig7b_argument_loss": ("Fig. 7b: argument loss", "arg_loss", "cross-entropy"),
-}
-
-
-def history(client, run_id: str, key: str) -> tuple[list[int], list[float]]:
-    h = sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)
-    return [m.step for m in h], [m.value for m in h]
 
 
 def save(fig, out: Path, name: str, client=None, run_ids=()) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / f"{name}.png", out / f"{name}.pdf"]
-    fig.tight_layout()
-    for p in paths:
-        fig.savefig(p, dpi=130)
-    plt.close(fig)
-    for rid in run_ids:
-        for p in paths:
-            client.log_artifact(rid, str(p), "figures")
-    return paths
+    return save_figure(fig, out, name, client, run_ids)
 
 
 def paper_figures(client, run_id: str, out: Path) -> list[Path]:
-    """Fig. 6a/6b/7a/7b: train (blue) and validation (red) against epoch, as in the paper."""
-    if not client.get_metric_history(run_id, "val/action_acc"):
-        raise SystemExit(f"error: run {run_id} has no val/action_acc history; is it a training run?")
-    made = []
-    for name, (title, metric, ylabel) in PAPER_FIGURES.items():
-        fig, ax = plt.subplots(figsize=(5, 3.6))
-        for split, colour in (("train", "tab:blue"), ("val", "tab:red")):
-            x, y = history(client, run_id, f"{split}/{metric}")
-            ax.plot(x, y, color=colour, label="training" if split == "train" else "validation")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel(ylabel)
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-        ax.legend()
-        made += save(fig, out, name, client, [run_id])
-    return made
+    try:
+        return tracked_paper_figures(client, run_id, out)
+    except ValueError as exc:
+        raise SystemExit(f"error: {exc}") from exc
 
 
 def find_runs(client, experiment: str) -> dict[str, object]:

@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 from src.config.checks import check_group_overrides
 from src.config.errors import exit_on_config_error
 from src.config.resolvers import register_resolvers
+from src.config.sweeps import is_multirun, validate_sweep
 
 CONF_DIR = Path(__file__).resolve().parent / "conf"
 # Before @hydra.main composes the config; at module level, so sweep workers that import this file get it too.
@@ -35,6 +36,15 @@ def main(cfg: DictConfig) -> float | None:
     return metrics.get(objective) if objective else None
 
 
+def validate_sweep_jobs(argv: list[str]) -> None:
+    """Every job of a sweep, checked before the first starts (a bad value is reported, nothing runs)."""
+    from src.training.validation import validate_train_config
+
+    validate_sweep(argv, CONF_DIR, "train", validate_train_config)
+
+
 if __name__ == "__main__":
     exit_on_config_error(check_group_overrides, sys.argv[1:], CONF_DIR)
+    if is_multirun(sys.argv[1:]):
+        exit_on_config_error(validate_sweep_jobs, sys.argv[1:])
     main()

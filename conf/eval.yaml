@@ -7,7 +7,8 @@ defaults:
   - hydra: default
 
 task_name: eval
-# A train.py checkpoint (.ckpt), or runs:/<training run id> to fetch its best checkpoint from MLflow.
+# A train.py checkpoint (.ckpt), runs:/<training run id> (its best checkpoint), or a registered model:
+# models:/<name>/<version> or models:/<name>@<alias>.
 checkpoint: null
 # One thread: decision latency is reported for a single CPU thread.
 threads: 1

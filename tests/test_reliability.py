@@ -91,14 +91,14 @@ def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
 
 
 def test_crash_is_failed_with_traceback_and_nonzero_exit(tmp_path):
-    proc = subprocess.run(_args(tmp_path, "run", "c", "model.optimizer.lr=-1.0", "trainer.max_epochs=1"),
+    proc = subprocess.run(_args(tmp_path, "run", "c", "+model.optimizer.betas=[2.0,0.9]", "trainer.max_epochs=1"),
                           cwd=REPO, capture_output=True, text=True, timeout=300)  # fmt: skip
     assert proc.returncode != 0
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("c").experiment_id])
     assert run.info.status == "FAILED"
     text = Path(client.download_artifacts(run.info.run_id, "traceback.txt", str(tmp_path))).read_text()
-    assert "Invalid learning rate" in text
+    assert "Invalid beta parameter" in text
 
 
 def test_resume_without_an_unfinished_run_is_a_clear_error(tmp_path):

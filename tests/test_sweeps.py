@@ -40,12 +40,13 @@ def test_failure_sweep_on_joblib_records_one_run_per_job(tmp_path):
 
 @pytest.mark.slow
 def test_four_parallel_jobs_one_failing_give_four_runs_and_a_nonzero_exit(tmp_path):
-    proc = _multirun(tmp_path, "pj", "model.optimizer.lr=0.001,0.002,-1.0,0.003", "hydra/launcher=joblib",
+    # eps=-1 passes the config checks and fails at run time, in torch.optim.Adam.
+    proc = _multirun(tmp_path, "pj", "+model.optimizer.eps=1e-8,1e-7,-1.0,1e-6", "hydra/launcher=joblib",
                      "hydra.launcher.n_jobs=2")  # fmt: skip
     assert proc.returncode != 0, "a failed job is reported, not swallowed"
     runs = _runs(tmp_path, "pj")
-    status = {float(r.data.params["model/optimizer/lr"]): r.info.status for r in runs}
-    assert len(runs) == 4 and status == {0.001: "FINISHED", 0.002: "FINISHED", -1.0: "FAILED", 0.003: "FINISHED"}
+    status = {float(r.data.params["model/optimizer/eps"]): r.info.status for r in runs}
+    assert len(runs) == 4 and status == {1e-8: "FINISHED", 1e-7: "FINISHED", -1.0: "FAILED", 1e-6: "FINISHED"}
 
 
 @pytest.mark.slow

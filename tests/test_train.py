@@ -122,6 +122,8 @@ BAD_INPUTS = [
     ("data.batch_size=0", "data.batch_size"),
     ("model=nope", "model"),
     ("data.generator=fast", "data.generator"),
+    ("threads=-3", "threads"),
+    ("seed=99999999999", "seed"),
 ]
 
 

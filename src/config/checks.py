@@ -7,6 +7,7 @@ The project-specific validation (which keys, which choices) lives beside the cod
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Iterable
 from numbers import Integral, Real
 from pathlib import Path
@@ -74,3 +75,18 @@ def check_checkpoint_path(path) -> Path:
     if not p.is_file():
         raise ConfigError(f"checkpoint={str(path)!r} does not exist; pass the path of a .ckpt file")
     return p
+
+
+def check_writable_dir(key: str, path) -> None:
+    """``path`` is, or can be created as, a directory this process may write to."""
+    p = Path(os.path.expanduser(str(path))).absolute()
+    existing = p
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise ConfigError(f"{key}={str(path)!r} is not allowed; {existing} is a file, not a directory")
+    try:  # a real write, not os.access: root passes access() checks on directories it still cannot write
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{key}={str(path)!r} is not allowed; {existing} is not writable ({exc.strerror})") from exc

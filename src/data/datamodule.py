@@ -14,15 +14,29 @@ import numpy as np
 import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, SequentialSampler
 
-from src.data.cache import load_or_build
+from src.data.cache import config_key, load_or_build
 from src.data.encoding import Encoder
 from src.data.generator import GENERATORS
+from src.task.events import INJECTED_FAILURES
 from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel
 
 log = logging.getLogger(__name__)
 
 SPLITS = ("train", "val", "test", "long")
 _SPLIT_STREAM = {name: i for i, name in enumerate(SPLITS)}  # independent RNG stream per split
+
+
+def split_profile(arrays: dict[str, np.ndarray]) -> dict:
+    """Episodes, steps, the length histogram and, where the cache holds events, failures per kind."""
+    lengths = arrays["lengths"]
+    values, counts = np.unique(lengths, return_counts=True)
+    profile = {"episodes": int(len(lengths)), "steps": int(lengths.sum()),
+               "length_histogram": {str(int(v)): int(c) for v, c in zip(values, counts, strict=True)}}  # fmt: skip
+    if "event" in arrays:
+        real = np.arange(arrays["event"].shape[1])[None, :] < lengths[:, None]
+        for kind in INJECTED_FAILURES:
+            profile[kind.label] = int(((arrays["event"] == kind) & real).sum())
+    return profile
 
 
 class SequenceBatches(Dataset):
@@ -129,6 +143,8 @@ class SwapDataModule(L.LightningDataModule):
         self.cache_dir = cache_dir
         self.splits: dict[str, SequenceBatches] = {}
         self.cache_status: dict[str, str] = {}
+        # Per split, what an MLflow dataset input records: features, generator settings, digest, profile.
+        self.datasets: dict[str, dict] = {}
 
     def split_config(self, split: str) -> dict:
         """Everything that determines a split's content (the cache key)."""
@@ -151,11 +167,14 @@ class SwapDataModule(L.LightningDataModule):
         c = self.split_config(split)
         generate = GENERATORS[self.generator]
         arrays = generate(c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"])
-        return {k: arrays[k] for k in ("obs", "action", "place", "lengths")}
+        return {k: arrays[k] for k in ("obs", "action", "place", "lengths", "event")}
 
     def arrays(self, split: str) -> dict[str, np.ndarray]:
-        arrays, status = load_or_build(self.cache_dir, self.split_config(split), lambda: self.build_split(split))
+        config = self.split_config(split)
+        arrays, status = load_or_build(self.cache_dir, config, lambda: self.build_split(split))
         self.cache_status[split] = status
+        self.datasets[split] = {"features": arrays["obs"], "settings": config, "digest": config_key(config),
+                                "profile": split_profile(arrays)}  # fmt: skip
         return arrays
 
     def setup(self, stage: str | None = None) -> None:

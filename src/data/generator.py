@@ -99,20 +99,25 @@ def pad_episodes(episodes: list[Episode], length: int) -> dict[str, np.ndarray]:
     """Stack episodes into padded arrays.
 
     Returns obs [N, L, 7] int16 (padding 0), action [N, L] int16 (padding -1), place [N, L, 2]
-    int16 (-1 off Place and on padding), lengths [N] int32.
+    int16 (-1 off Place and on padding), event [N, L] int8 and disturbed [N, L] bool (padding 0),
+    lengths [N] int32.
     """
     n = len(episodes)
     obs = np.zeros((n, length, world.OBS_DIM), dtype=np.int16)
     action = np.full((n, length), PAD_ACTION, dtype=np.int16)
     place = np.full((n, length, 2), NO_PLACE, dtype=np.int16)
+    event = np.zeros((n, length), dtype=np.int8)
+    disturbed = np.zeros((n, length), dtype=bool)
     lengths = np.zeros(n, dtype=np.int32)
     for i, ep in enumerate(episodes):
         t = len(ep)
         obs[i, :t] = ep.obs
         action[i, :t] = ep.action
         place[i, :t] = ep.place
+        event[i, :t] = ep.event
+        disturbed[i, :t] = ep.disturbed
         lengths[i] = t
-    return {"obs": obs, "action": action, "place": place, "lengths": lengths}
+    return {"obs": obs, "action": action, "place": place, "event": event, "disturbed": disturbed, "lengths": lengths}
 
 
 # --- batched generator ------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import hydra
 import torch
+from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf
 
 from src.config.errors import ConfigError
@@ -63,8 +64,10 @@ def build_env(cfg: DictConfig, grid_size: int):
         raise ConfigError(f"env.grid_size={cfg.env.grid_size} differs from the checkpoint's grid size {grid_size}")
     try:
         return hydra.utils.instantiate(cfg.env, grid_size=grid_size, _convert_="all")
-    except EnvConfigError as exc:
-        raise ConfigError(str(exc)) from exc
+    except InstantiationException as exc:  # Hydra wraps what the env raised
+        if isinstance(exc.__cause__, EnvConfigError):
+            raise ConfigError(str(exc.__cause__)) from exc
+        raise
 
 
 def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConfig, **episode_kwargs) -> dict:

@@ -18,7 +18,24 @@ class CheckpointError(ValueError):
 
 
 def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path:
-    """A local ``.ckpt`` path, or ``runs:/<run_id>``: that run's ``checkpoints/best*.ckpt``, fetched from MLflow."""
+    """A local ``.ckpt`` path; ``runs:/<run_id>``: that run's ``checkpoints/best*.ckpt``; or a registered model,
+    ``models:/<name>/<version>`` or ``models:/<name>@<alias>``: the checkpoint inside it. Fetched from MLflow."""
+    if isinstance(ref, str) and ref.startswith("models:/"):
+        import mlflow
+
+        previous = mlflow.get_registry_uri()
+        try:
+            if tracking_uri is not None:  # models:/ resolves through the registry, which defaults elsewhere
+                mlflow.set_registry_uri(tracking_uri)
+            path = Path(mlflow.artifacts.download_artifacts(artifact_uri=ref, tracking_uri=tracking_uri))
+        except Exception as exc:  # MLflow raises several types for an unknown model, version or alias
+            raise CheckpointError(f"{ref!r}: no such registered model version in the store ({exc})") from exc
+        finally:
+            mlflow.set_registry_uri(previous)
+        found = sorted(path.glob("artifacts/*.ckpt")) or sorted(path.rglob("*.ckpt"))
+        if not found:
+            raise CheckpointError(f"{ref!r}: the model holds no .ckpt; was it logged by train.py?")
+        return found[0]
     if isinstance(ref, str) and ref.startswith("runs:/"):
         import mlflow
 

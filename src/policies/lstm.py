@@ -107,8 +107,9 @@ class Planner:
 
     @classmethod
     def from_checkpoint(cls, ref: str | Path, encoding: str | None = None, tracking_uri: str | None = None) -> Planner:
-        """Load a train.py checkpoint on CPU: a path, or ``runs:/<run_id>`` from the MLflow store at
-        ``tracking_uri``. ``encoding``, if given, must match the checkpoint's."""
+        """Load a train.py checkpoint on CPU: a path, ``runs:/<run_id>``, ``models:/<name>/<version>`` or
+        ``models:/<name>@<alias>`` from the MLflow store at ``tracking_uri``. ``encoding``, if given, must
+        match the checkpoint's."""
         path = resolve_checkpoint(ref, tracking_uri)
         ckpt = load_checkpoint(path)
         net, encoder = net_from_checkpoint(ckpt)

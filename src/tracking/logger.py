@@ -13,7 +13,8 @@ class EpochMLFlowLogger(MLFlowLogger):
 
     A run killed between logging an epoch and checkpointing it replays that epoch on resume; the
     replay is identical (seeded batches), so skipping it keeps each epoch in the run exactly once.
-    Interruptions (Ctrl-C, SIGTERM) finish the run as KILLED rather than FAILED.
+    Interruptions (Ctrl-C, SIGTERM) finish the run as KILLED rather than FAILED; a successful fit leaves the
+    run RUNNING for its owner to close.
     """
 
     def __init__(self, *args, **kwargs):
@@ -38,6 +39,10 @@ class EpochMLFlowLogger(MLFlowLogger):
         super().log_metrics(metrics, step)
 
     def finalize(self, status: str = "success") -> None:
+        # Lightning finalizes at the end of fit and of test; the run is not finished then, since what it
+        # promises (test metrics, the best checkpoint) comes after: train.py closes it FINISHED itself.
+        if status in ("success", "finished"):
+            return
         # Lightning reports interruptions as "failed"; the exception being handled tells them apart.
         if status == "failed" and isinstance(sys.exc_info()[1], KeyboardInterrupt | SIGTERMException):
             status = "KILLED"

@@ -3,7 +3,9 @@ but its root (the checkout's path, for the git commit)."""
 
 from __future__ import annotations
 
+import fcntl
 import importlib.metadata
+import os
 import platform
 import subprocess
 import sys
@@ -11,6 +13,8 @@ from pathlib import Path
 
 from src import REPO_ROOT
 
+# The experiment tag from which MLflow 3's UI picks its landing page: the runs, not GenAI traces.
+EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
 # Packages whose versions every run logs (as tags ``version.<name>``).
 VERSIONED_PACKAGES = ("torch", "lightning", "mlflow", "hydra-core", "omegaconf", "numpy", "robosuite", "mujoco")
 
@@ -52,29 +56,82 @@ def run_tags() -> dict[str, str]:
     return tags
 
 
-def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location: str | None) -> str:
-    """Create the store and the experiment if needed; return the experiment id.
+def sqlite_path(tracking_uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` URI, else None."""
+    return Path(tracking_uri.removeprefix("sqlite:///")) if tracking_uri.startswith("sqlite:///") else None
 
-    Called in the parent process before any job starts, since parallel jobs creating a fresh
-    sqlite store race each other.
+
+def ensure_sqlite_store(path: Path) -> None:
+    """Create a sqlite store safely for any number of processes and any kill.
+
+    MLflow's first-time table setup takes seconds and is neither atomic nor safe against a second process
+    doing the same. Here one process at a time (an exclusive lock on ``<db>.lock``) builds the tables in a
+    temporary file and renames it into place: other processes wait and then find a finished store, and a kill
+    leaves at most a temporary file that the next creator removes.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        return
+    from mlflow.tracking import MlflowClient
+
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also when the process dies
+        if path.exists():  # another process built it while we waited
+            return
+        for stale in path.parent.glob(f".{path.name}.*.tmp"):
+            stale.unlink()
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            MlflowClient(tracking_uri=f"sqlite:///{tmp}").search_experiments(max_results=1)  # runs the migrations
+            _dispose_sqlite_engines(tmp)
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+
+
+def _dispose_sqlite_engines(db: Path) -> None:
+    """Close MLflow's cached connections to ``db`` so that nothing holds the file when it is renamed."""
+    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+
+    engines = getattr(SqlAlchemyStore, "_engine_map", {})
+    for uri in [u for u in engines if u.endswith(str(db))]:
+        engines.pop(uri).dispose()
+
+
+def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location: str | None) -> str:
+    """Create the store (see `ensure_sqlite_store`) and the experiment if needed; return the experiment id.
+
+    The experiment is tagged ``mlflow.experimentKind=custom_model_development`` so that the MLflow UI opens
+    on its runs rather than on the GenAI tracing page.
     """
     import mlflow
     from mlflow.tracking import MlflowClient
 
-    if tracking_uri.startswith("sqlite:///"):
-        Path(tracking_uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    db = sqlite_path(tracking_uri)
+    if db is not None:
+        ensure_sqlite_store(db)
     client = MlflowClient(tracking_uri=tracking_uri)
     exp = client.get_experiment_by_name(experiment_name)
-    if exp is not None:
-        return exp.experiment_id
-    try:
-        location = None
-        if artifact_location:
-            location = Path(artifact_location).resolve().as_uri()
-        return client.create_experiment(experiment_name, artifact_location=location)
-    except mlflow.exceptions.MlflowException:
-        # Another process created it between our lookup and create.
+    if exp is None:
+        try:
+            location = Path(artifact_location).resolve().as_uri() if artifact_location else None
+            client.create_experiment(experiment_name, artifact_location=location)
+        except mlflow.exceptions.MlflowException:
+            pass  # another process created it between our lookup and create
         exp = client.get_experiment_by_name(experiment_name)
         if exp is None:
-            raise
-        return exp.experiment_id
+            raise RuntimeError(f"MLflow experiment {experiment_name!r} could not be created at {tracking_uri}")
+    if exp.tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
+        client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+    return exp.experiment_id
+
+
+def start_system_metrics(run_id: str, tracking_uri: str, resumed: bool, interval_s: float = 5.0):
+    """MLflow's CPU, memory and disk sampling for the run, every ``interval_s``; call ``.finish()`` at the end."""
+    from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+    monitor = SystemMetricsMonitor(run_id, sampling_interval=interval_s, resume_logging=resumed,
+                                   tracking_uri=tracking_uri)  # fmt: skip
+    monitor.start()
+    return monitor

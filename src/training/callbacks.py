@@ -74,3 +74,27 @@ class TimeToTarget(L.Callback):
 
     def load_state_dict(self, state_dict):
         self.reached_at = state_dict.get("reached_at")
+
+
+class FitTimer(L.Callback):
+    """Wall seconds spent fitting, over every process of a run: the elapsed time rides in each checkpoint, so a
+    resumed run's ``time/fit_seconds`` counts the interrupted processes' share too (up to their last save)."""
+
+    def __init__(self):
+        self._before, self._start = 0.0, None
+
+    @property
+    def seconds(self) -> float:
+        return self._before + (time.perf_counter() - self._start if self._start is not None else 0.0)
+
+    def on_fit_start(self, trainer, pl_module):
+        self._start = time.perf_counter()
+
+    def on_fit_end(self, trainer, pl_module):
+        self._before, self._start = self.seconds, None
+
+    def state_dict(self):
+        return {"seconds": self.seconds}
+
+    def load_state_dict(self, state_dict):
+        self._before = float(state_dict.get("seconds", 0.0))

@@ -1,9 +1,17 @@
-"""Resuming an interrupted training run: which runs match this config, and where each one continues."""
+"""Resuming an interrupted training run: which runs match this config, where each one continues, and who owns it.
+
+Every run directory holds ``run.json`` (the run key, the keyed config, the MLflow run id) and, while a process
+works in it, an exclusive lock on ``.lock``. The lock is how two processes never attach to one run, and how a
+RUNNING run whose process died (kill -9) is told from a live one.
+"""
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import logging
+import os
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -11,46 +19,159 @@ from omegaconf import DictConfig, OmegaConf
 from src.config.errors import ConfigError
 from src.policies.checkpoint import CheckpointError, load_checkpoint, policy_spec
 
+log = logging.getLogger(__name__)
+
 RUN_FILE = "run.json"  # in each run's output dir: what `resume` needs to find and continue it
+LOCK_FILE = ".lock"
 # Keys that do not change what a run computes, left out of the resume key.
 _VOLATILE = ("paths", "resume", "ckpt_path", "threads", "hydra")
 
 
-def run_key(cfg: DictConfig) -> str:
-    """A hash of everything that determines the run's results (used to match resumable runs).
-
-    Interpolations stay unresolved, so output paths (which differ per invocation) do not count.
-    """
+def keyed_config(cfg: DictConfig) -> dict:
+    """Everything that determines the run's results, interpolations unresolved (output paths do not count)."""
     c = OmegaConf.to_container(cfg, resolve=False)
     for k in _VOLATILE:
         c.pop(k, None)
     if c.get("logger"):
         c["logger"].pop("run_name", None)
     (c.get("callbacks") or {}).pop("progress_bar", None)
-    return hashlib.sha256(json.dumps(c, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return c
+
+
+def run_key(cfg: DictConfig) -> str:
+    """A hash of `keyed_config` (used to match resumable runs)."""
+    return hashlib.sha256(json.dumps(keyed_config(cfg), sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _flat(d, prefix: str = "") -> dict:
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}."))
+    return {k.rstrip("."): v for k, v in out.items()}
+
+
+def config_differences(old: dict, new: dict) -> list[str]:
+    """The dotted keys whose values differ between two keyed configs, sorted."""
+    a, b = _flat(old), _flat(new)
+    return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+
+
+class RunDirLock:
+    """An exclusive, non-blocking lock on a run directory, held for as long as this process works in it."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / LOCK_FILE
+        self._f = None
+
+    def acquire(self) -> bool:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(self.path, "a+")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            return False
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        self._f = f
+        return True
+
+    def owner(self) -> str:
+        try:
+            return self.path.read_text().strip() or "?"
+        except OSError:
+            return "?"
+
+    def release(self) -> None:
+        if self._f is not None:
+            self._f.close()  # closing drops the flock
+            self._f = None
+
+    def is_held_elsewhere(self) -> bool:
+        if not self.path.exists():
+            return False
+        if self.acquire():
+            self.release()
+            return False
+        return True
+
+
+def _run_files(cfg: DictConfig) -> list[Path]:
+    files = []
+    for root in cfg.paths.resume_search_dirs:
+        files += list(Path(root).glob(f"**/{RUN_FILE}")) if Path(root).is_dir() else []
+    return sorted(files, key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def _run_status(cfg: DictConfig, info: dict) -> str | None:
+    if not info.get("mlflow_run_id") or cfg.get("logger") is None:
+        return None
+    if info.get("tracking_uri") not in (None, cfg.logger.tracking_uri):
+        return None
+    from mlflow.tracking import MlflowClient
+
+    try:
+        return MlflowClient(cfg.logger.tracking_uri).get_run(info["mlflow_run_id"]).info.status
+    except Exception:  # a run.json whose store or run no longer exists
+        return None
+
+
+def mark_orphans_killed(cfg: DictConfig) -> list[str]:
+    """Runs left RUNNING by a process that died (no one holds their lock) are marked KILLED; resume still
+    accepts them. Returns their run ids."""
+    if cfg.get("logger") is None:
+        return []
+    from mlflow.tracking import MlflowClient
+
+    marked = []
+    for run_file in _run_files(cfg):
+        try:
+            info = json.loads(run_file.read_text())
+        except (OSError, ValueError):
+            continue
+        if _run_status(cfg, info) == "RUNNING" and not RunDirLock(run_file.parent).is_held_elsewhere():
+            MlflowClient(cfg.logger.tracking_uri).set_terminated(info["mlflow_run_id"], "KILLED")
+            marked.append(info["mlflow_run_id"])
+            log.warning("MLflow run %s was left RUNNING by a dead process; marked KILLED", info["mlflow_run_id"])
+    return marked
 
 
 def find_resumable(cfg: DictConfig, key: str) -> Path:
     """The last.ckpt of the newest unfinished run with this run key, or a ConfigError."""
-    from mlflow.tracking import MlflowClient
-
-    candidates = []
-    for root in cfg.paths.resume_search_dirs:
-        candidates += [p for p in Path(root).glob(f"**/{RUN_FILE}")] if Path(root).is_dir() else []
-    for run_file in sorted(candidates, key=lambda p: p.stat().st_mtime, reverse=True):
+    for run_file in _run_files(cfg):
         info = json.loads(run_file.read_text())
         ckpt = run_file.parent / "checkpoints" / "last.ckpt"
         if info.get("run_key") != key or not ckpt.is_file():
             continue
-        if info.get("mlflow_run_id") and cfg.get("logger") is not None:
-            status = MlflowClient(cfg.logger.tracking_uri).get_run(info["mlflow_run_id"]).info.status
-            if status == "FINISHED":
-                continue
+        if _run_status(cfg, info) == "FINISHED":
+            continue
         return ckpt
     raise ConfigError(
         f"resume=true: no unfinished run with this config under {list(cfg.paths.resume_search_dirs)}; "
         "pass ckpt_path=<.../checkpoints/last.ckpt> or drop resume"
     )
+
+
+def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
+    """``ckpt_path=`` continues only a run of this same config that has not finished."""
+    run_file = ckpt.parent.parent / RUN_FILE
+    if not run_file.is_file():
+        raise ConfigError(f"ckpt_path={str(ckpt)!r} is not in a train.py run directory (no {RUN_FILE} beside it)")
+    info = json.loads(run_file.read_text())
+    if info.get("run_key") != run_key(cfg):
+        diff = config_differences(info.get("config", {}), keyed_config(cfg)) if "config" in info else []
+        named = ", ".join(diff[:8]) + (f" and {len(diff) - 8} more" if len(diff) > 8 else "") if diff else "the run key"
+        raise ConfigError(
+            f"ckpt_path={str(ckpt)!r} belongs to a run with another config (differs in {named}); "
+            "pass the same overrides as that run, or start a new run without ckpt_path"
+        )
+    if _run_status(cfg, info) == "FINISHED":
+        raise ConfigError(f"ckpt_path={str(ckpt)!r} belongs to MLflow run {info['mlflow_run_id']}, which is "
+                          "FINISHED; a finished run is never modified (start a new run instead)")  # fmt: skip
 
 
 def resume_target(cfg: DictConfig) -> tuple[Path | None, str | None]:
@@ -59,6 +180,7 @@ def resume_target(cfg: DictConfig) -> tuple[Path | None, str | None]:
         ckpt = Path(str(cfg.ckpt_path))
         if not ckpt.is_file():
             raise ConfigError(f"ckpt_path={str(cfg.ckpt_path)!r} does not exist; pass the path of a last.ckpt")
+        check_checkpoint_run(ckpt, cfg)
     elif cfg.get("resume"):
         ckpt = find_resumable(cfg, run_key(cfg))
     else:

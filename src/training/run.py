@@ -6,7 +6,6 @@ import json
 import logging
 import os
 import signal
-import time
 import traceback
 from pathlib import Path
 
@@ -15,11 +14,18 @@ import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from src.tracking.store import ensure_experiment, run_tags
-from src.training.resume import RUN_FILE, resume_target, run_key
+from src.config.errors import ConfigError
+from src.tracking.datasets import log_splits
+from src.tracking.figures import paper_figures
+from src.tracking.store import ensure_experiment, run_tags, start_system_metrics
+from src.training.callbacks import FitTimer
+from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
 from src.training.validation import validate_train_config
 
 log = logging.getLogger(__name__)
+
+LOGGER_EXTRAS = ("register_model", "system_metrics")
+RUN_SPECIFIC_KEYS = ("paths", "hydra", "resume", "ckpt_path", "logger")
 
 
 def set_threads(threads: int | None) -> int:
@@ -35,7 +41,10 @@ def build_logger(cfg: DictConfig, run_id: str | None):
     ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
     tags = run_tags()
     tags.update(hydra_tags())
-    logger = hydra.utils.instantiate(cfg.logger, tags=tags, run_id=run_id, _convert_="all")
+    tags["output_dir"] = str(cfg.paths.output_dir)
+    # register_model and system_metrics are train.py's, not the Lightning logger's.
+    logger_cfg = {k: v for k, v in cfg.logger.items() if k not in LOGGER_EXTRAS}
+    logger = hydra.utils.instantiate(logger_cfg, tags=tags, run_id=run_id, _convert_="all")
     if run_id is not None:
         logger.experiment.update_run(run_id, status="RUNNING")
         for k, v in tags.items():
@@ -57,10 +66,23 @@ def hydra_tags() -> dict[str, str]:
     return tags
 
 
+def run_params(resolved: dict) -> dict:
+    """The config as params, without what differs from machine to machine or run to run (paths, output and
+    cache dirs, resume flags, the tracking settings): those stay in ``config.yaml``, so that the MLflow UI's
+    "show diff only" over a sweep shows the swept keys."""
+    params = {k: v for k, v in resolved.items() if k not in RUN_SPECIFIC_KEYS}
+    params["trainer"] = {k: v for k, v in (params.get("trainer") or {}).items() if k != "default_root_dir"}
+    params["data"] = {k: v for k, v in (params.get("data") or {}).items() if k != "cache_dir"}
+    callbacks = params.get("callbacks") or {}
+    params["callbacks"] = {name: {k: v for k, v in (c or {}).items() if k != "dirpath"} if isinstance(c, dict) else c
+                           for name, c in callbacks.items()}  # fmt: skip
+    return params
+
+
 def log_config(logger, cfg: DictConfig) -> None:
-    """The resolved config as flattened params and as ``config.yaml``."""
+    """`run_params` as flattened params, and the whole resolved config as ``config.yaml``."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
-    logger.log_hyperparams(resolved)
+    logger.log_hyperparams(run_params(resolved))
     logger.experiment.log_text(logger.run_id, OmegaConf.to_yaml(resolved), "config.yaml")
 
 
@@ -69,12 +91,14 @@ class _SigtermOutsideFit:
     is closed as KILLED. Inside fit, Lightning's own handler stops cleanly at the next batch."""
 
     in_fit = False
+    received = False
 
     def __enter__(self):
         self._previous = signal.signal(signal.SIGTERM, self._handle)
         return self
 
     def _handle(self, signum, frame):
+        self.received = True
         if not self.in_fit:
             raise KeyboardInterrupt("SIGTERM")
 
@@ -100,10 +124,23 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
 
     Everything that can be wrong with the config is checked before any data or run exists. A resumed run
     continues in its own directory and MLflow run, so it ends with one last.ckpt, one best.ckpt and one
-    metric history, as an uninterrupted run would.
+    metric history, as an uninterrupted run would. The MLflow run is FINISHED only once the test metrics and
+    the best checkpoint are in it; a kill before that leaves it resumable.
     """
     validate_train_config(cfg)
+    with _SigtermOutsideFit() as sigterm:
+        try:
+            return _run(cfg, sigterm)
+        except (KeyboardInterrupt, SystemExit) as exc:
+            # Lightning turns an interrupt in its test loop into exit(1); a SIGTERM exits 128 + 15 wherever it lands.
+            if sigterm.received:
+                raise SystemExit(128 + signal.SIGTERM) from exc
+            raise
+
+
+def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
     resume_ckpt, resume_run_id = resume_target(cfg)
+    mark_orphans_killed(cfg)
     key = run_key(cfg)
     threads = set_threads(cfg.get("threads"))
     # Seeds data order, weights and dropout: a seed fixes every metric (tests/test_golden.py).
@@ -119,36 +156,46 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
                 if cfg.get("callbacks") and cfg.callbacks.get(name):
                     cfg.callbacks[name].dirpath = str(resume_ckpt.parent)
         log.info("resuming %s (MLflow run %s)", resume_ckpt, resume_run_id)
+    # One process per run directory: a second resume of the same run would log every epoch twice.
+    lock = RunDirLock(out_dir)
+    if not lock.acquire():
+        raise ConfigError(f"run directory {out_dir} is in use by another train.py (pid {lock.owner()}); "
+                          "wait for it to end, or start a new run")  # fmt: skip
+    try:
+        encoder = hydra.utils.instantiate(cfg.encoding)
+        datamodule = hydra.utils.instantiate(cfg.data, encoder=encoder)
+        model = build_model(cfg, encoder)
 
-    encoder = hydra.utils.instantiate(cfg.encoding)
-    datamodule = hydra.utils.instantiate(cfg.data, encoder=encoder)
-    model = build_model(cfg, encoder)
-
-    logger = build_logger(cfg, resume_run_id)
-    callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
-    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=logger or False)
-
-    if logger is not None:
-        if resume_run_id is None:  # a resumed run already has its params; MLflow refuses to change them
+        logger = build_logger(cfg, resume_run_id)
+        fit_timer = FitTimer()
+        callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+        trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=[*callbacks, fit_timer],
+                                                     logger=logger or False)  # fmt: skip
+        if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
             log_config(logger, cfg)
             logger.log_hyperparams({"runtime/threads": threads})
-        out_dir.mkdir(parents=True, exist_ok=True)
-        # run.json is how resume=true finds this run again; written atomically so a kill never leaves half of it.
-        info = {"run_key": key, "mlflow_run_id": logger.run_id, "tracking_uri": cfg.logger.tracking_uri}
+        # run.json is how resume=true and ckpt_path= find and check this run; written atomically.
+        info = {"run_key": key, "config": keyed_config(cfg), "mlflow_run_id": logger.run_id if logger else None,
+                "tracking_uri": cfg.logger.tracking_uri if logger else None}  # fmt: skip
         tmp = out_dir / f".{RUN_FILE}.tmp"
-        tmp.write_text(json.dumps(info))
+        tmp.write_text(json.dumps(info, default=str))
         os.replace(tmp, out_dir / RUN_FILE)
-
-    with _SigtermOutsideFit() as sigterm:
+        monitor = None
+        if logger is not None and cfg.logger.get("system_metrics"):
+            monitor = start_system_metrics(logger.run_id, cfg.logger.tracking_uri, resumed=resume_run_id is not None)
         try:
-            return _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm)
+            return _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor)
         except BaseException as exc:
+            if monitor is not None:
+                monitor.finish()
             if logger is not None:
                 _close_failed_run(logger, exc)
             if isinstance(exc, SystemExit) and exc.code in (None, 0):
                 # Lightning's SIGTERMException is a SystemExit with no code: exit 128 + SIGTERM instead.
                 raise SystemExit(128 + signal.SIGTERM) from exc
             raise
+    finally:
+        lock.release()
 
 
 def _close_failed_run(logger, exc: BaseException) -> None:
@@ -166,15 +213,17 @@ def _close_failed_run(logger, exc: BaseException) -> None:
     client.set_terminated(run_id, "FAILED")
 
 
-def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm) -> dict[str, float]:
-    """Fit, test the best checkpoint on the test and long splits, upload it, and close the run FINISHED."""
-    start = time.perf_counter()
+def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor) -> dict:
+    """Fit, test the best checkpoint on the test and long splits, upload it, and close the run FINISHED.
+
+    A resumed run whose epochs were all done (killed while testing) fits nothing and goes straight to the test.
+    """
     sigterm.in_fit = True
     try:
         trainer.fit(model, datamodule=datamodule, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
     finally:
         sigterm.in_fit = False
-    fit_seconds = time.perf_counter() - start
+    fit_seconds = fit_timer.seconds  # this process's share plus what the interrupted ones spent
     if trainer.interrupted:
         raise KeyboardInterrupt("training was interrupted")
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
@@ -187,17 +236,48 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm)
             metrics.update({k: float(v) for k, v in r.items()})
     if trainer.checkpoint_callback:
         # Named after what the checkpoint callback monitored: val/action_acc, or rollout/success_rate.
-        monitor = trainer.checkpoint_callback.monitor or "none"
-        metrics[f"best/{monitor.replace('/', '_')}"] = float(trainer.checkpoint_callback.best_model_score or 0.0)
+        monitored = trainer.checkpoint_callback.monitor or "none"
+        metrics[f"best/{monitored.replace('/', '_')}"] = float(trainer.checkpoint_callback.best_model_score or 0.0)
 
+    if monitor is not None:
+        monitor.finish()  # its last samples land before the run is closed
     if logger is not None:
-        client, run_id = logger.experiment, logger.run_id
-        client.log_metric(run_id, "time/fit_seconds", fit_seconds)
-        if best:
-            client.log_artifact(run_id, best, "checkpoints")
-        for split, status in datamodule.cache_status.items():
-            client.set_tag(run_id, f"data.cache.{split}", status)
-        client.set_terminated(run_id, "FINISHED")
-        metrics["run_id"] = run_id
+        finish_run(cfg, logger, datamodule, best, metrics)
+        metrics["run_id"] = logger.run_id
     log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in ("val", "test", "long")})
     return metrics
+
+
+def finish_run(cfg: DictConfig, logger, datamodule, best: str, metrics: dict) -> None:
+    """Everything a finished run promises, then FINISHED: fit time, the best checkpoint, the data splits as
+    datasets, the paper's figures, and the planner as an MLflow model (registered if logger.register_model)."""
+    client, run_id = logger.experiment, logger.run_id
+    client.log_metric(run_id, "time/fit_seconds", metrics["time/fit_seconds"])
+    for split, status in datamodule.cache_status.items():
+        client.set_tag(run_id, f"data.cache.{split}", status)
+    log_splits(client, run_id, datamodule.datasets)
+    figures_dir = Path(cfg.paths.output_dir) / "figures"
+    paper_figures(client, run_id, figures_dir, formats=("png",))
+    if best:
+        client.log_artifact(run_id, best, "checkpoints")
+        log_model(cfg, run_id, Path(best), metrics)
+    client.set_terminated(run_id, "FINISHED")
+
+
+def log_model(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:
+    """The planner as the run's pyfunc model; with ``logger.register_model=<name>``, a new version of that
+    registered model, tagged with the val metrics and the closed-loop success it was selected on."""
+    import mlflow
+
+    from src import REPO_ROOT
+    from src.policies.serving import log_planner_model
+
+    name = cfg.logger.get("register_model")
+    mlflow.set_tracking_uri(cfg.logger.tracking_uri)
+    with mlflow.start_run(run_id=run_id):  # the fluent API is how MLflow 3 links a logged model to its run
+        info = log_planner_model(best, REPO_ROOT / "src", registered_model_name=name)
+    if name and info.registered_model_version is not None:
+        client = mlflow.MlflowClient(cfg.logger.tracking_uri)
+        for key, value in metrics.items():
+            if key.startswith(("val/", "rollout/", "test/", "long/")):
+                client.set_model_version_tag(name, str(info.registered_model_version), key, f"{value:.6g}")

@@ -4,12 +4,20 @@ from __future__ import annotations
 
 from omegaconf import DictConfig
 
-from src.config.checks import check_choice, check_int, check_prob, get_key
+from src.config.checks import check_choice, check_int, check_prob, check_writable_dir, get_key
 from src.config.errors import ConfigError
 from src.data.encoding import ENCODERS
 from src.data.generator import GENERATORS
 from src.models.networks import CELLS
 from src.task.world import MIN_EPISODE_LEN
+from src.tracking.store import sqlite_path
+
+# Cells are stored as int16 in the dataset cache, and one-hot inputs grow as 6 x grid_size: 256 is far
+# beyond the paper's 10 and far inside both limits.
+MAX_GRID_SIZE = 256
+MAX_SEED = 2**32 - 1  # numpy's and Lightning's seed range
+# Schemes MLflow's tracking client serves (a file:// store is refused by MLflow 3.18).
+TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
 
 
 def validate_train_config(cfg: DictConfig) -> None:
@@ -17,20 +25,59 @@ def validate_train_config(cfg: DictConfig) -> None:
     for key in ("data.failure_p", "data.pick_fail_p", "data.place_fail_p", "data.disturb_p",
                 "data.long_failure_p", "data.long_disturb_p"):  # fmt: skip
         check_prob(cfg, key)
-    check_int(cfg, "data.grid_size", 3)
+    grid = check_int(cfg, "data.grid_size", 3)
+    if grid > MAX_GRID_SIZE:
+        raise ConfigError(
+            f"data.grid_size={grid} is not allowed; data.grid_size must be an integer in [3, {MAX_GRID_SIZE}]"
+        )
     maxlen = check_int(cfg, "data.maxlen", MIN_EPISODE_LEN, " (the shortest episode has 7 steps)")
     for key in ("data.n_train", "data.n_val", "data.n_test", "data.n_long", "data.batch_size",
                 "data.eval_batch_size"):  # fmt: skip
         check_int(cfg, key, 1)
     lo = check_int(cfg, "data.long_min_len", maxlen + 1, " (data.maxlen + 1: long sequences never occur in training)")
     check_int(cfg, "data.long_max_len", lo, " (data.long_min_len)")
+    if not get_key(cfg, "data.long_failure_p") and not get_key(cfg, "data.long_disturb_p"):
+        raise ConfigError(
+            f"data.long_failure_p={get_key(cfg, 'data.long_failure_p')!r} is not allowed with data.long_disturb_p=0: "
+            f"without failures or disturbances every episode has {MIN_EPISODE_LEN} steps, so no long "
+            f"({lo}+ steps) episode can be drawn; use a value in (0, 1)"
+        )
     check_choice(cfg, "data.generator", GENERATORS)
     check_choice(cfg, "encoding.name", sorted(ENCODERS))
     check_choice(cfg, "model.net.cell", sorted(CELLS))
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
     check_int(cfg, "trainer.max_epochs", 1)
-    check_int(cfg, "seed", 0)
+    seed = check_int(cfg, "seed", 0)
+    if seed > MAX_SEED:
+        raise ConfigError(f"seed={seed} is not allowed; seed must be an integer in [0, {MAX_SEED}]")
+    if get_key(cfg, "threads") is not None:
+        check_int(cfg, "threads", 1, " (or null: all cores)")
+    lr = cfg.model.optimizer.get("lr")
+    if isinstance(lr, bool) or not isinstance(lr, int | float) or not lr > 0:
+        raise ConfigError(f"model.optimizer.lr={lr!r} is not allowed; model.optimizer.lr must be a number > 0")
+    check_writable_dir("paths.cache_dir", get_key(cfg, "paths.cache_dir"))
+    if cfg.get("logger") is not None:
+        check_tracking_uri(str(cfg.logger.tracking_uri))
     scheduler = get_key(cfg, "scheduler") if "scheduler" in cfg else None
     if scheduler is not None and not isinstance(scheduler, DictConfig):
         raise ConfigError(f"scheduler={scheduler!r} is not allowed; choose scheduler=none or scheduler=cosine")
+
+
+def check_tracking_uri(uri: str) -> None:
+    """A scheme MLflow serves, and for sqlite a database whose directory this process can write."""
+    scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""
+    if scheme not in TRACKING_SCHEMES:
+        raise ConfigError(
+            f"logger.tracking_uri={uri!r} is not allowed; use sqlite:///<path>.db or http(s)://<server> "
+            f"(schemes: {', '.join(TRACKING_SCHEMES)})"
+        )
+    db = sqlite_path(uri)
+    if scheme == "sqlite" and db is None:
+        raise ConfigError(f"logger.tracking_uri={uri!r} is not allowed; a sqlite store is sqlite:///<path>.db")
+    if db is not None:
+        try:
+            check_writable_dir("logger.tracking_uri", db.parent)
+        except ConfigError as exc:
+            reason = str(exc).split("; ", 1)[-1]
+            raise ConfigError(f"logger.tracking_uri={uri!r} is not allowed; {reason}") from exc

@@ -2,7 +2,8 @@
 
 It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of
 layout. `tests/test_golden.py` reruns it and compares with ``tests/golden/expected.json``, recorded before
-the architecture change (issue 11) at commit 4e425b5.
+the architecture change (issue 11) at commit 4e425b5; the one value changed since is the expert's
+Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13).
 """
 
 from __future__ import annotations

@@ -1,0 +1,80 @@
+"""Check every job of a Hydra sweep before any job starts, so one bad value can never leave a partial sweep."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from src.config.errors import ConfigError
+
+MULTIRUN_FLAGS = ("-m", "--multirun")
+
+
+def is_multirun(argv: Iterable[str]) -> bool:
+    """``-m``, or an option (``hparams_search=...``) whose config turns multirun on."""
+    return any(a in MULTIRUN_FLAGS or a.startswith("hparams_search=") for a in argv)
+
+
+def _values(override) -> list[str] | None:
+    """The values a sweep override expands to, or None when they cannot be listed (an optuna interval)."""
+    try:
+        return list(override.sweep_string_iterator())
+    except Exception:  # Hydra raises several types for sweeps that only a sampler can expand
+        return None
+
+
+def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[list[str]]:
+    """The overrides of every job the basic sweeper would launch: the command line's sweeps crossed with the
+    config's ``hydra.sweeper.params`` (the command line wins on a key both set). Sweeps that only a sampler
+    can expand (optuna's intervals) are left at their defaults."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    parsed = parser.parse_overrides(overrides)
+    fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
+        base = compose(config_name, overrides=fixed, return_hydra_config=True)
+    GlobalHydra.instance().clear()
+    sweeps = {o.get_key_element(): o for o in parsed if o.is_sweep_override()}
+    for key, value in (base.hydra.sweeper.get("params") or {}).items():
+        if key not in sweeps:
+            (override,) = parser.parse_overrides([f"{key}={value}"])
+            sweeps[key] = override
+    axes = []
+    for key, override in sweeps.items():
+        values = _values(override)
+        if values is not None:
+            axes.append([f"{key}={v}" for v in values])
+    return [fixed + list(combo) for combo in itertools.product(*axes)]
+
+
+def validate_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:
+    """Compose and ``validate`` every job; one `ConfigError` lists every bad job, and nothing has run."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    overrides = [a for a in argv if not a.startswith("-")]
+    jobs = sweep_jobs(overrides, conf_dir, config_name)
+    bad = []
+    for job in jobs:
+        swept = [o for o in job if o not in overrides]
+        label = " ".join(swept or job) or "(defaults)"
+        try:
+            GlobalHydra.instance().clear()
+            with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
+                validate(compose(config_name, overrides=job))
+        except ConfigError as exc:
+            bad.append(f"[{label}] {exc}")
+        except Exception as exc:  # a job Hydra cannot even compose (an unknown key or option)
+            bad.append(f"[{label}] {str(exc).splitlines()[0]}")
+        finally:
+            GlobalHydra.instance().clear()
+    if bad:
+        verb = "is" if len(bad) == 1 else "are"
+        raise ConfigError(
+            f"{len(bad)} of {len(jobs)} sweep jobs {verb} invalid, so none was started: " + "; ".join(bad)
+        )

@@ -1,0 +1,24 @@
+"""Fault injection for the reliability tests, switched on by environment variables so that the runs being
+compared keep one config (and so one run key): ``+callbacks.fault._target_=tests.helpers.FaultInjection``."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import lightning as L
+
+STALL_TEST = "SWAP_TEST_STALL_IN_TEST"  # a marker path: written when the test phase starts, then it sleeps
+EPOCH_SLEEP = "SWAP_TEST_EPOCH_SLEEP"  # seconds to sleep at the end of every training epoch
+
+
+class FaultInjection(L.Callback):
+    def on_test_start(self, trainer, pl_module):
+        marker = os.environ.get(STALL_TEST)
+        if marker:
+            Path(marker).write_text("testing")
+            time.sleep(120)
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        time.sleep(float(os.environ.get(EPOCH_SLEEP, "0")))

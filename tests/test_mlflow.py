@@ -1,0 +1,174 @@
+"""MLflow as its users meet it (issue 15): a real tracking server on 127.0.0.1, a registered model, serving."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import requests
+
+from tests.conftest import REPO
+
+BIN = Path(sys.executable).parent
+MODEL = "swap-planner-test"
+RUN_SPECIFIC = ("dirpath", "default_root_dir", "cache_dir", "output_dir", "paths/", "logger/", "resume", "ckpt_path")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_http(url: str, proc, timeout: float = 90) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, "the server exited"
+        try:
+            if requests.get(url, timeout=2).status_code == 200:
+                return
+        except requests.ConnectionError:
+            pass
+        time.sleep(0.3)
+    raise AssertionError(f"{url} did not answer")
+
+
+def _env(**extra) -> dict:
+    return {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("server")
+    port = _free_port()
+    proc = subprocess.Popen([str(BIN / "mlflow"), "server", "--backend-store-uri", f"sqlite:///{tmp}/server.db",
+                             "--default-artifact-root", str(tmp / "artifacts"), "--host", "127.0.0.1",
+                             "--port", str(port), "--workers", "1"],
+                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    uri = f"http://127.0.0.1:{port}"
+    try:
+        _wait_http(f"{uri}/health", proc)
+        yield uri, tmp
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def trained(server):
+    uri, tmp = server
+    proc = subprocess.run(
+        [sys.executable, "train.py", "debug=tiny", f"logger.tracking_uri={uri}", "logger.experiment_name=served",
+         f"logger.register_model={MODEL}", f"hydra.run.dir={tmp}/run", f"paths.mlruns_dir={tmp}/mlruns",
+         f"paths.cache_dir={tmp}/cache"],
+        cwd=REPO, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return uri, tmp
+
+
+def _api(uri: str, path: str, **params) -> dict:
+    r = requests.get(f"{uri}/api/2.0/mlflow/{path}", params=params, timeout=30)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+@pytest.mark.slow
+def test_a_run_on_a_tracking_server_records_what_the_ui_shows(trained):
+    uri, tmp = trained
+    exp = _api(uri, "experiments/get-by-name", experiment_name="served")["experiment"]
+    assert {"key": "mlflow.experimentKind", "value": "custom_model_development"} in exp["tags"]
+    r = requests.post(f"{uri}/api/2.0/mlflow/runs/search", json={"experiment_ids": [exp["experiment_id"]]}, timeout=30)
+    (run,) = r.json()["runs"]
+    assert run["info"]["status"] == "FINISHED"
+    params = {p["key"] for p in run["data"]["params"]}
+    assert {"data/n_train", "model/net/hidden_size", "seed"} <= params
+    assert not [p for p in params if any(s in p for s in RUN_SPECIFIC)], "per-run paths are not params"
+
+    inputs = run["inputs"]["dataset_inputs"]
+    by_context = {
+        next(t["value"] for t in i["tags"] if t["key"] == "mlflow.data.context"): i["dataset"] for i in inputs
+    }
+    assert set(by_context) == {"train", "val", "test", "long"}
+    cache_keys = {p.stem for p in (tmp / "cache").glob("*.npz")}
+    assert {d["digest"] for d in by_context.values()} == cache_keys, "digest = the cache key of each split"
+    profile = __import__("json").loads(by_context["train"]["profile"])
+    assert profile["episodes"] == 32 and sum(profile["length_histogram"].values()) == 32
+    assert {"pick_slip", "misplace"} <= set(profile)
+
+    arts = requests.get(f"{uri}/api/2.0/mlflow/artifacts/list", params={"run_id": run["info"]["run_id"],
+                        "path": "figures"}, timeout=30).json()  # fmt: skip
+    assert {Path(f["path"]).name for f in arts["files"]} == {
+        "fig6a_action_accuracy.png", "fig6b_argument_accuracy.png", "fig7a_action_loss.png", "fig7b_argument_loss.png"}  # fmt: skip
+    models = requests.post(f"{uri}/api/2.0/mlflow/logged-models/search",
+                           json={"experiment_ids": [exp["experiment_id"]]}, timeout=30).json()  # fmt: skip
+    assert [m["info"]["name"] for m in models["models"]] == ["planner"]
+    version = _api(uri, "model-versions/get", name=MODEL, version="1")["model_version"]
+    tags = {t["key"]: t["value"] for t in version.get("tags", [])}
+    assert "val/action_acc" in tags and version["run_id"] == run["info"]["run_id"]
+
+
+def _episode_observations(seed: int = 3) -> pd.DataFrame:
+    from src.data.generator import run_expert_episode
+    from src.task.world import OBS_FIELDS, FailureModel
+
+    ep = run_expert_episode(10, np.random.default_rng(seed), FailureModel(0.3, 0.3, 0.0))
+    return pd.DataFrame(ep.obs.astype(np.int64), columns=list(OBS_FIELDS))
+
+
+def _planner_decisions(planner, frame: pd.DataFrame) -> list[tuple]:
+    planner.reset()
+    out = []
+    for ax, ay, bx, by, grip, tx, ty in frame.itertuples(index=False):
+        d = planner.act({"cube_a": (ax, ay), "cube_b": (bx, by), "gripper_full": bool(grip), "temp": (tx, ty)})
+        out.append((d.action, -1 if d.x is None else d.x, -1 if d.y is None else d.y))
+    return out
+
+
+@pytest.mark.slow
+def test_the_registered_model_decides_as_planner_act(trained):
+    import mlflow
+
+    from src.policies.lstm import Planner
+
+    uri, tmp = trained
+    frame = _episode_observations()
+    mlflow.set_tracking_uri(uri)
+    mlflow.set_registry_uri(uri)
+    model = mlflow.pyfunc.load_model(f"models:/{MODEL}/1")
+    got = [tuple(r) for r in model.predict(frame).itertuples(index=False)]
+    mlflow.MlflowClient(uri).set_registered_model_alias(MODEL, "champion", "1")
+    for ref in (f"models:/{MODEL}/1", f"models:/{MODEL}@champion", str(tmp / "run" / "checkpoints" / "best.ckpt")):
+        assert _planner_decisions(Planner.from_checkpoint(ref, tracking_uri=uri), frame) == got, ref
+
+
+@pytest.mark.slow
+def test_mlflow_models_serve_answers_an_episode(trained):
+    from src.policies.lstm import Planner
+
+    uri, tmp = trained
+    port = _free_port()
+    proc = subprocess.Popen([str(BIN / "mlflow"), "models", "serve", "-m", f"models:/{MODEL}/1", "--env-manager",
+                             "local", "-h", "127.0.0.1", "-p", str(port)], cwd=tmp,
+                            env=_env(MLFLOW_TRACKING_URI=uri), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)  # fmt: skip
+    try:
+        _wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
+        frame = _episode_observations(seed=5)
+        r = requests.post(f"http://127.0.0.1:{port}/invocations", timeout=30,
+                          json={"dataframe_split": {"columns": list(frame.columns), "data": frame.values.tolist()}})  # fmt: skip
+        assert r.status_code == 200, r.text
+        served = [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]]
+        want = _planner_decisions(Planner.from_checkpoint(tmp / "run" / "checkpoints" / "best.ckpt"), frame)
+        assert served == want and len(served) == len(frame)
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
