@@ -15,12 +15,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench import full_runs, generator, grid, planner, robosuite, training
+from bench import full_runs, generator, grid, planner, robosuite, serving, training
 from bench.common import Recorder, machine
 from bench.markdown import write_markdown
 from src import REPO_ROOT
 
-BENCHES = {"training": training, "generator": generator, "planner": planner, "grid": grid, "robosuite": robosuite}
+BENCHES = {"training": training, "generator": generator, "planner": planner, "grid": grid, "robosuite": robosuite,
+           "serving": serving}  # fmt: skip
 
 
 def main(argv=None) -> int:
