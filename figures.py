@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
 from src import REPO_ROOT  # noqa: E402
-from src.tracking.figures import history, save_figure  # noqa: E402
+from src.tracking.figures import PAPER_FIGURES, history, save_figure  # noqa: E402, F401  (PAPER_FIGURES: the names it draws)
 from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
 
 DEFAULT_URI = f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db"

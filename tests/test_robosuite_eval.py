@@ -55,3 +55,20 @@ def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(t
     runs = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id], "tags.env = 'robosuite'")
     arts = {a.path for a in client.list_artifacts(runs[0].info.run_id)}
     assert {"episode_000.mp4", "episode_000_final.png", "summary.json", "sweep_failure_p.png"} <= arts
+
+
+TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_give_identical_episodes(tiny_checkpoint, tmp_path):
+    """Each worker builds its own env; episode i is seeded by (eval.seed, i), so outcomes do not depend on how
+    many processes ran them."""
+    rows = {}
+    for w in (1, 2):
+        _evaluate(tmp_path, f"w{w}", "env=robosuite", f"checkpoint={tiny_checkpoint}", "eval.episodes=3",
+                  "eval.failure_p=0.3", "eval.baselines=[expert]", "eval.max_steps=12", f"eval.workers={w}")  # fmt: skip
+        lines = (tmp_path / f"w{w}" / "episodes.jsonl").read_text().splitlines()
+        rows[w] = [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in lines]
+    assert len(rows[1]) == 6 and rows[1] == rows[2]
+    assert any(r["injected"]["pick_slip"] + r["injected"]["misplace"] for r in rows[1])

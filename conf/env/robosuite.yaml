@@ -9,11 +9,11 @@ horizon: 100000         # primitives carry their own step budgets
 grid_size: null         # null: the checkpoint's grid size
 cell_size: 0.04         # m; 3 cm cubes on 4 cm cells keep neighbours apart
 grid_origin: null       # world (x, y) of cell (0, 0); null centres the grid in the arm's reach
-camera: frontview
+camera: boardview       # frames the drawn board and the gripper (frontview: robosuite's own)
 # Offscreen mp4 + final PNG of the first `episodes` episodes of `policy` (MUJOCO_GL=egl or osmesa); 0: none.
 video:
   episodes: 0
   policy: lstm
-  width: 480
-  height: 360
+  width: 640
+  height: 480
   every: 2              # record every n-th control step

@@ -9,6 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from src.envs.base import Env
+from src.evaluation.parallel import EpisodePool
 from src.evaluation.rollout import rollout_batch, rollout_episode
 from src.evaluation.summary import summarize_batch, summarize_episodes
 from src.policies.base import BatchPolicy, Policy
@@ -25,18 +26,24 @@ def evaluate_policy(
     record: Callable[[dict], None] | None = None,
     progress: str | None = None,
     watch: Callable[[int], contextlib.AbstractContextManager] | None = None,
+    pool: EpisodePool | None = None,
+    name: str = "lstm",
 ) -> dict:
     """The summary of ``episodes`` closed-loop episodes in ``env``.
 
     Episode ``i`` is ``env.reset(seed=[seed, i])``, so every policy, and every env, meets the same episodes.
-    ``record`` gets each episode's dict; ``watch(i)``, if given, wraps episode ``i`` (a video recorder).
+    ``record`` gets each episode's dict; ``watch(i)``, if given, wraps episode ``i`` (a video recorder). With a
+    ``pool``, the episodes of policy ``name`` run in its worker processes, each with its own env; the results
+    come back in episode order, the same as in one process.
     """
     env.failures = failures
+    if pool is not None:
+        stream = pool.episodes(name, failures, max_steps, seed, episodes, filmed=watch is not None)
+    else:
+        stream = (_one_episode(policy, env, i, max_steps, seed, watch) for i in range(episodes))
     results, latencies = [], []
-    bar = tqdm(range(episodes), desc=progress, disable=progress is None, mininterval=1.0)
-    for i in bar:
-        with watch(i) if watch is not None else contextlib.nullcontext():
-            ep = rollout_episode(policy, env, seed=[seed, i], max_steps=max_steps)
+    bar = tqdm(stream, total=episodes, desc=progress, disable=progress is None, mininterval=1.0)
+    for i, ep in enumerate(bar):
         ep["episode"] = i
         episode_latencies = ep.pop("latencies_ns")
         ep["latency_ns_median"] = float(np.median(episode_latencies))
@@ -46,6 +53,11 @@ def evaluate_policy(
             record(ep)
         bar.set_postfix(success=f"{sum(e['success'] for e in results)}/{len(results)}", refresh=False)
     return summarize_episodes(results, np.concatenate(latencies) if latencies else np.array([]))
+
+
+def _one_episode(policy: Policy, env: Env, i: int, max_steps: int, seed: int, watch) -> dict:
+    with watch(i) if watch is not None else contextlib.nullcontext():
+        return rollout_episode(policy, env, seed=[seed, i], max_steps=max_steps)
 
 
 def evaluate_batch(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -31,8 +32,9 @@ class FrameRecorder:
     MuJoCo's offscreen buffer is bottom-up, so frames are flipped to upright here.
     """
 
-    def __init__(self, scene, camera: str, width: int, height: int, every: int = 2):
+    def __init__(self, scene, camera: str, width: int, height: int, every: int = 2, caption=None):
         self.scene, self.camera, self.size, self.every = scene, camera, (width, height), every
+        self.caption = caption  # () -> lines of text drawn on each frame
         self.frames: list[np.ndarray] = []
         self._n = 0
         self._step = scene.step
@@ -47,7 +49,21 @@ class FrameRecorder:
 
     def snapshot(self) -> np.ndarray:
         w, h = self.size
-        return self.scene.sim.render(width=w, height=h, camera_name=self.camera)[::-1].copy()
+        frame = self.scene.sim.render(width=w, height=h, camera_name=self.camera)[::-1].copy()
+        return self._captioned(frame) if self.caption is not None else frame
+
+    def _captioned(self, frame: np.ndarray) -> np.ndarray:
+        import cv2
+
+        lines = self.caption()
+        scale = frame.shape[0] / 600
+        band = int(14 + 26 * scale * len(lines))
+        frame[:band] = (0.35 * frame[:band]).astype(frame.dtype)  # a dark band keeps the text readable
+        for k, line in enumerate(lines):
+            y = int(26 * scale * (k + 1))
+            cv2.putText(frame, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, (255, 255, 255),
+                        max(1, int(2 * scale)), cv2.LINE_AA)  # fmt: skip
+        return frame
 
     def close(self) -> None:
         self.scene.step = self._step
@@ -62,3 +78,25 @@ class FrameRecorder:
             for f in frames:
                 w.append_data(f)
         imageio.imwrite(png, self.snapshot())
+
+
+def video_watch(env, out_dir: Path):
+    """``watch(i)`` for `evaluate_policy`: records episodes ``i < env.video.episodes`` on the arm, else None."""
+    video = getattr(env, "video", None) or {}
+    if video.get("episodes", 0) <= 0:
+        return None
+
+    @contextlib.contextmanager
+    def watch(i: int):
+        if i >= video["episodes"]:
+            yield
+            return
+        recorder = FrameRecorder(env.scene, env.camera, video["width"], video["height"], video["every"],
+                                 caption=getattr(env, "caption", None))  # fmt: skip
+        try:
+            yield
+        finally:
+            recorder.close()
+            recorder.write(out_dir / f"episode_{i:03d}.mp4", out_dir / f"episode_{i:03d}_final.png")
+
+    return watch

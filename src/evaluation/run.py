@@ -6,7 +6,6 @@ same seeded episodes (`evaluate_policy`), sweep, write the reports, log the run.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 from pathlib import Path
@@ -19,10 +18,11 @@ from omegaconf import DictConfig, OmegaConf
 from src.config.errors import ConfigError
 from src.envs.base import EnvConfigError
 from src.evaluation.evaluate import evaluate_batch, evaluate_policy
-from src.evaluation.recording import FrameRecorder, JsonlRecorder
+from src.evaluation.parallel import EpisodePool
+from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import NOT_POLICIES, SWEEP_COLUMNS, plot_sweeps, write_reports
 from src.evaluation.validation import validate_eval_config
-from src.policies.checkpoint import CheckpointError
+from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
 from src.policies.lstm import BatchPlanner, Planner
 from src.task.world import FailureModel
@@ -37,9 +37,12 @@ def load_planner(checkpoint, cfg: DictConfig) -> Planner:
         raise ConfigError("checkpoint is not set; pass checkpoint=<path to a .ckpt file> or checkpoint=runs:/<run id>")
     tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
     try:
-        return Planner.from_checkpoint(checkpoint, tracking_uri=tracking_uri)
+        path = resolve_checkpoint(checkpoint, tracking_uri)
+        planner = Planner.from_checkpoint(path)
     except CheckpointError as exc:
         raise ConfigError(f"checkpoint={str(checkpoint)!r}: {exc}") from exc
+    planner.metadata["checkpoint_path"] = str(path)  # what worker processes load (runs:/ and models:/ resolved)
+    return planner
 
 
 def failure_model(e: DictConfig, failure_p=None, disturb_p=None) -> FailureModel:
@@ -80,25 +83,22 @@ def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConf
     return evaluate_policy(policy, env, episodes, fm, e.max_steps, e.seed, **episode_kwargs)
 
 
-def video_watch(env, out_dir: Path):
-    """``watch(i)`` for `evaluate_policy`: records episodes ``i < env.video.episodes`` on the arm, else None."""
-    video = getattr(env, "video", None) or {}
-    if video.get("episodes", 0) <= 0:
+def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> EpisodePool | None:
+    """``eval.workers`` processes for the episodes; null means every core on the arm and one on the grid, whose
+    episodes take microseconds (a process would cost more than it saves)."""
+    workers = cfg.eval.get("workers")
+    if workers is None:
+        workers = (os.cpu_count() or 1) if env.name != "grid" else 1
+    if workers <= 1:
         return None
-
-    @contextlib.contextmanager
-    def watch(i: int):
-        if i >= video["episodes"]:
-            yield
-            return
-        recorder = FrameRecorder(env.scene, env.camera, video["width"], video["height"], video["every"])
-        try:
-            yield
-        finally:
-            recorder.close()
-            recorder.write(out_dir / f"episode_{i:03d}.mp4", out_dir / f"episode_{i:03d}_final.png")
-
-    return watch
+    recipes = {}
+    for name, policy in policies.items():
+        if isinstance(policy, Planner):
+            recipes[name] = ("checkpoint", policy.metadata["checkpoint_path"])
+        else:
+            recipes[name] = ("expert", env.grid_size) if name == "expert" else ("pddl",)
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    return EpisodePool(int(workers), env_cfg, env.grid_size, recipes, out_dir)
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
@@ -129,15 +129,21 @@ def run_evaluation(cfg: DictConfig) -> dict:
         }  # fmt: skip
         watch = video_watch(env, out_dir)
         filmed = getattr(env, "video", {}).get("policy", "lstm")
-        for name, policy in policies.items():
-            rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
-            try:
-                results[name] = evaluate_condition(policy, env, e.episodes, failure_model(e), e, record=rec,
-                                                   progress=f"{env.name} {name}", watch=watch if name == filmed else None)  # fmt: skip
-            finally:
-                rec.close()
-            log.info("%s: success %.4f", name, results[name]["success_rate"])
-        sweeps = run_sweeps(e, policies, env)
+        pool = episode_pool(cfg, env, policies, out_dir)
+        try:
+            for name, policy in policies.items():
+                rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
+                try:
+                    results[name] = evaluate_condition(policy, env, e.episodes, failure_model(e), e, record=rec,
+                                                       progress=f"{env.name} {name}", name=name, pool=pool,
+                                                       watch=watch if name == filmed else None)  # fmt: skip
+                finally:
+                    rec.close()
+                log.info("%s: success %.4f", name, results[name]["success_rate"])
+            sweeps = run_sweeps(e, policies, env, pool)
+        finally:
+            if pool is not None:
+                pool.close()
     finally:
         env.close()
     if sweeps:
@@ -148,7 +154,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     return results
 
 
-def run_sweeps(e: DictConfig, policies: dict, env) -> dict:
+def run_sweeps(e: DictConfig, policies: dict, env, pool=None) -> dict:
     """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included)."""
     sweeps = {}
     for key in ("failure_p", "disturb_p"):
@@ -160,7 +166,8 @@ def run_sweeps(e: DictConfig, policies: dict, env) -> dict:
             rows = []
             for v in values:
                 fm = failure_model(e, failure_p=v) if key == "failure_p" else failure_model(e, disturb_p=v)
-                s = evaluate_condition(policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}")
+                s = evaluate_condition(policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name,
+                                       pool=pool)  # fmt: skip
                 rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
             table[name] = rows
         sweeps[key] = table

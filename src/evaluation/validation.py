@@ -20,6 +20,8 @@ def validate_eval_config(cfg: DictConfig) -> None:
     for key in ("episodes", "max_steps"):
         check_int(cfg, f"eval.{key}", 1)
     check_int(cfg, "eval.seed", 0)
+    if e.get("workers") is not None:
+        check_int(cfg, "eval.workers", 1, " (or null: every core on the arm, one on the grid)")
     baselines = e.baselines or []
     if not isinstance(baselines, list | ListConfig):
         raise ConfigError(f"eval.baselines={baselines!r} is not allowed; give a list, e.g. eval.baselines=[expert]")

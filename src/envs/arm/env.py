@@ -60,6 +60,10 @@ def build_scene(
     return robosuite.make("SwapCubes", **kwargs)
 
 
+def _entropy(seed):
+    return list(seed) if isinstance(seed, list | tuple) else seed
+
+
 class ArmEnv:
     """The swap task on a robosuite arm (an `Env`). Keyword arguments are the ``env=robosuite`` config's.
 
@@ -84,6 +88,7 @@ class ArmEnv:
         self.failures = failures or FailureModel()
         self.rng = np.random.default_rng()
         self._seen: SceneObservation | None = None
+        self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
 
     @property
     def state(self) -> WorldState:
@@ -93,13 +98,35 @@ class ArmEnv:
     def reset(self, seed=None) -> dict:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
+            # robosuite's joint-noise draws get a child stream of the same seed: the episode is the same in any
+            # process, and the failure draws stay those of the episode's own generator.
+            self.scene.rng = np.random.default_rng(np.random.SeedSequence(_entropy(seed)).spawn(1)[0])
         start = world.sample_initial_state(self.grid_size, self.rng)
         self.scene.reset_to(start.a, start.b, start.temp)
         self.observer.reset()
+        self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
         self._seen = self.observer()
         return self._seen.obs
 
+    def caption(self) -> list[str]:
+        """What a video frame says: the decision being executed and the last event, recoveries included."""
+        return [f"step {self._steps}: {self._decision}", f"last event: {self._last}"]
+
+    def _note(self, event: Event, disturbed: bool) -> None:
+        if event in (Event.PICK_SLIP, Event.MISPLACE):
+            self._unrecovered.append(event.label)
+            self._last = f"{event.label.upper().replace('_', ' ')} (injected)"
+        elif event == Event.OK and self._unrecovered and self._decision.startswith("Place"):
+            self._last = f"recovered from {', '.join(self._unrecovered)}"
+            self._unrecovered = []
+        else:
+            self._last = event.label
+        if disturbed:
+            self._last += "; a cube was moved"
+
     def step(self, decision: Decision) -> tuple[dict, StepInfo]:
+        self._steps += 1
+        self._decision = str(decision)
         if decision.action_id == world.END:
             return self._seen.obs, StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
         t0 = time.perf_counter()
@@ -128,6 +155,7 @@ class ArmEnv:
         disturbed = False
         if abort is None:
             disturbed = self._disturb()
+        self._note(event, disturbed)
         return self._seen.obs, StepInfo(event=event, disturbed=disturbed, abort=abort, extras=extras)
 
     def _disturb(self) -> bool:

@@ -16,9 +16,10 @@ from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.objects import BoxObject
 from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.mjcf_utils import CustomMaterial
+from robosuite.utils.mjcf_utils import CustomMaterial, new_geom
 from robosuite.utils.observables import Observable, sensor
 from robosuite.utils.transform_utils import convert_quat, quat2mat
+from scipy.spatial.transform import Rotation
 
 from src.envs.base import EnvConfigError
 from src.task.world import Cell, WorldState, sample_initial_state
@@ -38,6 +39,13 @@ REACH = {
     "Panda": (0.25, 0.72),
     "UR5e": (0.33, 0.85),
 }
+
+# The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue), and
+# the camera that frames the board and the gripper for videos.
+BOARD_LIGHT, BOARD_DARK = [0.93, 0.91, 0.86, 1.0], [0.55, 0.52, 0.48, 1.0]
+MARKERS = {"marker_a0": [0.95, 0.25, 0.25, 0.55], "marker_b0": [0.25, 0.85, 0.3, 0.55],
+           "marker_temp": [0.25, 0.45, 0.95, 0.55]}  # fmt: skip
+BOARD_CAMERA = "boardview"
 
 # Tolerances used by `_check_success` and the observation encoder.
 REST_LIN_VEL = 0.02  # m/s: below this a cube counts as at rest
@@ -81,6 +89,16 @@ def yaw_of(quat_xyzw: np.ndarray) -> float:
 def wrap_quarter_turn(angle: float) -> float:
     """Wrap an angle to (-pi/4, pi/4], the range that matters for a shape with 90 degree symmetry."""
     return float(-((-angle + np.pi / 4) % (np.pi / 2) - np.pi / 4))
+
+
+def _look_at_quat(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """MuJoCo camera orientation (w, x, y, z) at ``eye`` looking at ``target``, world z up (cameras look along -z)."""
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    x, y, z, w = Rotation.from_matrix(np.stack([right, up, -forward], axis=1)).as_quat()
+    return np.array([w, x, y, z])
 
 
 class SwapCubes(ManipulationEnv):
@@ -312,6 +330,7 @@ class SwapCubes(ManipulationEnv):
             table_offset=self.table_offset,
         )
         mujoco_arena.set_origin([0, 0, 0])
+        self._draw_board(mujoco_arena)
 
         tex_attrib = {"type": "cube"}
         mat_attrib = {"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"}
@@ -334,6 +353,33 @@ class SwapCubes(ManipulationEnv):
             mujoco_robots=[robot.robot_model for robot in self.robots],
             mujoco_objects=[self.cube_a, self.cube_b],
         )
+
+    def _draw_board(self, arena: TableArena) -> None:
+        """The 10x10 chessboard on the table, markers for A's start, B's start and TEMP, and a camera that frames
+        the board and the gripper. Visual only (contype 0): the physics is that of a bare table."""
+        top = self.table_top_z
+        half = 0.5 * self.cell_size
+        for x in range(self.grid_size):
+            for y in range(self.grid_size):
+                centre = self.cell_to_world((x, y))
+                shade = BOARD_LIGHT if (x + y) % 2 == 0 else BOARD_DARK
+                arena.worldbody.append(new_geom(name=f"board_{x}_{y}", type="box", size=[half, half, 0.0003],
+                                                pos=[centre[0], centre[1], top + 0.0003], rgba=shade, contype=0,
+                                                conaffinity=0, group=1))  # fmt: skip
+        for name, rgba in MARKERS.items():
+            arena.worldbody.append(new_geom(name=name, type="box", size=[0.8 * half, 0.8 * half, 0.0004],
+                                            pos=[0, 0, top + 0.0007], rgba=rgba, contype=0, conaffinity=0, group=1))  # fmt: skip
+        lo, hi = self.cell_to_world((0, 0)), self.cell_to_world((self.grid_size - 1,) * 2)
+        centre = 0.5 * (lo + hi)
+        # From beyond the board's far side, looking back at it and the arm at ~50 degrees.
+        eye = centre + np.array([0.5, 0.0, 0.55])
+        arena.set_camera(BOARD_CAMERA, eye, _look_at_quat(eye, centre + np.array([-0.08, 0.0, 0.0])),
+                         camera_attribs={"fovy": "45"})  # fmt: skip
+
+    def _mark_key_cells(self, state: WorldState) -> None:
+        for name, cell in (("marker_a0", state.a0), ("marker_b0", state.b0), ("marker_temp", state.temp)):
+            gid = self.sim.model.geom_name2id(name)
+            self.sim.model.geom_pos[gid][:2] = self.cell_to_world(cell)[:2]
 
     def _setup_references(self):
         super()._setup_references()
@@ -385,6 +431,7 @@ class SwapCubes(ManipulationEnv):
         else:
             state = sample_initial_state(self.grid_size, self._cell_rng)
         self.world_state = state
+        self._mark_key_cells(state)
         for obj, cell in ((self.cube_a, state.a), (self.cube_b, state.b)):
             self._put_cube(obj, cell)
         # The primitives choose wrist yaws relative to the reset pose, so rotations never accumulate over an

@@ -1,0 +1,72 @@
+"""Episodes across processes (``eval.workers``): each worker builds its own env and policies once, and every
+episode ``i`` is still ``env.reset(seed=[seed, i])``, so the results do not depend on the number of workers."""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from src.task.world import FailureModel
+
+_WORKER: dict = {}  # this worker process's env, policies and settings (set by `_init_worker`)
+
+
+def _build_policy(recipe: tuple):
+    kind = recipe[0]
+    if kind == "checkpoint":
+        from src.policies.lstm import Planner
+
+        return Planner.from_checkpoint(recipe[1])
+    if kind == "expert":
+        from src.policies.expert import ExpertPolicy
+
+        return ExpertPolicy(recipe[1])
+    from src.policies.pddl import PDDLReplanner
+
+    return PDDLReplanner()
+
+
+def _init_worker(env_cfg: dict, grid_size: int, recipes: dict, out_dir: str) -> None:
+    import hydra
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)  # one process per core: the policies' NumPy steps stay on their own
+    threadpool_limits(1)
+    _WORKER.update(env=hydra.utils.instantiate(env_cfg, grid_size=grid_size, _convert_="all"), recipes=recipes,
+                   policies={}, out_dir=Path(out_dir))  # fmt: skip
+
+
+def _episode(name: str, failures: FailureModel, max_steps: int, seed: int, i: int, filmed: bool) -> dict:
+    from src.evaluation.recording import video_watch
+    from src.evaluation.rollout import rollout_episode
+
+    env = _WORKER["env"]
+    if name not in _WORKER["policies"]:
+        _WORKER["policies"][name] = _build_policy(_WORKER["recipes"][name])
+    env.failures = failures
+    watch = video_watch(env, _WORKER["out_dir"]) if filmed else None
+    if watch is None:
+        return rollout_episode(_WORKER["policies"][name], env, seed=[seed, i], max_steps=max_steps)
+    with watch(i):
+        return rollout_episode(_WORKER["policies"][name], env, seed=[seed, i], max_steps=max_steps)
+
+
+class EpisodePool:
+    """``workers`` spawned processes, each with the env ``env_cfg`` describes and the policies of ``recipes``
+    (name -> ("checkpoint", local path) | ("expert", grid size) | ("pddl",)), built on first use."""
+
+    def __init__(self, workers: int, env_cfg: dict, grid_size: int, recipes: dict, out_dir: Path):
+        # spawn, not fork: MuJoCo's renderer and torch's threads do not survive a fork.
+        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_init_worker, initargs=(env_cfg, grid_size, recipes, str(out_dir)))  # fmt: skip
+
+    def episodes(self, name: str, failures: FailureModel, max_steps: int, seed: int, n: int, filmed: bool):
+        """Episode dicts 0..n-1 of policy ``name``, in order, as they finish."""
+        futures = [self._pool.submit(_episode, name, failures, max_steps, seed, i, filmed) for i in range(n)]
+        for f in futures:
+            yield f.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
