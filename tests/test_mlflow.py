@@ -134,12 +134,13 @@ def _planner_decisions(planner, frame: pd.DataFrame) -> list[tuple]:
 
 
 @pytest.mark.slow
-def test_the_registered_model_decides_as_planner_act(trained):
+def test_the_registered_model_decides_as_planner_act(trained, tmp_path, monkeypatch):
     import mlflow
 
     from src.policies.lstm import Planner
 
     uri, tmp = trained
+    monkeypatch.chdir(tmp_path)  # resolving models:/ must not create a store in the working directory
     frame = _episode_observations()
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
@@ -148,6 +149,7 @@ def test_the_registered_model_decides_as_planner_act(trained):
     mlflow.MlflowClient(uri).set_registered_model_alias(MODEL, "champion", "1")
     for ref in (f"models:/{MODEL}/1", f"models:/{MODEL}@champion", str(tmp / "run" / "checkpoints" / "best.ckpt")):
         assert _planner_decisions(Planner.from_checkpoint(ref, tracking_uri=uri), frame) == got, ref
+    assert not (tmp_path / "mlflow.db").exists()
 
 
 @pytest.mark.slow

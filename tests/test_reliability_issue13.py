@@ -60,6 +60,7 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
     resumed = subprocess.run(_args(tmp_path, "run2", "tp", FAULT, "resume=true"), cwd=REPO,
                              capture_output=True, text=True, timeout=300)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "'val/action_acc'" in resumed.stderr.split("metrics: ")[-1], "the returned metrics keep the val values"
     (run,) = _runs(tmp_path, "tp")
     assert run.info.status == "FINISHED"
     assert {"test/action_acc", "long/action_acc", "time/fit_seconds"} <= set(run.data.metrics)

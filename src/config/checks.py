@@ -68,15 +68,6 @@ def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
                 raise ConfigError(f"{key}={option!r} is not a known option; allowed: {', '.join(allowed)}")
 
 
-def check_checkpoint_path(path) -> Path:
-    if path is None or str(path) == "":
-        raise ConfigError("checkpoint is not set; pass checkpoint=<path to a .ckpt file>")
-    p = Path(os.path.expanduser(str(path)))
-    if not p.is_file():
-        raise ConfigError(f"checkpoint={str(path)!r} does not exist; pass the path of a .ckpt file")
-    return p
-
-
 def check_writable_dir(key: str, path) -> None:
     """``path`` is, or can be created as, a directory this process may write to."""
     p = Path(os.path.expanduser(str(path))).absolute()
@@ -90,3 +81,22 @@ def check_writable_dir(key: str, path) -> None:
             pass
     except OSError as exc:
         raise ConfigError(f"{key}={str(path)!r} is not allowed; {existing} is not writable ({exc.strerror})") from exc
+
+
+# Schemes MLflow's tracking client serves (a file:// store is refused by MLflow 3.18).
+TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
+
+
+def check_tracking_uri(uri: str, key: str = "logger.tracking_uri") -> None:
+    """A scheme MLflow serves, and for sqlite a database whose directory this process can write."""
+    scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""
+    if scheme not in TRACKING_SCHEMES:
+        raise ConfigError(f"{key}={uri!r} is not allowed; use sqlite:///<path>.db or http(s)://<server> "
+                          f"(schemes: {', '.join(TRACKING_SCHEMES)})")  # fmt: skip
+    if scheme == "sqlite":
+        if not uri.startswith("sqlite:///"):
+            raise ConfigError(f"{key}={uri!r} is not allowed; a sqlite store is sqlite:///<path>.db")
+        try:
+            check_writable_dir(key, Path(uri.removeprefix("sqlite:///")).parent)
+        except ConfigError as exc:
+            raise ConfigError(f"{key}={uri!r} is not allowed; {str(exc).split('; ', 1)[-1]}") from exc

@@ -6,10 +6,11 @@ from numbers import Integral, Real
 
 from omegaconf import DictConfig, ListConfig
 
-from src.config.checks import check_int, check_prob
+from src.config.checks import check_int, check_prob, check_tracking_uri
 from src.config.errors import ConfigError
 
 BASELINES = ("expert", "pddl")
+NOT_POLICY_KEYS = ("condition", "sweeps", "mlflow_run_id")  # summary.json's other top-level keys
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
@@ -20,6 +21,10 @@ def validate_eval_config(cfg: DictConfig) -> None:
     for key in ("episodes", "max_steps"):
         check_int(cfg, f"eval.{key}", 1)
     check_int(cfg, "eval.seed", 0)
+    if cfg.get("threads") is not None:
+        check_int(cfg, "threads", 1, " (or null: all cores)")
+    if cfg.get("logger") is not None:
+        check_tracking_uri(str(cfg.logger.tracking_uri))
     if e.get("workers") is not None:
         check_int(cfg, "eval.workers", 1, " (or null: every core on the arm, one on the grid)")
     baselines = e.baselines or []
@@ -44,3 +49,7 @@ def validate_eval_config(cfg: DictConfig) -> None:
         v = e.sweep.episodes
         if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
             raise ConfigError(f"eval.sweep.episodes={v!r} is not allowed; eval.sweep.episodes must be an integer >= 1")
+    taken = {"lstm", *NOT_POLICY_KEYS, *baselines}
+    clash = sorted(set(e.get("compare_checkpoints") or {}) & taken)
+    if clash:
+        raise ConfigError(f"eval.compare_checkpoints labels {clash} are taken; use other labels than {sorted(taken)}")

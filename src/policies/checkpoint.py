@@ -21,17 +21,7 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
     """A local ``.ckpt`` path; ``runs:/<run_id>``: that run's ``checkpoints/best*.ckpt``; or a registered model,
     ``models:/<name>/<version>`` or ``models:/<name>@<alias>``: the checkpoint inside it. Fetched from MLflow."""
     if isinstance(ref, str) and ref.startswith("models:/"):
-        import mlflow
-
-        previous = mlflow.get_registry_uri()
-        try:
-            if tracking_uri is not None:  # models:/ resolves through the registry, which defaults elsewhere
-                mlflow.set_registry_uri(tracking_uri)
-            path = Path(mlflow.artifacts.download_artifacts(artifact_uri=ref, tracking_uri=tracking_uri))
-        except Exception as exc:  # MLflow raises several types for an unknown model, version or alias
-            raise CheckpointError(f"{ref!r}: no such registered model version in the store ({exc})") from exc
-        finally:
-            mlflow.set_registry_uri(previous)
+        path = _download_registered_model(ref, tracking_uri)
         found = sorted(path.glob("artifacts/*.ckpt")) or sorted(path.rglob("*.ckpt"))
         if not found:
             raise CheckpointError(f"{ref!r}: the model holds no .ckpt; was it logged by train.py?")
@@ -54,6 +44,29 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(ref)!r} does not exist or is not a file; pass a .ckpt file")
     return path
+
+
+def _download_registered_model(ref: str, tracking_uri: str | None) -> Path:
+    """The files of ``models:/<name>/<version>`` or ``models:/<name>@<alias>``, resolved through a client bound
+    to ``tracking_uri`` for both tracking and registry (MLflow's own models:/ path would consult the process's
+    default registry, and create ``./mlflow.db`` for it)."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    body = ref.removeprefix("models:/").strip("/")
+    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
+    try:
+        if "@" in body:
+            name, alias = body.split("@", 1)
+            version = client.get_model_version_by_alias(name, alias)
+        else:
+            name, _, number = body.partition("/")
+            version = client.get_model_version(name, number)
+        model_id = getattr(version, "model_id", None)
+        location = client.get_logged_model(model_id).artifact_location if model_id else version.source
+        return Path(mlflow.artifacts.download_artifacts(artifact_uri=location, tracking_uri=tracking_uri))
+    except Exception as exc:  # MLflow raises several types for an unknown model, version or alias
+        raise CheckpointError(f"{ref!r}: no such registered model version in the store ({exc})") from exc
 
 
 def load_checkpoint(path: str | Path) -> dict:

@@ -8,6 +8,7 @@ those observations one by one.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import mlflow.pyfunc
@@ -46,9 +47,12 @@ class PlannerModel(mlflow.pyfunc.PythonModel):
 
     def load_context(self, context):
         self.planner = Planner.from_checkpoint(context.artifacts[CHECKPOINT_ARTIFACT])
+        # The scoring server runs requests in threads; the planner's recurrent state is one per episode.
+        self._lock = threading.Lock()
 
     def predict(self, context, model_input, params=None):
-        return decide_episode(self.planner, pd.DataFrame(model_input))
+        with self._lock:
+            return decide_episode(self.planner, pd.DataFrame(model_input))
 
 
 def log_planner_model(checkpoint: Path, code_root: Path, registered_model_name: str | None = None):

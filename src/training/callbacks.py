@@ -44,16 +44,18 @@ class GridRollout(L.Callback):
 class TimeToTarget(L.Callback):
     """Logs ``time/epoch_seconds`` each epoch and ``time/to_target_seconds`` once ``monitor`` >= ``target``.
 
-    Wall time counts from the start of fitting (data already generated), validation included.
+    Wall time counts from the start of fitting (data already generated), validation included, and across
+    resumes: the fit seconds spent before an interruption ride in the checkpoint.
     """
 
     def __init__(self, monitor: str = "val/action_acc", target: float = 0.973):
         self.monitor, self.target = monitor, target
         self.reached_at: float | None = None
         self._fit_start = self._epoch_start = 0.0
+        self._before = 0.0
 
     def on_fit_start(self, trainer, pl_module):
-        self._fit_start = time.perf_counter()
+        self._fit_start = time.perf_counter() - self._before
 
     def on_train_epoch_start(self, trainer, pl_module):
         self._epoch_start = time.perf_counter()
@@ -70,10 +72,12 @@ class TimeToTarget(L.Callback):
             pl_module.log("time/to_target_epoch", float(trainer.current_epoch))
 
     def state_dict(self):
-        return {"reached_at": self.reached_at}
+        return {"reached_at": self.reached_at, "elapsed": time.perf_counter() - self._fit_start}
 
     def load_state_dict(self, state_dict):
         self.reached_at = state_dict.get("reached_at")
+        self._before = float(state_dict.get("elapsed", 0.0))
+        self._fit_start = time.perf_counter() - self._before  # whichever of this and on_fit_start comes first
 
 
 class FitTimer(L.Callback):

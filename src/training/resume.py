@@ -32,8 +32,9 @@ def keyed_config(cfg: DictConfig) -> dict:
     c = OmegaConf.to_container(cfg, resolve=False)
     for k in _VOLATILE:
         c.pop(k, None)
-    if c.get("logger"):
-        c["logger"].pop("run_name", None)
+    if c.get("logger"):  # how a run is tracked is not what it computes
+        for k in ("run_name", "register_model", "system_metrics", "log_model"):
+            c["logger"].pop(k, None)
     (c.get("callbacks") or {}).pop("progress_bar", None)
     return c
 
@@ -107,17 +108,31 @@ def _run_files(cfg: DictConfig) -> list[Path]:
     return sorted(files, key=lambda p: p.stat().st_mtime, reverse=True)
 
 
+def _read_run_file(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):  # a damaged or half-copied run.json: not a run this process can continue
+        log.warning("ignoring unreadable %s", path)
+        return None
+
+
+def _same_store(cfg: DictConfig, info: dict) -> bool:
+    return cfg.get("logger") is not None and info.get("tracking_uri") in (None, cfg.logger.tracking_uri)
+
+
 def _run_status(cfg: DictConfig, info: dict) -> str | None:
-    if not info.get("mlflow_run_id") or cfg.get("logger") is None:
+    """The MLflow status of the run.json's run in this config's store; None when it has no run there."""
+    if not info.get("mlflow_run_id") or not _same_store(cfg, info):
         return None
-    if info.get("tracking_uri") not in (None, cfg.logger.tracking_uri):
-        return None
+    from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
     try:
         return MlflowClient(cfg.logger.tracking_uri).get_run(info["mlflow_run_id"]).info.status
-    except Exception:  # a run.json whose store or run no longer exists
-        return None
+    except MlflowException as exc:
+        if exc.error_code == "RESOURCE_DOES_NOT_EXIST":  # the run was deleted from the store
+            return None
+        raise
 
 
 def mark_orphans_killed(cfg: DictConfig) -> list[str]:
@@ -125,13 +140,15 @@ def mark_orphans_killed(cfg: DictConfig) -> list[str]:
     accepts them. Returns their run ids."""
     if cfg.get("logger") is None:
         return []
+    uri = str(cfg.logger.tracking_uri)
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
+        return []  # no store yet, so no run in it (and no store is created here, outside the safe path)
     from mlflow.tracking import MlflowClient
 
     marked = []
     for run_file in _run_files(cfg):
-        try:
-            info = json.loads(run_file.read_text())
-        except (OSError, ValueError):
+        info = _read_run_file(run_file)
+        if info is None:
             continue
         if _run_status(cfg, info) == "RUNNING" and not RunDirLock(run_file.parent).is_held_elsewhere():
             MlflowClient(cfg.logger.tracking_uri).set_terminated(info["mlflow_run_id"], "KILLED")
@@ -143,10 +160,12 @@ def mark_orphans_killed(cfg: DictConfig) -> list[str]:
 def find_resumable(cfg: DictConfig, key: str) -> Path:
     """The last.ckpt of the newest unfinished run with this run key, or a ConfigError."""
     for run_file in _run_files(cfg):
-        info = json.loads(run_file.read_text())
+        info = _read_run_file(run_file)
         ckpt = run_file.parent / "checkpoints" / "last.ckpt"
-        if info.get("run_key") != key or not ckpt.is_file():
+        if info is None or info.get("run_key") != key or not ckpt.is_file():
             continue
+        if cfg.get("logger") is not None and not _same_store(cfg, info):
+            continue  # a run of another MLflow store: resuming it here would fail
         if _run_status(cfg, info) == "FINISHED":
             continue
         return ckpt
@@ -161,7 +180,12 @@ def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
     run_file = ckpt.parent.parent / RUN_FILE
     if not run_file.is_file():
         raise ConfigError(f"ckpt_path={str(ckpt)!r} is not in a train.py run directory (no {RUN_FILE} beside it)")
-    info = json.loads(run_file.read_text())
+    info = _read_run_file(run_file)
+    if info is None:
+        raise ConfigError(f"ckpt_path={str(ckpt)!r}: its {RUN_FILE} is unreadable; start a new run")
+    if cfg.get("logger") is not None and not _same_store(cfg, info):
+        raise ConfigError(f"ckpt_path={str(ckpt)!r} belongs to a run in the MLflow store {info['tracking_uri']}, "
+                          f"not {cfg.logger.tracking_uri}; pass that logger.tracking_uri (or paths.mlruns_dir)")  # fmt: skip
     if info.get("run_key") != run_key(cfg):
         diff = config_differences(info.get("config", {}), keyed_config(cfg)) if "config" in info else []
         named = ", ".join(diff[:8]) + (f" and {len(diff) - 8} more" if len(diff) > 8 else "") if diff else "the run key"

@@ -34,21 +34,27 @@ def set_threads(threads: int | None) -> int:
     return n
 
 
-def build_logger(cfg: DictConfig, run_id: str | None):
-    """The MLflow logger, with the store and experiment created first (see `ensure_experiment`)."""
+def build_logger(cfg: DictConfig, run_id: str | None, out_dir: Path):
+    """The MLflow logger, with the store and experiment created first (see `ensure_experiment`).
+
+    A resumed run keeps the tags that identify it (its overrides, command and run directory); the resuming
+    command is added as ``resumed_by``.
+    """
     if cfg.get("logger") is None:
         return None
     ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
     tags = run_tags()
     tags.update(hydra_tags())
-    tags["output_dir"] = str(cfg.paths.output_dir)
+    tags["output_dir"] = str(out_dir)
     # register_model and system_metrics are train.py's, not the Lightning logger's.
     logger_cfg = {k: v for k, v in cfg.logger.items() if k not in LOGGER_EXTRAS}
     logger = hydra.utils.instantiate(logger_cfg, tags=tags, run_id=run_id, _convert_="all")
     if run_id is not None:
         logger.experiment.update_run(run_id, status="RUNNING")
         for k, v in tags.items():
-            logger.experiment.set_tag(run_id, k, v)
+            if k not in ("overrides", "command", "output_dir", "sweep_id", "sweep_job"):
+                logger.experiment.set_tag(run_id, k, v)
+        logger.experiment.set_tag(run_id, "resumed_by", tags["command"])
     return logger
 
 
@@ -141,7 +147,7 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
 def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
     resume_ckpt, resume_run_id = resume_target(cfg)
     mark_orphans_killed(cfg)
-    key = run_key(cfg)
+    key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
     threads = set_threads(cfg.get("threads"))
     # Seeds data order, weights and dropout: a seed fixes every metric (tests/test_golden.py).
     L.seed_everything(cfg.seed, workers=True)
@@ -166,7 +172,7 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
         datamodule = hydra.utils.instantiate(cfg.data, encoder=encoder)
         model = build_model(cfg, encoder)
 
-        logger = build_logger(cfg, resume_run_id)
+        logger = build_logger(cfg, resume_run_id, out_dir)
         fit_timer = FitTimer()
         callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
         trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=[*callbacks, fit_timer],
@@ -175,7 +181,7 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
             log_config(logger, cfg)
             logger.log_hyperparams({"runtime/threads": threads})
         # run.json is how resume=true and ckpt_path= find and check this run; written atomically.
-        info = {"run_key": key, "config": keyed_config(cfg), "mlflow_run_id": logger.run_id if logger else None,
+        info = {"run_key": key, "config": keyed, "mlflow_run_id": logger.run_id if logger else None,
                 "tracking_uri": cfg.logger.tracking_uri if logger else None}  # fmt: skip
         tmp = out_dir / f".{RUN_FILE}.tmp"
         tmp.write_text(json.dumps(info, default=str))
@@ -227,6 +233,13 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
     if trainer.interrupted:
         raise KeyboardInterrupt("training was interrupted")
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    if logger is not None and resume_ckpt is not None:
+        # A run killed after its last epoch fits nothing here: its val/rollout values are the run's own.
+        logged = logger.experiment.get_run(logger.run_id).data.metrics
+        metrics = {
+            **{k: v for k, v in logged.items() if k.startswith(("val/", "rollout/", "time/to_target"))},
+            **metrics,
+        }
     metrics["time/fit_seconds"] = fit_seconds
 
     best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
@@ -242,25 +255,31 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
     if monitor is not None:
         monitor.finish()  # its last samples land before the run is closed
     if logger is not None:
-        finish_run(cfg, logger, datamodule, best, metrics)
+        finish_run(cfg, logger, datamodule, best, metrics, Path(trainer.default_root_dir))
         metrics["run_id"] = logger.run_id
     log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in ("val", "test", "long")})
     return metrics
 
 
-def finish_run(cfg: DictConfig, logger, datamodule, best: str, metrics: dict) -> None:
+def finish_run(cfg: DictConfig, logger, datamodule, best: str, metrics: dict, out_dir: Path) -> None:
     """Everything a finished run promises, then FINISHED: fit time, the best checkpoint, the data splits as
-    datasets, the paper's figures, and the planner as an MLflow model (registered if logger.register_model)."""
+    datasets, the paper's figures, and the planner as an MLflow model (registered if logger.register_model).
+    Each step is skipped when a killed earlier attempt already did it, so re-finishing adds nothing twice."""
     client, run_id = logger.experiment, logger.run_id
-    client.log_metric(run_id, "time/fit_seconds", metrics["time/fit_seconds"])
+    run = client.get_run(run_id)
+    if "time/fit_seconds" not in run.data.metrics:
+        client.log_metric(run_id, "time/fit_seconds", metrics["time/fit_seconds"])
     for split, status in datamodule.cache_status.items():
         client.set_tag(run_id, f"data.cache.{split}", status)
     log_splits(client, run_id, datamodule.datasets)
-    figures_dir = Path(cfg.paths.output_dir) / "figures"
-    paper_figures(client, run_id, figures_dir, formats=("png",))
+    try:
+        paper_figures(client, run_id, out_dir / "figures", formats=("png",))
+    except ValueError as exc:  # no validation history (e.g. trainer.limit_val_batches=0): nothing to draw
+        log.warning("no paper figures: %s", exc)
     if best:
         client.log_artifact(run_id, best, "checkpoints")
-        log_model(cfg, run_id, Path(best), metrics)
+        if "planner_model" not in run.data.tags:
+            log_model(cfg, run_id, Path(best), metrics)  # ends the run FINISHED (MLflow's fluent run context)
     client.set_terminated(run_id, "FINISHED")
 
 
@@ -274,10 +293,14 @@ def log_model(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:
 
     name = cfg.logger.get("register_model")
     mlflow.set_tracking_uri(cfg.logger.tracking_uri)
-    with mlflow.start_run(run_id=run_id):  # the fluent API is how MLflow 3 links a logged model to its run
+    mlflow.set_registry_uri(cfg.logger.tracking_uri)
+    client = mlflow.MlflowClient(cfg.logger.tracking_uri, registry_uri=cfg.logger.tracking_uri)
+    # The fluent run context is how MLflow 3 links a logged model to its run; leaving it marks the run
+    # FINISHED, so everything else happens inside it.
+    with mlflow.start_run(run_id=run_id):
         info = log_planner_model(best, REPO_ROOT / "src", registered_model_name=name)
-    if name and info.registered_model_version is not None:
-        client = mlflow.MlflowClient(cfg.logger.tracking_uri)
-        for key, value in metrics.items():
-            if key.startswith(("val/", "rollout/", "test/", "long/")):
-                client.set_model_version_tag(name, str(info.registered_model_version), key, f"{value:.6g}")
+        if name and info.registered_model_version is not None:
+            for key, value in metrics.items():
+                if key.startswith(("val/", "rollout/", "test/", "long/")):
+                    client.set_model_version_tag(name, str(info.registered_model_version), key, f"{value:.6g}")
+        client.set_tag(run_id, "planner_model", info.model_uri)

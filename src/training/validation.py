@@ -4,20 +4,17 @@ from __future__ import annotations
 
 from omegaconf import DictConfig
 
-from src.config.checks import check_choice, check_int, check_prob, check_writable_dir, get_key
+from src.config.checks import check_choice, check_int, check_prob, check_tracking_uri, check_writable_dir, get_key
 from src.config.errors import ConfigError
 from src.data.encoding import ENCODERS
 from src.data.generator import GENERATORS
 from src.models.networks import CELLS
 from src.task.world import MIN_EPISODE_LEN
-from src.tracking.store import sqlite_path
 
 # Cells are stored as int16 in the dataset cache, and one-hot inputs grow as 6 x grid_size: 256 is far
 # beyond the paper's 10 and far inside both limits.
 MAX_GRID_SIZE = 256
 MAX_SEED = 2**32 - 1  # numpy's and Lightning's seed range
-# Schemes MLflow's tracking client serves (a file:// store is refused by MLflow 3.18).
-TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
 
 
 def validate_train_config(cfg: DictConfig) -> None:
@@ -62,22 +59,6 @@ def validate_train_config(cfg: DictConfig) -> None:
     scheduler = get_key(cfg, "scheduler") if "scheduler" in cfg else None
     if scheduler is not None and not isinstance(scheduler, DictConfig):
         raise ConfigError(f"scheduler={scheduler!r} is not allowed; choose scheduler=none or scheduler=cosine")
-
-
-def check_tracking_uri(uri: str) -> None:
-    """A scheme MLflow serves, and for sqlite a database whose directory this process can write."""
-    scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""
-    if scheme not in TRACKING_SCHEMES:
-        raise ConfigError(
-            f"logger.tracking_uri={uri!r} is not allowed; use sqlite:///<path>.db or http(s)://<server> "
-            f"(schemes: {', '.join(TRACKING_SCHEMES)})"
-        )
-    db = sqlite_path(uri)
-    if scheme == "sqlite" and db is None:
-        raise ConfigError(f"logger.tracking_uri={uri!r} is not allowed; a sqlite store is sqlite:///<path>.db")
-    if db is not None:
-        try:
-            check_writable_dir("logger.tracking_uri", db.parent)
-        except ConfigError as exc:
-            reason = str(exc).split("; ", 1)[-1]
-            raise ConfigError(f"logger.tracking_uri={uri!r} is not allowed; {reason}") from exc
+    if scheduler and "_target_" not in scheduler:  # e.g. experiment=robust scheduler=none: eta_min alone
+        raise ConfigError(f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
+                          "(e.g. ~scheduler.eta_min), or choose scheduler=cosine")  # fmt: skip

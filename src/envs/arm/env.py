@@ -129,13 +129,16 @@ class ArmEnv:
         self._decision = str(decision)
         if decision.action_id == world.END:
             return self._seen.obs, StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
-        t0 = time.perf_counter()
         try:
-            outcome = execute_action(self.scene, decision.action_id, decision.place, failures=self.failures,
-                                     rng=self.rng)  # fmt: skip
+            return self._execute(decision)
         except Exception as exc:  # a simulator error ends this episode, not the evaluation; the log keeps it
-            log.exception("primitive %s crashed", decision)
+            log.exception("step %s crashed", decision)
             return self._seen.obs, StepInfo(event=Event.PHYSICAL_FAILURE, abort=f"error:{type(exc).__name__}")
+
+    def _execute(self, decision: Decision) -> tuple[dict, StepInfo]:
+        """The primitive, the scene read back, and maybe a disturbance."""
+        t0 = time.perf_counter()
+        outcome = execute_action(self.scene, decision.action_id, decision.place, failures=self.failures, rng=self.rng)
         extras = {
             "primitive": "place" if decision.action_id == world.PLACE else "pick",
             "wall_s": time.perf_counter() - t0,
