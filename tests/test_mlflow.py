@@ -142,14 +142,20 @@ def test_the_registered_model_decides_as_planner_act(trained, tmp_path, monkeypa
     uri, tmp = trained
     monkeypatch.chdir(tmp_path)  # resolving models:/ must not create a store in the working directory
     frame = _episode_observations()
+    client = mlflow.MlflowClient(uri, registry_uri=uri)
+    client.set_registered_model_alias(MODEL, "champion", "1")
+    # Our resolution first, with MLflow's process-wide URIs pointing elsewhere (the default ./mlruns).
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path}/elsewhere.db")
+    mlflow.set_registry_uri(f"sqlite:///{tmp_path}/elsewhere.db")
+    decided = {ref: _planner_decisions(Planner.from_checkpoint(ref, tracking_uri=uri), frame)
+               for ref in (f"models:/{MODEL}/1", f"models:/{MODEL}@champion", str(tmp / "run" / "checkpoints" / "best.ckpt"))}  # fmt: skip
+    assert not (tmp_path / "mlflow.db").exists()
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
     model = mlflow.pyfunc.load_model(f"models:/{MODEL}/1")
     got = [tuple(r) for r in model.predict(frame).itertuples(index=False)]
-    mlflow.MlflowClient(uri).set_registered_model_alias(MODEL, "champion", "1")
-    for ref in (f"models:/{MODEL}/1", f"models:/{MODEL}@champion", str(tmp / "run" / "checkpoints" / "best.ckpt")):
-        assert _planner_decisions(Planner.from_checkpoint(ref, tracking_uri=uri), frame) == got, ref
-    assert not (tmp_path / "mlflow.db").exists()
+    for ref, decisions in decided.items():
+        assert decisions == got, ref
 
 
 @pytest.mark.slow

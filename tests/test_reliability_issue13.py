@@ -60,7 +60,8 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
     resumed = subprocess.run(_args(tmp_path, "run2", "tp", FAULT, "resume=true"), cwd=REPO,
                              capture_output=True, text=True, timeout=300)  # fmt: skip
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "'val/action_acc'" in resumed.stderr.split("metrics: ")[-1], "the returned metrics keep the val values"
+    log = resumed.stdout + resumed.stderr
+    assert "metrics: " in log and "'val/action_acc'" in log.split("metrics: ")[-1], "the returned metrics keep val"
     (run,) = _runs(tmp_path, "tp")
     assert run.info.status == "FINISHED"
     assert {"test/action_acc", "long/action_acc", "time/fit_seconds"} <= set(run.data.metrics)

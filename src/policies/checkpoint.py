@@ -62,7 +62,11 @@ def _download_registered_model(ref: str, tracking_uri: str | None) -> Path:
         else:
             name, _, number = body.partition("/")
             version = client.get_model_version(name, number)
-        model_id = getattr(version, "model_id", None)
+        # MLflow 3 versions point at a logged model ("models:/m-<id>"); fetch its files from its own location,
+        # since MLflow's models:/ path would consult the process's default store instead of this one.
+        model_id = getattr(version, "model_id", None) or (
+            version.source.removeprefix("models:/") if str(version.source).startswith("models:/m-") else None
+        )
         location = client.get_logged_model(model_id).artifact_location if model_id else version.source
         return Path(mlflow.artifacts.download_artifacts(artifact_uri=location, tracking_uri=tracking_uri))
     except Exception as exc:  # MLflow raises several types for an unknown model, version or alias
