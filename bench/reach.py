@@ -13,11 +13,23 @@ CELLS = [(0, 0), (9, 0), (0, 9), (9, 9), (5, 4)]
 
 def probe(robot: str, cell_size: float, centre_from_base: tuple[float, float], gripper: str = "default") -> list[str]:
     """One outcome per probe cell: "ok", or the failing primitive and its reason."""
-    from src.envs.arm import primitives as P
-    from src.envs.arm.env import build_scene
     from src.envs.arm.scene import REACH
 
-    REACH.setdefault(robot, (0.0, 10.0))  # the probe is what measures the reach: do not reject the grid first
+    saved = REACH.get(robot)
+    REACH[robot] = (0.0, 10.0)  # the probe is what measures the reach: do not reject the grid first
+    try:
+        return _probe(robot, cell_size, centre_from_base, gripper)
+    finally:
+        if saved is None:
+            REACH.pop(robot)
+        else:
+            REACH[robot] = saved
+
+
+def _probe(robot: str, cell_size: float, centre_from_base: tuple[float, float], gripper: str) -> list[str]:
+    from src.envs.arm import primitives as P
+    from src.envs.arm.env import build_scene
+
     origin = np.array([centre_from_base[0], centre_from_base[1]]) - cell_size * 4.5
     scene = build_scene(robot, 10, cell_size, grid_origin=(0.0, 0.0), gripper=gripper)
     base = np.asarray(scene.robots[0].base_pos)[:2]

@@ -279,3 +279,30 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     assert info.disturbed and info.abort is None
     moved = [k for k in ("cube_a", "cube_b") if obs[k] != before[k]]
     assert len(moved) == 1 and obs[moved[0]] not in arm_env.state.key_cells()
+
+
+SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3"]  # docs/arm.md: Baxter, Sawyer, IIWA and Jaco do not yet
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", SWAPPING_ROBOTS)
+def test_each_supported_robot_picks_a_corner_and_places_on_the_opposite_one(robot):
+    from src.envs.arm.env import build_scene
+
+    scene = build_scene(robot, 10, 0.04)
+    try:
+        scene.reset_to((0, 0), (0, 3), (5, 5))
+        picked = P.pick(scene, "A")
+        assert picked.success, (robot, picked)
+        placed = P.place(scene, (9, 9))
+        assert placed.success and placed.cell == (9, 9), (robot, placed)
+    finally:
+        scene.close()
+
+
+def test_an_unknown_robot_is_refused_before_anything_runs():
+    from src.envs.arm.env import build_scene
+    from src.envs.base import EnvConfigError
+
+    with pytest.raises(EnvConfigError, match=r"env\.robot='NoSuchRobot' is not a robosuite robot; choose one of \["):
+        build_scene("NoSuchRobot", 10, 0.04)

@@ -15,7 +15,7 @@ import numpy as np
 from src.envs.arm.motion import NAN_STATE, OFF_TABLE
 from src.envs.arm.observer import SceneObservation, SceneObserver
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action
-from src.envs.arm.scene import SwapCubes
+from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
 from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
 from src.task.decision import Decision
@@ -55,7 +55,9 @@ def build_scene(
     )
     if grid_origin is not None:
         kwargs["grid_origin"] = tuple(grid_origin)
-    if gripper not in (None, "default"):
+    if gripper in (None, "default"):
+        gripper = GRIPPER_FOR.get(robot, "default")
+    if gripper != "default":
         kwargs["gripper_types"] = gripper
     return robosuite.make("SwapCubes", **kwargs)
 

@@ -28,17 +28,22 @@ from src.task.world import Cell, WorldState, sample_initial_state
 DEFAULT_GRID_SIZE = 10
 DEFAULT_CELL_SIZE = 0.04
 DEFAULT_CUBE_HALF_SIZE = 0.015
-# Distance in front of the robot base (world x) of the default grid's centre, per robot model (others: Panda's).
-GRID_CENTRE_FROM_BASE = {"Panda": 0.47, "UR5e": 0.56}
+# Distance in front of the robot base (world x) of the default grid's centre, per robot model (others: Panda's),
+# chosen with `python -m bench.reach` (docs/arm.md, "Other robots").
+GRID_CENTRE_FROM_BASE = {"Panda": 0.47, "UR5e": 0.56, "Kinova3": 0.40}
 
 # Horizontal distance (m) from the robot base within which top-down picks at table height succeeded in our
 # reach sweeps (grasp-site 1.5 cm above the table, approached from 10 cm); a grid with any cell outside this
-# annulus is rejected at construction. Robots not listed get the Panda's numbers.
-# UR5e: measured with gripper_types="PandaGripper"; its default Robotiq85 does not close in robosuite 1.5.
+# annulus is rejected at construction. Robots not listed get the Panda's numbers. For Kinova3 the
+# range is only that of the probed grid (its nearest edge to its farthest corner), not a measured annulus.
 REACH = {
     "Panda": (0.25, 0.72),
     "UR5e": (0.33, 0.85),
+    "Kinova3": (0.22, 0.62),
 }
+# The gripper each robot swaps with under env.gripper=default: UR5e's Robotiq85 does not close in robosuite 1.5,
+# and Kinova3's three-finger hand did not hold a 3 cm cube (docs/arm.md).
+GRIPPER_FOR = {"UR5e": "PandaGripper", "Kinova3": "PandaGripper"}
 
 # The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue), and
 # the camera that frames the board and the gripper for videos.
