@@ -174,3 +174,39 @@ def test_problem_has_only_the_cells_that_matter():
     assert "(holding b)" in text
     assert text.count("(handempty)") == 1  # a cube is held: handempty is only in the goal
     assert "(free c8_7)" in text  # the held cube's last cell is free
+
+
+_EPISODE_SCRIPT = """
+import numpy as np
+from src.policies.pddl import PDDLReplanner
+from src.task import world
+from tests.test_pddl_replanner import obs_of, run_episode
+with PDDLReplanner() as planner:
+    for seed in range(3):
+        state = world.WorldState(10, a=(1, 1), b=(8, 8), temp=(5, 5), a0=(1, 1), b0=(8, 8))
+        decisions = []
+        act = planner.act
+        planner.act = lambda obs: decisions.append(act(obs)) or decisions[-1]
+        run_episode(planner, state, np.random.default_rng(seed), world.FailureModel(0.2, 0.2, 0.0), 0.1)
+        planner.act = act
+        print(seed, [(d.action, d.x, d.y) for d in decisions])
+"""
+
+
+def test_same_plans_in_every_process():
+    """pyperplan grounds through sets of names; the replanner must not inherit PYTHONHASHSEED's order."""
+    import os
+    import subprocess
+    import sys
+
+    from src import REPO_ROOT
+
+    outputs = set()
+    for hash_seed in ("0", "1", "2", "3"):
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        done = subprocess.run(
+            [sys.executable, "-c", _EPISODE_SCRIPT], cwd=REPO_ROOT, env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        outputs.add(done.stdout)
+    assert len(outputs) == 1, outputs

@@ -18,6 +18,7 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
+import up_pyperplan.engine as up_pyperplan_engine
 from unified_planning.engines import PlanGenerationResultStatus
 from unified_planning.io import PDDLReader, PDDLWriter
 from unified_planning.model import Problem
@@ -100,6 +101,27 @@ def _quiet_pyperplan() -> None:
         root.addFilter(_PYPERPLAN_FILTER)
 
 
+def _sorted_grounding() -> None:
+    """Make pyperplan's grounded operator list sorted by name, once, when a replanner is built.
+
+    pyperplan grounds through sets of object names, so its operator order, and with it which of two
+    equally short plans a search returns (PickA or PickB first), follows Python's per-process string
+    hashing (PYTHONHASHSEED). With the operators sorted, breadth-first search returns the same plan in
+    every process; the heuristic searches stay hash-dependent (their relaxed-plan ties come from sets).
+    """
+    if getattr(up_pyperplan_engine._ground, "_sorted", False):
+        return
+    ground = up_pyperplan_engine._ground
+
+    def sorted_ground(*args, **kwargs):
+        task = ground(*args, **kwargs)
+        task.operators.sort(key=lambda op: op.name)
+        return task
+
+    sorted_ground._sorted = True
+    up_pyperplan_engine._ground = sorted_ground
+
+
 def _suppress_credits() -> None:
     # unified-planning prints an engine credits banner to stdout on every engine creation.
     get_environment().credits_stream = None
@@ -148,8 +170,11 @@ def problem_pddl(problem: Problem) -> str:
 class PDDLReplanner:
     """FF-Replan over the swap domain, with the learned planner's `reset()` / `act(obs)` contract.
 
-    ``search`` and ``heuristic`` are pyperplan's; the default, enforced hill-climbing on h_FF, is FF's
-    first phase. Enforced hill-climbing is incomplete, so when it finds nothing the planner falls back to
+    ``search`` and ``heuristic`` are pyperplan's. The default is breadth-first search: complete, shortest
+    plans, and on this domain's five-cell abstraction as fast as FF's enforced hill-climbing on h_FF
+    (``search="ehs", heuristic="hff"``), which is also offered. Only breadth-first search is reproducible
+    across processes (see `_sorted_grounding`), so a seeded evaluation gives the same metrics every time.
+    When ``search`` finds nothing (enforced hill-climbing is incomplete) the planner falls back to
     ``fallback_search`` (complete) with the same heuristic, as FF falls back to best-first search.
 
     Attributes:
@@ -160,8 +185,9 @@ class PDDLReplanner:
     Replan latency is measured where every policy's is, per decision (``latency_p99_us`` in the summary).
     """
 
-    def __init__(self, search: str = "ehs", heuristic: str = "hff", fallback_search: str = "wastar") -> None:
+    def __init__(self, search: str = "bfs", heuristic: str = "hff", fallback_search: str = "wastar") -> None:
         _quiet_pyperplan()
+        _sorted_grounding()
         self._domain = parse_domain()
         self._planner = OneshotPlanner(name="pyperplan", params={"search": search, "heuristic": heuristic})
         self._fallback = OneshotPlanner(name="pyperplan", params={"search": fallback_search, "heuristic": heuristic})
