@@ -7,9 +7,17 @@ net:
   hidden_size: 50
   num_layers: 3
   dropout: 0.0
+  arg_head: ${..arg_head}
+  # torch: PyTorch's default initialisers; keras: Keras's (experiment=paper_keras).
+  init: torch
 optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 0.001
   fused: true  # one kernel for all parameters: faster steps at batch 4 on CPU (docs/benchmarks.md)
+# The weight of arg_loss (the mean of the x and y losses); 2.0 is Keras's equal-weight sum of three losses.
 arg_loss_weight: 1.0
+# Place heads: classification (softmax over the grid's cells, the paper's discrete domain) or
+# regression (x, y in [0, 1], squared error on Place steps, decoded to the nearest cell: the paper's
+# continuous domain, Fig. 3). Pair regression with encoding=continuous for the paper's continuous model.
+arg_head: classification

@@ -18,7 +18,11 @@ SPEC_KEY = "policy_spec"
 
 
 class TeacherForcingModule(L.LightningModule):
-    """Cross-entropy on the action head over real steps, and on the x/y heads over Place steps.
+    """Cross-entropy on the action head over real steps, and on the x/y heads over Place steps
+    (cross-entropy for ``arg_head="classification"``, squared error for ``"regression"``).
+
+    loss = action_loss + arg_loss_weight * arg_loss, where arg_loss is the mean of the x and y losses; so
+    ``arg_loss_weight=2`` is Keras's equal-weight sum of the three heads' losses (``experiment=paper_keras``).
 
     Logs per epoch, for prefix in train/val (and test/long in the test stage): loss, action_loss,
     arg_loss, action_acc, arg_acc (per coordinate), place_acc (both), seq_acc (whole sequence).
@@ -31,6 +35,7 @@ class TeacherForcingModule(L.LightningModule):
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable | None = None,
         arg_loss_weight: float = 1.0,
+        arg_head: str = "classification",
         encoder_config: dict | None = None,
         net_config: dict | None = None,
     ):
@@ -40,14 +45,19 @@ class TeacherForcingModule(L.LightningModule):
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.arg_loss_weight = arg_loss_weight
+        if getattr(net, "arg_head", arg_head) != arg_head:
+            raise ValueError(f"model.arg_head={arg_head!r} but the network was built with {net.arg_head!r}")
+        self.arg_head = arg_head
         self._counts: dict[str, torch.Tensor] = {}  # per split: the summed counts vector
 
     def forward(self, x, state=None):
         return self.net(x, state)
 
     def _step(self, batch, prefix: str) -> torch.Tensor:
-        action_logits, x_logits, y_logits, _ = self.net(batch["obs"])
-        action_loss, arg_loss, counts = step_stats(action_logits, x_logits, y_logits, batch)
+        action_logits, x_out, y_out, _ = self.net(batch["obs"])
+        action_loss, arg_loss, counts = step_stats(
+            action_logits, x_out, y_out, batch, self.arg_head, getattr(self.net, "grid_size", None)
+        )
         if prefix in self._counts:
             self._counts[prefix] += counts
         else:

@@ -22,23 +22,36 @@ COUNT_KEYS = (
 )  # fmt: skip
 
 
-def step_stats(action_logits, x_logits, y_logits, batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def step_stats(
+    action_logits, x_out, y_out, batch, arg_head: str = "classification", grid_size: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Losses (means over real steps / Place steps) and detached counts for one batch.
 
-    action_logits [B, T, 4], x_logits/y_logits [B, T, G]; batch as built by `SequenceBatches`
-    (action [B, T] with -1 on padding, place [B, T, 2] with -1 off Place, mask/place_mask [B, T]).
-    Returns (action_loss, arg_loss, counts) with counts a float64 vector [len(COUNT_KEYS)];
-    arg_loss is the mean of the x and y cross-entropies.
+    action_logits [B, T, 4]; x_out/y_out: logits [B, T, G] (``arg_head="classification"``) or values in
+    [0, 1] of shape [B, T, 1] (``"regression"``, with ``grid_size`` to scale the target cells); batch as
+    built by `SequenceBatches` (action [B, T] with -1 on padding, place [B, T, 2] with -1 off Place,
+    mask/place_mask [B, T]). Returns (action_loss, arg_loss, counts) with counts a float64 vector
+    [len(COUNT_KEYS)]; arg_loss is the mean of the x and y losses (cross-entropy, or squared error in the
+    [0, 1] scale). Argument metrics compare decoded cells (argmax, or the nearest cell) with the labels.
     """
     mask, place_mask = batch["mask"], batch["place_mask"]
     action, place = batch["action"], batch["place"]
     action_loss = F.cross_entropy(action_logits.flatten(0, 1), action.flatten(), ignore_index=IGNORE, reduction="sum")
-    xy_logits = torch.stack((x_logits, y_logits), dim=2)  # [B, T, 2, G]
-    arg_loss = 0.5 * F.cross_entropy(xy_logits.flatten(0, 2), place.flatten(), ignore_index=IGNORE, reduction="sum")
+    if arg_head == "classification":
+        xy_logits = torch.stack((x_out, y_out), dim=2)  # [B, T, 2, G]
+        arg_loss = 0.5 * F.cross_entropy(xy_logits.flatten(0, 2), place.flatten(), ignore_index=IGNORE, reduction="sum")
+        cells = xy_logits.detach().argmax(-1)
+    else:
+        scale = grid_size - 1
+        xy = torch.cat((x_out, y_out), dim=-1)  # [B, T, 2] in [0, 1]
+        target = place.clamp(min=0).to(xy.dtype) / scale
+        # Multiplying by the mask (not indexing with it) keeps the step free of gather/scatter.
+        arg_loss = 0.5 * ((xy - target).square() * place_mask.unsqueeze(-1).to(xy.dtype)).sum()
+        cells = (xy.detach() * scale).round().clamp(0, scale).long()
 
     with torch.no_grad():
         action_ok = action_logits.argmax(-1) == action  # False on padding (label -1)
-        xy_ok = xy_logits.argmax(-1) == place  # [B, T, 2], False off Place
+        xy_ok = cells == place  # [B, T, 2], False off Place (label -1)
         both_ok = xy_ok.all(-1)
         # A step is right if its action is right and, on Place steps, both coordinates are.
         step_ok = action_ok & (both_ok | ~place_mask)

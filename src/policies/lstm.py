@@ -44,6 +44,7 @@ class SingleStep:
     def __init__(self, net: RecurrentNet):
         rnn = net.rnn
         self.cell, self.hidden = net.cell, rnn.hidden_size
+        self.arg_head, self.grid_size = getattr(net, "arg_head", "classification"), net.grid_size
         h = self.hidden
         self.layers = []
         for k in range(rnn.num_layers):
@@ -61,12 +62,23 @@ class SingleStep:
         self.heads_b = torch.cat([m.bias for m in heads]).detach().float().numpy()
         self.splits = np.cumsum([m.out_features for m in heads[:2]])
 
+    def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
+        """The place heads' raw outputs as a cell: the argmax of each, or (regression) the nearest cell to
+        the sigmoid of each, as `RecurrentNet.place_cells` decodes them."""
+        if self.arg_head == "classification":
+            return int(x_out.argmax()), int(y_out.argmax())
+        top = self.grid_size - 1
+        # float32 sigmoid and round-half-to-even, as torch.sigmoid and torch.round in the network.
+        values = (np.float32(1.0) / (np.float32(1.0) + np.exp(-np.concatenate([x_out, y_out])))) * np.float32(top)
+        x, y = np.clip(np.round(values), 0, top).astype(int)
+        return int(x), int(y)
+
     def initial_state(self):
         zeros = np.zeros(self.hidden, dtype=np.float32)
         return [(zeros, zeros) if self.cell == "lstm" else zeros for _ in self.layers]
 
     def __call__(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
-        """x: [input_size] -> ([action, x, y] logits, new state)."""
+        """x: [input_size] -> ([action, x, y] head outputs before any sigmoid, new state)."""
         h3 = 3 * self.hidden
         new_state = []
         for layer, s in zip(self.layers, state, strict=True):
@@ -136,10 +148,10 @@ class Planner:
         """
         values = validate_observation(obs, self.grid_size)
         x = self.encoder.encode_one(values)
-        (action_logits, x_logits, y_logits), self._state = self._step(x, self._state)
+        (action_logits, x_out, y_out), self._state = self._step(x, self._state)
         action = int(action_logits.argmax())
         if action == world.PLACE:
-            return Decision("Place", int(x_logits.argmax()), int(y_logits.argmax()))
+            return Decision("Place", *self._step.place_cell(x_out, y_out))
         return Decision(world.ACTIONS[action])
 
 
@@ -161,9 +173,8 @@ class BatchPlanner:
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.inference_mode():
             x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64))).unsqueeze(1)  # [N, 1, F]
-            a_logits, x_logits, y_logits, self.state = self.net(x, self.state)
-            place = torch.stack([x_logits[:, 0].argmax(1), y_logits[:, 0].argmax(1)], dim=1)
-            return a_logits[:, 0].argmax(1).numpy(), place.numpy()
+            a_logits, x_out, y_out, self.state = self.net(x, self.state)
+            return a_logits[:, 0].argmax(1).numpy(), self.net.place_cells(x_out[:, 0], y_out[:, 0]).numpy()
 
     def keep(self, mask: np.ndarray) -> None:
         rows = torch.from_numpy(mask)

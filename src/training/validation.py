@@ -8,7 +8,7 @@ from src.config.checks import check_choice, check_int, check_prob, check_trackin
 from src.config.errors import ConfigError
 from src.data.encoding import ENCODERS
 from src.data.generator import GENERATORS
-from src.models.networks import CELLS
+from src.models.networks import ARG_HEADS, CELLS, INITS
 from src.task.world import MIN_EPISODE_LEN
 
 # Cells are stored as int16 in the dataset cache, and one-hot inputs grow as 6 x grid_size: 256 is far
@@ -42,6 +42,8 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_choice(cfg, "data.generator", GENERATORS)
     check_choice(cfg, "encoding.name", sorted(ENCODERS))
     check_choice(cfg, "model.net.cell", sorted(CELLS))
+    check_choice(cfg, "model.arg_head", list(ARG_HEADS))
+    check_choice(cfg, "model.net.init", list(INITS))
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
     check_int(cfg, "trainer.max_epochs", 1)
