@@ -47,8 +47,12 @@ def build_logger(cfg: DictConfig, run_id: str | None, out_dir: Path):
     tags.update(hydra_tags())
     tags["output_dir"] = str(out_dir)
     # register_model and system_metrics are train.py's, not the Lightning logger's.
-    logger_cfg = {k: v for k, v in cfg.logger.items() if k not in LOGGER_EXTRAS}
-    logger = hydra.utils.instantiate(logger_cfg, tags=tags, run_id=run_id, _convert_="all")
+    logger_cfg = OmegaConf.to_container(cfg.logger, resolve=True)
+    logger_cls = hydra.utils.get_class(logger_cfg.pop("_target_"))
+    # Built directly, not through hydra.utils.instantiate: that would parse the tags (the command line)
+    # and a run name again as OmegaConf, so a literal "${seed}" in an override would fail to resolve.
+    kwargs = {k: v for k, v in logger_cfg.items() if k not in LOGGER_EXTRAS}
+    logger = logger_cls(**kwargs, tags=tags, run_id=run_id)
     if run_id is not None:
         logger.experiment.update_run(run_id, status="RUNNING")
         for k, v in tags.items():
