@@ -1,6 +1,8 @@
 """The paper's figures and the results table, regenerated from tracked MLflow runs.
 
     python figures.py --run <run_id>            # Fig. 6a/6b/7a/7b of one training run
+    python figures.py --runs <id>,<id>,<id>     # the same over a group (seeds): mean and min-max band
+    python figures.py --tag sweep_id=<id>       # the group: finished training runs with that tag
     python figures.py --results                 # docs/results.md from the named recipe runs
     python figures.py --sweep <sweep_id>        # size sweep: accuracy and training time vs size
     python figures.py --all                     # everything above that the store has
@@ -26,6 +28,7 @@ from mlflow.tracking import MlflowClient  # noqa: E402
 from src import REPO_ROOT  # noqa: E402
 from src.tracking.figures import PAPER_FIGURES, history, save_figure  # noqa: E402, F401  (PAPER_FIGURES: the names it draws)
 from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
+from src.tracking.figures import seed_group_figures  # noqa: E402
 
 DEFAULT_URI = f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db"
 PAPER = {"val_action_acc": 0.973, "val_arg_acc": 0.995, "long_action_acc": 0.91}
@@ -43,6 +46,10 @@ RECIPES = {
 }
 
 
+class FiguresError(Exception):
+    """A user's mistake (unknown run, experiment or tag): one line on stderr, exit status 2."""
+
+
 def save(fig, out: Path, name: str, client=None, run_ids=()) -> list[Path]:
     return save_figure(fig, out, name, client, run_ids)
 
@@ -51,14 +58,37 @@ def paper_figures(client, run_id: str, out: Path) -> list[Path]:
     try:
         return tracked_paper_figures(client, run_id, out)
     except ValueError as exc:
-        raise SystemExit(f"error: {exc}") from exc
+        raise FiguresError(f"{exc}") from exc
+
+
+def group_run_ids(client, experiment: str, runs: str | None, tag: str | None) -> list[str]:
+    """The run ids of ``--runs a,b,c`` (each must exist), or of the finished training runs with ``--tag k=v``."""
+    if runs:
+        ids = [r.strip() for r in runs.split(",") if r.strip()]
+        for rid in ids:
+            try:
+                client.get_run(rid)
+            except Exception as exc:  # MLflow raises several types for an unknown run
+                raise FiguresError(f"--runs: no MLflow run {rid!r} in this store") from exc
+        return ids
+    key, sep, value = tag.partition("=")
+    if not sep or not key:
+        raise FiguresError(f"--tag {tag!r} is not allowed; pass --tag KEY=VALUE, e.g. --tag sweep_id=<id>")
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        raise FiguresError(f"no MLflow experiment {experiment!r} in this store")
+    found = client.search_runs(
+        [exp.experiment_id], f"tags.`{key}` = '{value}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time ASC"],
+    )  # fmt: skip
+    return [r.info.run_id for r in found if r.data.tags.get("run_type") != "eval"]
 
 
 def find_runs(client, experiment: str) -> dict[str, object]:
     """The newest FINISHED training run for each recipe name."""
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
-        raise SystemExit(f"error: no MLflow experiment {experiment!r} in this store")
+        raise FiguresError(f"no MLflow experiment {experiment!r} in this store")
     found = {}
     runs = client.search_runs(
         [exp.experiment_id], "attributes.status = 'FINISHED'", order_by=["attributes.start_time DESC"]
@@ -220,7 +250,7 @@ def size_figure(client, experiment: str, sweep_id: str, out: Path) -> None:
     exp = client.get_experiment_by_name(experiment)
     runs = client.search_runs([exp.experiment_id], f"tags.sweep_id = '{sweep_id}' and attributes.status = 'FINISHED'")
     if not runs:
-        raise SystemExit(f"error: no finished runs with sweep_id {sweep_id!r}")
+        raise FiguresError(f"no finished runs with sweep_id {sweep_id!r}")
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.6))
     colours = {"1": "tab:blue", "2": "tab:orange", "3": "tab:green"}
     for r in sorted(runs, key=lambda r: r.data.params["model/net/num_layers"]):
@@ -246,6 +276,9 @@ def main(argv=None) -> int:
     p.add_argument("--tracking-uri", default=DEFAULT_URI)
     p.add_argument("--experiment", default="swap-cubes")
     p.add_argument("--run", help="training run id for the paper's four figures")
+    p.add_argument("--runs", help="comma-separated training run ids: Fig. 6a-7b as mean and min-max band")
+    p.add_argument("--tag", help="KEY=VALUE: the group is the finished training runs with that tag")
+    p.add_argument("--prefix", default="seeds", help="file name prefix of the group figures (default: seeds)")
     p.add_argument("--sweep", help="sweep id (tag) of a size sweep")
     p.add_argument("--results", action="store_true", help="write docs/results.md and the comparison figures")
     p.add_argument("--all", action="store_true", help="--results, plus the paper figures of paper-seed0")
@@ -254,8 +287,16 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     client = MlflowClient(args.tracking_uri)
     out = Path(args.out)
-    if not (args.run or args.sweep or args.results or args.all):
-        p.error("pass --run, --sweep, --results or --all")
+    if not (args.run or args.runs or args.tag or args.sweep or args.results or args.all):
+        p.error("pass --run, --runs, --tag, --sweep, --results or --all")
+    if args.runs or args.tag:
+        ids = group_run_ids(client, args.experiment, args.runs, args.tag)
+        try:
+            for path in seed_group_figures(client, ids, out, args.prefix):
+                print(path)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     if args.run:
         try:
             client.get_run(args.run)
@@ -276,5 +317,13 @@ def main(argv=None) -> int:
     return 0
 
 
+def cli(argv=None) -> int:
+    try:
+        return main(argv)
+    except FiguresError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cli())

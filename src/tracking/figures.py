@@ -56,3 +56,38 @@ def paper_figures(client, run_id: str, out: Path, formats=("png", "pdf")) -> lis
         ax.legend()
         made += save_figure(fig, out, name, client, [run_id], formats)
     return made
+
+
+def seed_group_figures(
+    client, run_ids: list[str], out: Path, prefix: str = "seeds", formats=("png", "pdf")
+) -> list[Path]:
+    """Fig. 6a/6b/7a/7b over a group of runs (e.g. seeds): per epoch the mean, and a min-max band, of train
+    (blue) and validation (red). Epochs are those every run has; the figures are logged to every run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    if len(run_ids) < 2:
+        raise ValueError(f"a group needs at least two runs, got {len(run_ids)}")
+    for rid in run_ids:
+        if not client.get_metric_history(rid, "val/action_acc"):
+            raise ValueError(f"run {rid} has no val/action_acc history; is it a training run?")
+    made = []
+    for name, (title, metric, ylabel) in PAPER_FIGURES.items():
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        for split, colour in (("train", "tab:blue"), ("val", "tab:red")):
+            series = [dict(zip(*history(client, rid, f"{split}/{metric}"), strict=True)) for rid in run_ids]
+            epochs = sorted(set.intersection(*(set(s) for s in series)))
+            values = np.array([[s[e] for e in epochs] for s in series])
+            label = "training" if split == "train" else "validation"
+            ax.plot(epochs, values.mean(0), color=colour, label=f"{label} (mean of {len(run_ids)})")
+            ax.fill_between(epochs, values.min(0), values.max(0), color=colour, alpha=0.25, linewidth=0)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"{title} (min-max band)")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        made += save_figure(fig, out, f"{prefix}_{name}", client, run_ids, formats)
+    return made

@@ -52,6 +52,7 @@ def build_logger(cfg: DictConfig, run_id: str | None, out_dir: Path):
     # Built directly, not through hydra.utils.instantiate: that would parse the tags (the command line)
     # and a run name again as OmegaConf, so a literal "${seed}" in an override would fail to resolve.
     kwargs = {k: v for k, v in logger_cfg.items() if k not in LOGGER_EXTRAS}
+    tags = {**(kwargs.pop("tags", None) or {}), **tags}  # a user's +logger.tags.<key>=<value>, then ours
     logger = logger_cls(**kwargs, tags=tags, run_id=run_id)
     if run_id is not None:
         logger.experiment.update_run(run_id, status="RUNNING")
