@@ -26,9 +26,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
 from src import REPO_ROOT  # noqa: E402
-from src.tracking.figures import PAPER_FIGURES, history, save_figure  # noqa: E402, F401  (PAPER_FIGURES: the names it draws)
+from src.tracking.figures import PAPER_FIGURES, history, save_figure, seed_group_figures  # noqa: E402, F401  (PAPER_FIGURES: the names it draws)
 from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
-from src.tracking.figures import seed_group_figures  # noqa: E402
 
 DEFAULT_URI = f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db"
 PAPER = {"val_action_acc": 0.973, "val_arg_acc": 0.995, "long_action_acc": 0.91}
