@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from src.models.networks import RecurrentNet
 from src.policies.lstm import BatchPlanner, Planner
 from src.task import world
+from src.task.events import Event
 from src.training.run import build_model, run_training
 from tests.conftest import compose_train
 
@@ -136,3 +137,60 @@ def test_paper_keras_loss_is_the_equal_weight_sum_of_three_cross_entropies(tmp_p
         + F.cross_entropy(y[places], place[..., 1][places])
     )
     assert torch.allclose(loss, expected, atol=1e-6)
+
+
+def test_failure_signal_on_the_grid_the_encoder_and_the_dataset():
+    from src.data.encoding import build_encoder, with_reports
+    from src.data.generator import run_expert_episode
+    from src.envs.grid import GridWorld
+    from src.task.decision import Decision
+    from src.task.observation import REPORT_LABELS, validate_observation
+
+    env = GridWorld(GRID, world.FailureModel(1.0, 1.0, 0.0))
+    obs = env.reset(seed=0)
+    assert obs["last_report"] == "ok"
+    obs, info = env.step(Decision("PickA"))
+    assert obs["last_report"] == "pick_slip" and not obs["gripper_full"]
+    env.failures = world.FailureModel(0.0, 1.0, 0.0)
+    obs, _ = env.step(Decision("PickA"))
+    assert obs["last_report"] == "ok" and obs["gripper_full"]
+    obs, _ = env.step(Decision("Place", *env.state.temp))
+    assert obs["last_report"] == "misplace"
+    values = validate_observation(obs, GRID, with_report=True)
+    assert len(values) == 8 and values[7] == REPORT_LABELS.index("misplace")
+    with pytest.raises(ValueError, match="last_report"):
+        validate_observation({k: v for k, v in obs.items() if k != "last_report"}, GRID, with_report=True)
+    with pytest.raises(ValueError, match="not allowed"):
+        validate_observation({**obs, "last_report": "dropped"}, GRID, with_report=True)
+    for name, base in (("discrete", 6 * GRID + 1), ("continuous", 7)):
+        plain, signal = build_encoder(name, GRID), build_encoder(name, GRID, failure_signal=True)
+        assert (plain.input_size, signal.input_size) == (base, base + 3)
+        x = signal.encode_one(values)
+        assert x[base:].tolist() == [0.0, 0.0, 1.0]  # one-hot of misplace
+        assert np.array_equal(x[:base], plain.encode_one(values[:7]))
+        assert np.array_equal(signal.encode(torch.tensor([values]))[0].numpy(), x)
+        assert signal.config()["failure_signal"] is True and "failure_signal" not in plain.config()
+    # Training data: each step carries the report of the step before it.
+    ep = run_expert_episode(GRID, np.random.default_rng(3), world.FailureModel(0.5, 0.5, 0.0))
+    obs8 = with_reports(ep.obs[None], ep.event[None], ep.action[None])[0]
+    assert obs8.shape == (len(ep), 8) and obs8[0, 7] == 0
+    for t in range(1, len(ep)):
+        expected = {Event.PICK_SLIP: "pick_slip", Event.MISPLACE: "misplace"}.get(int(ep.event[t - 1]), "ok")
+        assert REPORT_LABELS[obs8[t, 7]] == expected
+    assert (obs8[:, 7] > 0).any()
+
+
+def test_failure_signal_run_and_planner(tmp_path):
+    cfg = compose_train(["debug=tiny", "~logger", "test=false", "encoding.failure_signal=true"], tmp_path)
+    run_training(cfg)
+    planner = Planner.from_checkpoint(tmp_path / "out" / "checkpoints" / "best.ckpt")
+    assert planner.encoder.failure_signal and planner.net.rnn.input_size == 6 * GRID + 1 + 3
+    obs = {"cube_a": (1, 1), "cube_b": (8, 8), "gripper_full": False, "temp": (5, 5)}
+    with pytest.raises(ValueError, match="failure_signal"):
+        planner.act(obs)
+    assert planner.act({**obs, "last_report": "ok"}).action in world.ACTIONS
+    # The batched grid rollout feeds the same reports.
+    from src.evaluation.rollout import rollout_batch
+
+    out = rollout_batch(BatchPlanner(planner), 20, world.FailureModel(0.2, 0.2, 0.0), GRID, 30, seed=0)
+    assert out["steps"].min() >= 1

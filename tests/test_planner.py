@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from src.data.encoding import ContinuousEncoder, DiscreteEncoder
+from src.data.encoding import ContinuousEncoder, DiscreteEncoder, with_reports
 from src.data.generator import run_expert_episode
 from src.envs.grid import GridWorld
 from src.evaluation.rollout import rollout_episode
@@ -16,15 +16,18 @@ from src.policies.expert import ExpertPolicy
 from src.policies.lstm import Planner
 from src.task import world
 from src.task.decision import Decision
-from src.task.observation import observation_dict
+from src.task.events import Event
+from src.task.observation import REPORT_LABELS, observation_dict
 from src.task.world import FailureModel
 
 
 def _obs_dicts(ep):
+    """The episode's observations as env dicts, with the executor's report the generator's events imply."""
+    obs = with_reports(ep.obs[None], ep.event[None], ep.action[None])[0]
     return [
         {"cube_a": (int(o[0]), int(o[1])), "cube_b": (int(o[2]), int(o[3])), "gripper_full": bool(o[4]),
-         "temp": (int(o[5]), int(o[6]))}
-        for o in ep.obs
+         "temp": (int(o[5]), int(o[6])), "last_report": REPORT_LABELS[o[7]]}
+        for o in obs
     ]  # fmt: skip
 
 
@@ -122,6 +125,10 @@ def test_grid_world_driven_by_expert_reproduces_generator_episodes(disturb_p):
             seen.append(obs)
         assert seen == _obs_dicts(ep)
         assert info.success
+        # The executor reports exactly the injected failures of the previous step.
+        reports = [o["last_report"] for o in seen[1:]]
+        assert reports.count("pick_slip") == int((ep.event[:-1] == Event.PICK_SLIP).sum())
+        assert reports.count("misplace") == int((ep.event[:-1] == Event.MISPLACE).sum())
 
 
 def test_success_rejects_end_before_the_swap():

@@ -251,6 +251,7 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     """The same layout as the grid world for a seed, and injected failures reported as the grid reports them."""
     from src.envs.grid import GridWorld
     from src.task.decision import Decision
+    from src.task.observation import REPORT_LABELS, validate_observation
     from src.task.world import FailureModel
 
     grid = GridWorld(10)
@@ -262,14 +263,18 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     obs, info = arm_env.step(Decision("PickA"))
     assert (info.event, info.abort, obs["gripper_full"]) == (Event.PICK_SLIP, None, False)
     assert info.extras["primitive"] == "pick" and info.extras["wall_s"] > 0
+    assert obs["last_report"] == "pick_slip"  # the executor's report, for encoding.failure_signal
     arm_env.failures = FailureModel(0.0, 1.0, 0.0)
     obs, info = arm_env.step(Decision("PickA"))
-    assert info.event == Event.OK and obs["gripper_full"] is True
+    assert info.event == Event.OK and obs["gripper_full"] is True and obs["last_report"] == "ok"
     target = arm_env.state.temp
     obs, info = arm_env.step(Decision("Place", *target))
     assert info.event == Event.MISPLACE and obs["cube_a"] in neighbours(target, 10)
+    assert obs["last_report"] == "misplace"
     obs, info = arm_env.step(Decision("Place", 0, 0))
-    assert info.event == Event.INVALID  # nothing held
+    assert info.event == Event.INVALID and obs["last_report"] == "ok"  # nothing held, nothing changed
+    # A planner trained with the signal reads the arm's observation: 7 integers and the report's code.
+    assert validate_observation(obs, 10, with_report=True)[7] == REPORT_LABELS.index("ok")
     _, info = arm_env.step(Decision("End"))
     assert info.done and not info.success
     # A disturbance moves a resting cube to another free cell, and the observation sees it there.

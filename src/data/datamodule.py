@@ -15,7 +15,7 @@ import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, SequentialSampler
 
 from src.data.cache import config_key, load_or_build
-from src.data.encoding import Encoder
+from src.data.encoding import Encoder, with_reports
 from src.data.generator import GENERATORS
 from src.task.events import INJECTED_FAILURES
 from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel
@@ -47,7 +47,10 @@ class SequenceBatches(Dataset):
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], encoder: Encoder):
-        self.obs = encoder.encode(torch.from_numpy(arrays["obs"].astype(np.int64)))
+        obs = arrays["obs"]
+        if encoder.failure_signal:
+            obs = with_reports(obs, arrays["event"], arrays["action"])
+        self.obs = encoder.encode(torch.from_numpy(obs.astype(np.int64)))
         self.action = torch.from_numpy(arrays["action"].astype(np.int64))
         self.place = torch.from_numpy(arrays["place"].astype(np.int64))
         self.lengths = torch.from_numpy(arrays["lengths"].astype(np.int64))

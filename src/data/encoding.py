@@ -1,7 +1,9 @@
 """Observation encoders: integer observations [..., 7] -> network inputs [..., input_size].
 
 Both the datamodule and the online planner encode through these classes, so a checkpoint's
-encoder is rebuilt exactly from its stored config.
+encoder is rebuilt exactly from its stored config. With ``failure_signal`` an encoder reads an 8th
+column, the executor's report of the last action (a code into `src.task.observation.REPORTS`), and
+appends it one-hot; without, any 8th column is ignored.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from src.task.observation import REPORTS, report_codes
 from src.task.world import OBS_DIM
 
 COORD_COLUMNS = (0, 1, 2, 3, 5, 6)  # ax, ay, bx, by, tx, ty
@@ -21,15 +24,28 @@ class Encoder:
 
     name: str = ""
 
-    def __init__(self, grid_size: int):
+    def __init__(self, grid_size: int, failure_signal: bool = False):
         self.grid_size = int(grid_size)
+        self.failure_signal = bool(failure_signal)
 
     @property
     def input_size(self) -> int:
+        return self.base_size + (len(REPORTS) if self.failure_signal else 0)
+
+    @property
+    def base_size(self) -> int:
+        """Inputs for the 7 observation integers."""
         raise NotImplementedError
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs: [..., 7] integer tensor -> [..., input_size] float32."""
+        """obs: [..., 7] integer tensor ([..., 8] with ``failure_signal``) -> [..., input_size] float32."""
+        base = self.encode_base(obs[..., :OBS_DIM])
+        if not self.failure_signal:
+            return base
+        report = F.one_hot(obs[..., OBS_DIM].long(), len(REPORTS)).to(base.dtype)
+        return torch.cat([base, report], dim=-1)
+
+    def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
@@ -37,11 +53,22 @@ class Encoder:
         raise NotImplementedError
 
     def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
-        """One observation (7 ints) -> [input_size] float32, without torch (the planner's hot path)."""
-        return self.encode(torch.tensor(obs).view(1, -1))[0].numpy()
+        """One observation (7 ints; 8 with ``failure_signal``) -> [input_size] float32, without torch (the
+        planner's hot path)."""
+        base = self.encode_one_base(obs[:OBS_DIM])
+        if not self.failure_signal:
+            return base
+        report = np.zeros(len(REPORTS), dtype=np.float32)
+        report[obs[OBS_DIM]] = 1.0
+        return np.concatenate([base, report])
+
+    def encode_one_base(self, obs: tuple[int, ...]) -> np.ndarray:
+        return self.encode_base(torch.tensor(obs).view(1, -1))[0].numpy()
 
     def config(self) -> dict:
-        return {"name": self.name, "grid_size": self.grid_size}
+        # failure_signal only when set: checkpoints and cache keys from before it stay as they were.
+        extra = {"failure_signal": True} if self.failure_signal else {}
+        return {"name": self.name, "grid_size": self.grid_size, **extra}
 
 
 class DiscreteEncoder(Encoder):
@@ -53,10 +80,10 @@ class DiscreteEncoder(Encoder):
     name = "discrete"
 
     @property
-    def input_size(self) -> int:
+    def base_size(self) -> int:
         return 6 * self.grid_size + 1
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+    def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
         obs = obs.long()
         hot = F.one_hot(obs[..., list(COORD_COLUMNS)], self.grid_size).float()  # [..., 6, G]
         hot = hot.flatten(-2)
@@ -64,9 +91,9 @@ class DiscreteEncoder(Encoder):
         grip = obs[..., GRIPPER_COLUMN : GRIPPER_COLUMN + 1].float()
         return torch.cat([hot[..., : 4 * g], grip, hot[..., 4 * g :]], dim=-1)
 
-    def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
+    def encode_one_base(self, obs: tuple[int, ...]) -> np.ndarray:
         g = self.grid_size
-        x = np.zeros(self.input_size, dtype=np.float32)
+        x = np.zeros(self.base_size, dtype=np.float32)
         ax, ay, bx, by, grip, tx, ty = obs
         x[[ax, g + ay, 2 * g + bx, 3 * g + by, 4 * g + 1 + tx, 5 * g + 1 + ty]] = 1.0
         x[4 * g] = grip
@@ -74,6 +101,7 @@ class DiscreteEncoder(Encoder):
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         g = self.grid_size
+        x = x[..., : self.base_size]  # the report, if any, is not part of the 7 integers
         coords = torch.cat([x[..., : 4 * g], x[..., 4 * g + 1 :]], dim=-1)
         coords = coords.unflatten(-1, (6, g)).argmax(-1)
         grip = x[..., 4 * g].round().long()
@@ -89,21 +117,22 @@ class ContinuousEncoder(Encoder):
     name = "continuous"
 
     @property
-    def input_size(self) -> int:
+    def base_size(self) -> int:
         return OBS_DIM
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+    def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.float()
         scale = torch.full((OBS_DIM,), 1.0 / (self.grid_size - 1))
         scale[GRIPPER_COLUMN] = 1.0
         return x * scale
 
-    def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
+    def encode_one_base(self, obs: tuple[int, ...]) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32) / np.float32(self.grid_size - 1)
         x[GRIPPER_COLUMN] = obs[GRIPPER_COLUMN]
         return x
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
+        x = x[..., : self.base_size]
         scale = torch.full((OBS_DIM,), float(self.grid_size - 1))
         scale[GRIPPER_COLUMN] = 1.0
         return (x * scale).round().long()
@@ -112,8 +141,21 @@ class ContinuousEncoder(Encoder):
 ENCODERS = {cls.name: cls for cls in (DiscreteEncoder, ContinuousEncoder)}
 
 
-def build_encoder(name: str, grid_size: int) -> Encoder:
+def build_encoder(name: str, grid_size: int, failure_signal: bool = False) -> Encoder:
     """The encoder called ``name``; a one-line ValueError lists the known ones otherwise."""
     if name not in ENCODERS:
         raise ValueError(f"encoding must be one of {sorted(ENCODERS)}, got {name!r}")
-    return ENCODERS[name](grid_size)
+    return ENCODERS[name](grid_size, failure_signal)
+
+
+def encoder_from_config(config: dict) -> Encoder:
+    """The encoder an `Encoder.config()` dict (as a checkpoint stores it) describes."""
+    return build_encoder(config["name"], config["grid_size"], config.get("failure_signal", False))
+
+
+def with_reports(obs: np.ndarray, event: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """Episodes' observations [N, T, 7] with the executor's report of the previous step's action appended
+    ([N, T, 8]; "ok" at the first step), from that step's event and action."""
+    reports = np.zeros(obs.shape[:-1] + (1,), dtype=obs.dtype)
+    reports[:, 1:, 0] = report_codes(event[:, :-1], action[:, :-1])
+    return np.concatenate([obs, reports], axis=-1)

@@ -11,7 +11,7 @@ import numpy as np
 from src.envs.base import StepInfo
 from src.task import world
 from src.task.decision import Decision
-from src.task.observation import observation_dict
+from src.task.observation import observation_dict, report_of
 from src.task.world import FailureModel, WorldState
 
 
@@ -42,7 +42,7 @@ class GridWorld:
         if not done:
             self.state, disturbed = world.disturb(self.state, self.rng, self.failures.disturb_p)
         info = StepInfo(event=event, disturbed=disturbed, done=done, success=done and self.state.is_swapped())
-        return observation_dict(self.state), info
+        return observation_dict(self.state, report_of(event, action)), info
 
     def close(self) -> None:
         pass

@@ -13,6 +13,7 @@ from src.task import batch_world as bw
 from src.task import world
 from src.task.decision import Decision
 from src.task.events import INJECTED_FAILURES, Event
+from src.task.observation import report_codes
 from src.task.world import FailureModel
 
 OUTCOMES = ("success", "premature_end", "timeout", "aborted")
@@ -105,6 +106,8 @@ def rollout_batch(policy: BatchPolicy, episodes: int, failures: FailureModel, gr
                   max_steps: int = 100, seed: int = 0) -> dict[str, np.ndarray | float]:  # fmt: skip
     """Run ``policy`` in ``episodes`` grid episodes at once until each says End or uses ``max_steps``.
 
+    The policy sees observations [N, 8]: `world.OBS_FIELDS` and the code of the executor's last report.
+
     The world and the network step all N episodes together (`src.task.batch_world`): one matrix product per
     layer per step instead of N matvecs. The episodes are drawn from ``np.random.default_rng(seed)`` as a
     batch, so they are not those of `rollout_episode` for the same seed: the two agree in distribution, not
@@ -116,12 +119,14 @@ def rollout_batch(policy: BatchPolicy, episodes: int, failures: FailureModel, gr
     out = {k: np.zeros(episodes, dtype=np.int64) for k in ("steps", "pick_slip", "misplace", "invalid", "disturbances")}
     outcome = np.full(episodes, OUTCOMES.index("timeout"))
     live = np.arange(episodes)
+    report = np.zeros(episodes, dtype=np.int64)  # the executor's report of the last action, as the envs send it
     t0 = time.perf_counter()
     policy.reset(episodes)
     for step in range(1, max_steps + 1):
-        action, place = policy.act(s.observation())
+        action, place = policy.act(np.concatenate([s.observation(), report[:, None]], axis=1))
         u = rng.random((5, len(live)))
         s, event = bw.apply_actions(s, action, place, failures, u[0], u[1])
+        report = report_codes(event, action)
         out["steps"][live] = step
         for kind in (Event.PICK_SLIP, Event.MISPLACE, Event.INVALID):
             out[kind.label][live] += event == kind
@@ -132,7 +137,7 @@ def rollout_batch(policy: BatchPolicy, episodes: int, failures: FailureModel, gr
         go = ~ended
         if not go.any():
             break
-        s, live = s.take(go), live[go]
+        s, live, report = s.take(go), live[go], report[go]
         policy.keep(go)
         s, moved = bw.disturb(s, failures.disturb_p, u[2][go], u[3][go], u[4][go])
         out["disturbances"][live] += moved

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import torch
 
-from src.data.encoding import Encoder, build_encoder
+from src.data.encoding import Encoder, encoder_from_config
 from src.models.lit_module import SPEC_KEY
 from src.models.networks import RecurrentNet
 
@@ -108,5 +108,4 @@ def net_from_checkpoint(ckpt: dict) -> tuple[RecurrentNet, Encoder]:
         net.load_state_dict(state)
     except RuntimeError as exc:
         raise CheckpointError(f"checkpoint weights do not match its network config: {exc}") from exc
-    enc = spec["encoder"]
-    return net.eval(), build_encoder(enc["name"], enc["grid_size"])
+    return net.eval(), encoder_from_config(spec["encoder"])

@@ -146,7 +146,7 @@ class Planner:
 
         A bad observation raises ValueError and leaves the recurrent state as it was.
         """
-        values = validate_observation(obs, self.grid_size)
+        values = validate_observation(obs, self.grid_size, with_report=self.encoder.failure_signal)
         x = self.encoder.encode_one(values)
         (action_logits, x_out, y_out), self._state = self._step(x, self._state)
         action = int(action_logits.argmax())

@@ -1,9 +1,12 @@
 """The planner's observation: a dict of integer cells and the gripper bit, and its validation.
 
-    {"cube_a": (x, y), "cube_b": (x, y), "gripper_full": bool, "temp": (x, y)}
+    {"cube_a": (x, y), "cube_b": (x, y), "gripper_full": bool, "temp": (x, y), "last_report": "ok"}
 
-A held cube reports the cell it last rested on, in every env. `validate_observation` turns the dict into
-the 7 integers of `world.OBS_FIELDS`, or raises a one-line ValueError naming the field.
+A held cube reports the cell it last rested on, in every env. ``last_report`` is the executor's report of
+the last action (one of `REPORT_LABELS`: ok, pick_slip, misplace; "ok" before the first); every env sends
+it, and only a planner trained with ``encoding.failure_signal=true`` reads it (the paper's suggested
+"other inputs like motion planner failures"). `validate_observation` turns the dict into the 7 integers of
+`world.OBS_FIELDS` (and the report's code, when asked), or raises a one-line ValueError naming the field.
 """
 
 from __future__ import annotations
@@ -12,22 +15,57 @@ from typing import Any
 
 import numpy as np
 
-from src.task.world import NONE, WorldState
+from src.task.events import Event
+from src.task.world import NONE, PICK_A, PICK_B, WorldState
 
 OBS_KEYS = ("cube_a", "cube_b", "gripper_full", "temp")
 CELL_KEYS = ("cube_a", "cube_b", "temp")
+REPORT_KEY = "last_report"
+# What an executor can tell about its last action, by code: it did it, the pick came up empty, the cube
+# landed elsewhere. Disturbances are not the executor's to report.
+REPORTS = (Event.OK, Event.PICK_SLIP, Event.MISPLACE)
+REPORT_LABELS = tuple(e.label for e in REPORTS)
 
 
-def validate_observation(obs: Any, grid_size: int) -> tuple[int, ...]:
-    """The observation as the 7 integers of `world.OBS_FIELDS`, or a ValueError naming the field."""
+def report_of(event: Event, action: int) -> Event:
+    """The executor's report of an action with this outcome: a pick or place that failed in the simulator
+    (nothing injected) reads as a slip or a misplace too; an invalid action changed nothing: ok."""
+    if event == Event.PHYSICAL_FAILURE:
+        return Event.PICK_SLIP if action in (PICK_A, PICK_B) else Event.MISPLACE
+    return event if event in REPORTS else Event.OK
+
+
+def report_codes(event: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """`report_of` over arrays of events and actions: codes into `REPORTS`."""
+    event, action = np.asarray(event), np.asarray(action)
+    code = np.zeros(event.shape, dtype=np.int64)
+    is_pick = (action == PICK_A) | (action == PICK_B)
+    code[(event == Event.PICK_SLIP) | ((event == Event.PHYSICAL_FAILURE) & is_pick)] = REPORTS.index(Event.PICK_SLIP)
+    code[(event == Event.MISPLACE) | ((event == Event.PHYSICAL_FAILURE) & ~is_pick)] = REPORTS.index(Event.MISPLACE)
+    return code
+
+
+def validate_observation(obs: Any, grid_size: int, with_report: bool = False) -> tuple[int, ...]:
+    """The observation as the 7 integers of `world.OBS_FIELDS` (with ``with_report``, an 8th: the code of
+    ``last_report`` in `REPORTS`, which must then be present), or a ValueError naming the field."""
     if not isinstance(obs, dict):
         raise ValueError(f"observation must be a dict with keys {list(OBS_KEYS)}, got {type(obs).__name__}")
     missing = [k for k in OBS_KEYS if k not in obs]
     if missing:
         raise ValueError(f"observation is missing {missing}; required keys are {list(OBS_KEYS)}")
-    extra = sorted(set(obs) - set(OBS_KEYS))
+    extra = sorted(set(obs) - {*OBS_KEYS, REPORT_KEY})
     if extra:
-        raise ValueError(f"observation has unknown keys {extra}; allowed keys are {list(OBS_KEYS)}")
+        raise ValueError(f"observation has unknown keys {extra}; allowed keys are {[*OBS_KEYS, REPORT_KEY]}")
+    report = ()
+    if with_report:
+        if REPORT_KEY not in obs:
+            raise ValueError(f"observation is missing {REPORT_KEY!r} (one of {list(REPORT_LABELS)}): this planner was "
+                             "trained with encoding.failure_signal=true")  # fmt: skip
+        if obs[REPORT_KEY] not in REPORT_LABELS:
+            raise ValueError(
+                f"observation[{REPORT_KEY!r}]={obs[REPORT_KEY]!r} is not allowed; use one of {list(REPORT_LABELS)}"
+            )
+        report = (REPORT_LABELS.index(obs[REPORT_KEY]),)
     cells = {}
     for key in CELL_KEYS:
         value = obs[key]
@@ -46,9 +84,11 @@ def validate_observation(obs: Any, grid_size: int) -> tuple[int, ...]:
         raise ValueError(f"observation['gripper_full'] must be a bool, got {grip!r}")
     if cells["cube_a"] == cells["cube_b"]:
         raise ValueError(f"observation puts cube_a and cube_b on one cell {cells['cube_a']}; they must differ")
-    return (*cells["cube_a"], *cells["cube_b"], int(bool(grip)), *cells["temp"])
+    return (*cells["cube_a"], *cells["cube_b"], int(bool(grip)), *cells["temp"], *report)
 
 
-def observation_dict(state: WorldState) -> dict:
-    """The planner observation of a world state (a held cube reports its last resting cell)."""
-    return {"cube_a": state.a, "cube_b": state.b, "gripper_full": state.held != NONE, "temp": state.temp}
+def observation_dict(state: WorldState, report: Event = Event.OK) -> dict:
+    """The planner observation of a world state (a held cube reports its last resting cell) and the
+    executor's report of the action that led to it."""
+    return {"cube_a": state.a, "cube_b": state.b, "gripper_full": state.held != NONE, "temp": state.temp,
+            REPORT_KEY: report.label}  # fmt: skip

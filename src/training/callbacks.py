@@ -7,7 +7,7 @@ import time
 
 import lightning as L
 
-from src.data.encoding import build_encoder
+from src.data.encoding import encoder_from_config
 from src.envs.grid import GridWorld
 from src.evaluation.evaluate import evaluate_policy
 from src.policies.lstm import Planner
@@ -31,8 +31,7 @@ class GridRollout(L.Callback):
     def on_validation_epoch_end(self, trainer, pl_module):
         if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every:
             return
-        enc_cfg = pl_module.hparams.encoder_config
-        encoder = build_encoder(enc_cfg["name"], enc_cfg["grid_size"])
+        encoder = encoder_from_config(pl_module.hparams.encoder_config)
         # A CPU copy: the planner's NumPy step reads the weights once, and training goes on with the original.
         planner = Planner(copy.deepcopy(pl_module.net).cpu(), encoder)
         env = GridWorld(encoder.grid_size, self.failures)

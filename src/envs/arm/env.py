@@ -20,6 +20,7 @@ from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
 from src.task.decision import Decision
 from src.task.events import Event
+from src.task.observation import REPORT_KEY, report_of
 from src.task.world import FailureModel, WorldState
 
 log = logging.getLogger(__name__)
@@ -108,7 +109,12 @@ class ArmEnv:
         self.observer.reset()
         self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
         self._seen = self.observer()
-        return self._seen.obs
+        self._report = Event.OK
+        return self._obs()
+
+    def _obs(self) -> dict:
+        """What the observer sees, and the executor's report of the last primitive."""
+        return {**self._seen.obs, REPORT_KEY: self._report.label}
 
     def caption(self) -> list[str]:
         """What a video frame says: the decision being executed and the last event, recoveries included."""
@@ -130,12 +136,14 @@ class ArmEnv:
         self._steps += 1
         self._decision = str(decision)
         if decision.action_id == world.END:
-            return self._seen.obs, StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
+            self._report = Event.OK
+            return self._obs(), StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
         try:
             return self._execute(decision)
         except Exception as exc:  # a simulator error ends this episode, not the evaluation; the log keeps it
             log.exception("step %s crashed", decision)
-            return self._seen.obs, StepInfo(event=Event.PHYSICAL_FAILURE, abort=f"error:{type(exc).__name__}")
+            self._report = report_of(Event.PHYSICAL_FAILURE, decision.action_id)
+            return self._obs(), StepInfo(event=Event.PHYSICAL_FAILURE, abort=f"error:{type(exc).__name__}")
 
     def _execute(self, decision: Decision) -> tuple[dict, StepInfo]:
         """The primitive, the scene read back, and maybe a disturbance."""
@@ -161,7 +169,8 @@ class ArmEnv:
         if abort is None:
             disturbed = self._disturb()
         self._note(event, disturbed)
-        return self._seen.obs, StepInfo(event=event, disturbed=disturbed, abort=abort, extras=extras)
+        self._report = report_of(event, decision.action_id)
+        return self._obs(), StepInfo(event=event, disturbed=disturbed, abort=abort, extras=extras)
 
     def _disturb(self) -> bool:
         """`world.disturb` on the observed state; a moved cube is lifted to its new cell at rest."""
