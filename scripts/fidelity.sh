@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# The runs behind docs/fidelity.md (issue 14): every number there comes from this script's MLflow runs.
+#   bash scripts/fidelity.sh fast        # the fast-recipe table (minutes)
+#   bash scripts/fidelity.sh paper       # the paper-recipe table (about 10 min per run on one core)
+#   bash scripts/fidelity.sh seeds       # experiment=paper vs experiment=paper_keras, seeds 0-2
+#   bash scripts/fidelity.sh signal      # encoding.failure_signal on and off
+# Closed loop: evaluate.py on the grid, 10,000 episodes, batched, no baselines (their success is 1.0).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+
+run_id() {  # the newest finished training run with this MLflow run name
+  $PY - "$1" <<'PYEOF'
+import sys
+from mlflow.tracking import MlflowClient
+from src import REPO_ROOT
+client = MlflowClient(f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db")
+exp = client.get_experiment_by_name("swap-cubes")
+runs = client.search_runs([exp.experiment_id], f"tags.`mlflow.runName` = '{sys.argv[1]}' and attributes.status = 'FINISHED'",
+                          order_by=["attributes.start_time DESC"], max_results=1)
+print(runs[0].info.run_id)
+PYEOF
+}
+
+train_eval() {  # name, then train.py overrides; evaluates at failure_p 0.2 (and EVAL_EXTRA conditions)
+  local name=$1; shift
+  $PY train.py "$@" "logger.run_name=$name"
+  local id; id=$(run_id "$name")
+  for cond in ${EVALS:-"eval.failure_p=0.2"}; do
+    $PY evaluate.py "checkpoint=runs:/$id" eval.episodes=10000 eval.batched=true 'eval.baselines=[]' ${cond//,/ }
+  done
+}
+
+case "${1:-}" in
+  fast)
+    train_eval fast-discrete-classification experiment=fast
+    train_eval fast-continuous-classification experiment=fast encoding=continuous
+    train_eval fast-continuous-regression experiment=fast encoding=continuous model.arg_head=regression
+    train_eval fast-discrete-regression experiment=fast model.arg_head=regression ;;
+  paper)
+    train_eval paper-continuous-classification experiment=paper encoding=continuous
+    train_eval paper-continuous-regression experiment=paper encoding=continuous model.arg_head=regression
+    train_eval paper-discrete-regression experiment=paper model.arg_head=regression ;;
+  seeds)
+    $PY train.py -m experiment=paper seed=0,1,2 'logger.run_name=paper-seed${seed}' &
+    $PY train.py -m experiment=paper_keras seed=0,1,2 'logger.run_name=paper-keras-seed${seed}'
+    wait
+    for n in paper-seed0 paper-seed1 paper-seed2 paper-keras-seed0 paper-keras-seed1 paper-keras-seed2; do
+      $PY evaluate.py "checkpoint=runs:/$(run_id $n)" eval.episodes=10000 eval.batched=true 'eval.baselines=[]'
+    done
+    $PY figures.py --runs "$(run_id paper-seed0),$(run_id paper-seed1),$(run_id paper-seed2)" --prefix paper_3seeds
+    $PY figures.py --runs "$(run_id paper-keras-seed0),$(run_id paper-keras-seed1),$(run_id paper-keras-seed2)" \
+      --prefix paper_keras_3seeds ;;
+  signal)
+    EVALS="eval.failure_p=0.2 eval.failure_p=0.5 eval.failure_p=0.2,eval.disturb_p=0.1"
+    train_eval fast-signal-off experiment=fast
+    train_eval fast-signal-on experiment=fast encoding.failure_signal=true
+    train_eval fast-disturb-signal-off experiment=fast data.disturb_p=0.1
+    train_eval fast-disturb-signal-on experiment=fast data.disturb_p=0.1 encoding.failure_signal=true ;;
+  *) echo "usage: bash scripts/fidelity.sh fast|paper|seeds|signal" >&2; exit 2 ;;
+esac
