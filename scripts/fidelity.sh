@@ -4,6 +4,7 @@
 #   bash scripts/fidelity.sh paper       # the paper-recipe table (about 10 min per run on one core)
 #   bash scripts/fidelity.sh seeds       # experiment=paper vs experiment=paper_keras, seeds 0-2
 #   bash scripts/fidelity.sh signal      # encoding.failure_signal on and off
+#   bash scripts/fidelity.sh regression_weight   # the regression heads with a 50x argument loss weight
 # Closed loop: evaluate.py on the grid, 10,000 episodes, batched, no baselines (their success is 1.0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,6 +38,10 @@ case "${1:-}" in
     train_eval fast-continuous-classification experiment=fast encoding=continuous
     train_eval fast-continuous-regression experiment=fast encoding=continuous model.arg_head=regression
     train_eval fast-discrete-regression experiment=fast model.arg_head=regression ;;
+  regression_weight)  # how much of the regression head's gap is the squared error's small scale
+    train_eval fast-continuous-regression-w50 experiment=fast encoding=continuous model.arg_head=regression \
+      model.arg_loss_weight=50
+    train_eval fast-discrete-regression-w50 experiment=fast model.arg_head=regression model.arg_loss_weight=50 ;;
   paper)
     train_eval paper-continuous-classification experiment=paper encoding=continuous
     train_eval paper-continuous-regression experiment=paper encoding=continuous model.arg_head=regression
@@ -57,5 +62,5 @@ case "${1:-}" in
     train_eval fast-signal-on experiment=fast encoding.failure_signal=true
     train_eval fast-disturb-signal-off experiment=fast data.disturb_p=0.1
     train_eval fast-disturb-signal-on experiment=fast data.disturb_p=0.1 encoding.failure_signal=true ;;
-  *) echo "usage: bash scripts/fidelity.sh fast|paper|seeds|signal" >&2; exit 2 ;;
+  *) echo "usage: bash scripts/fidelity.sh fast|paper|seeds|signal|regression_weight" >&2; exit 2 ;;
 esac
