@@ -57,10 +57,12 @@ case "${1:-}" in
     $PY figures.py --runs "$(run_id paper-keras-seed0),$(run_id paper-keras-seed1),$(run_id paper-keras-seed2)" \
       --prefix paper_keras_3seeds ;;
   signal)
+    # All 20 epochs (callbacks=default): fast's early stop watches only action accuracy, which the signal
+    # makes easy long before the place heads have learned.
     EVALS="eval.failure_p=0.2 eval.failure_p=0.5 eval.failure_p=0.2,eval.disturb_p=0.1"
-    train_eval fast-signal-off experiment=fast
-    train_eval fast-signal-on experiment=fast encoding.failure_signal=true
-    train_eval fast-disturb-signal-off experiment=fast data.disturb_p=0.1
-    train_eval fast-disturb-signal-on experiment=fast data.disturb_p=0.1 encoding.failure_signal=true ;;
+    train_eval fast-signal-off experiment=fast callbacks=default
+    train_eval fast-signal-on experiment=fast callbacks=default encoding.failure_signal=true
+    train_eval fast-disturb-signal-off experiment=fast callbacks=default data.disturb_p=0.1
+    train_eval fast-disturb-signal-on experiment=fast callbacks=default data.disturb_p=0.1 encoding.failure_signal=true ;;
   *) echo "usage: bash scripts/fidelity.sh fast|paper|seeds|signal|regression_weight" >&2; exit 2 ;;
 esac
