@@ -124,6 +124,10 @@ BAD_INPUTS = [
     ("data.generator=fast", "data.generator"),
     ("threads=-3", "threads"),
     ("seed=99999999999", "seed"),
+    ("model.arg_head=regresion", "model.arg_head"),
+    ("model.net.arg_head=regression", "model.net.arg_head"),
+    ("model.net.init=tf", "model.net.init"),
+    ("encoding.failure_signal=maybe", "encoding.failure_signal"),
 ]
 
 

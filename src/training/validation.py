@@ -41,8 +41,12 @@ def validate_train_config(cfg: DictConfig) -> None:
         )
     check_choice(cfg, "data.generator", GENERATORS)
     check_choice(cfg, "encoding.name", sorted(ENCODERS))
+    check_choice(cfg, "encoding.failure_signal", [False, True])
     check_choice(cfg, "model.net.cell", sorted(CELLS))
     check_choice(cfg, "model.arg_head", list(ARG_HEADS))
+    if get_key(cfg, "model.net.arg_head") != get_key(cfg, "model.arg_head"):
+        raise ConfigError(f"model.net.arg_head={get_key(cfg, 'model.net.arg_head')!r} is not allowed: it must equal "
+                          f"model.arg_head={get_key(cfg, 'model.arg_head')!r}; set model.arg_head only")  # fmt: skip
     check_choice(cfg, "model.net.init", list(INITS))
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
