@@ -5,6 +5,7 @@
 #   bash scripts/fidelity.sh seeds       # experiment=paper vs experiment=paper_keras, seeds 0-2
 #   bash scripts/fidelity.sh signal      # encoding.failure_signal on and off
 #   bash scripts/fidelity.sh regression_weight   # the regression heads with a 50x argument loss weight
+#   bash scripts/fidelity.sh keras_ablation      # paper_keras's three changes one at a time
 # Closed loop: evaluate.py on the grid, 10,000 episodes, batched, no baselines (their success is 1.0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -57,12 +58,18 @@ case "${1:-}" in
     $PY figures.py --runs "$(run_id paper-keras-seed0),$(run_id paper-keras-seed1),$(run_id paper-keras-seed2)" \
       --prefix paper_keras_3seeds ;;
   signal)
-    # All 20 epochs (callbacks=default): fast's early stop watches only action accuracy, which the signal
-    # makes easy long before the place heads have learned.
+    # All 20 epochs (callbacks=default), and the checkpoint chosen on val/seq_acc (every step of a sequence
+    # right): with the signal, action accuracy reaches 1.0 within a few epochs, before the place heads have
+    # learned, so fast's early stop and a val/action_acc selection would both keep an early epoch.
     EVALS="eval.failure_p=0.2 eval.failure_p=0.5 eval.failure_p=0.2,eval.disturb_p=0.1"
-    train_eval fast-signal-off experiment=fast callbacks=default
-    train_eval fast-signal-on experiment=fast callbacks=default encoding.failure_signal=true
-    train_eval fast-disturb-signal-off experiment=fast callbacks=default data.disturb_p=0.1
-    train_eval fast-disturb-signal-on experiment=fast callbacks=default data.disturb_p=0.1 encoding.failure_signal=true ;;
-  *) echo "usage: bash scripts/fidelity.sh fast|paper|seeds|signal|regression_weight" >&2; exit 2 ;;
+    SEL="callbacks=default callbacks.model_checkpoint.monitor=val/seq_acc"
+    train_eval fast-signal-off experiment=fast $SEL
+    train_eval fast-signal-on experiment=fast $SEL encoding.failure_signal=true
+    train_eval fast-disturb-signal-off experiment=fast $SEL data.disturb_p=0.1
+    train_eval fast-disturb-signal-on experiment=fast $SEL data.disturb_p=0.1 encoding.failure_signal=true ;;
+  keras_ablation)  # experiment=paper with one of paper_keras's three changes at a time, seed 0
+    train_eval paper-keras-init-only experiment=paper model.net.init=keras
+    train_eval paper-keras-loss-only experiment=paper model.arg_loss_weight=2.0
+    train_eval paper-keras-eps-only experiment=paper model.optimizer.eps=1e-7 ;;
+  *) echo "usage: bash scripts/fidelity.sh fast|paper|seeds|signal|regression_weight|keras_ablation" >&2; exit 2 ;;
 esac
