@@ -65,16 +65,20 @@ def accuracy_cells(client, r) -> list[str]:
 def heads_table(client, exp_id: str, recipe: str) -> list[str]:
     lines = [f"| `{recipe}`: encoding + arg head | val action | val arg | test action | test arg | long action | "
              "long arg | closed loop, failure_p 0.2 | fit | run |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for enc, head in HEADS:
-        name = f"{recipe}-{enc}-{head}"
-        if recipe == "paper" and (enc, head) == ("discrete", "classification"):
+    rows = [(f"{enc} + {head}", f"{recipe}-{enc}-{head}") for enc, head in HEADS]
+    rows += [
+        (f"{enc} + regression, arg_loss_weight 50", f"{recipe}-{enc}-regression-w50")
+        for enc in ("continuous", "discrete")
+    ]
+    for label, name in rows:
+        if name == "paper-discrete-classification":
             name = "paper-seed0"
         r = training_run(client, exp_id, name)
         if r is None:
             continue
         ev = evaluations(client, exp_id, r.info.run_id).get(("0.2", "0.0"))
         wall = r.data.metrics.get("time/fit_seconds", 0) / 60
-        lines.append(f"| {enc} + {head} | " + " | ".join(accuracy_cells(client, r)) +
+        lines.append(f"| {label} | " + " | ".join(accuracy_cells(client, r)) +
                      f" | {success(ev)} | {wall:.1f} min | `{r.info.run_id[:8]}` ({name}) |")  # fmt: skip
     return lines
 
@@ -103,6 +107,25 @@ def seeds_table(client, exp_id: str) -> list[str]:
             summary.append(f"| {recipe} | mean ± sd | " + " | ".join(
                 f"{statistics.mean(cols[k]):.4f} ± {statistics.stdev(cols[k]):.4f}" for k in [*keys, "success"]) + " | |")  # fmt: skip
     return lines + summary
+
+
+ABLATION = [("experiment=paper (PyTorch defaults)", "paper-seed0"), ("+ Keras initialisers only", "paper-keras-init-only"),
+            ("+ equal-weight loss sum only", "paper-keras-loss-only"), ("+ Adam eps 1e-7 only", "paper-keras-eps-only"),
+            ("experiment=paper_keras (all three)", "paper-keras-seed0")]  # fmt: skip
+
+
+def ablation_table(client, exp_id: str) -> list[str]:
+    lines = ["| seed 0 | val action | val arg | test action | test arg | long action | long arg | closed loop, failure_p 0.2 "
+             "| run |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for label, name in ABLATION:
+        r = training_run(client, exp_id, name)
+        if r is None:
+            continue
+        ev = evaluations(client, exp_id, r.info.run_id).get(("0.2", "0.0"))
+        lines.append(
+            f"| {label} | " + " | ".join(accuracy_cells(client, r)) + f" | {success(ev)} | `{r.info.run_id[:8]}` |"
+        )
+    return lines
 
 
 def signal_table(client, exp_id: str) -> list[str]:
@@ -135,6 +158,7 @@ def main(argv=None) -> int:
     for title, lines in (("heads, paper recipe", heads_table(client, exp.experiment_id, "paper")),
                          ("heads, fast recipe", heads_table(client, exp.experiment_id, "fast")),
                          ("paper vs paper_keras", seeds_table(client, exp.experiment_id)),
+                         ("keras ablation", ablation_table(client, exp.experiment_id)),
                          ("failure signal", signal_table(client, exp.experiment_id))):  # fmt: skip
         print(f"### {title}\n")
         print("\n".join(lines) + "\n")
