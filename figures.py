@@ -5,7 +5,7 @@
     python figures.py --tag sweep_id=<id>       # the group: finished training runs with that tag
     python figures.py --results                 # docs/results.md from the named recipe runs
     python figures.py --sweep <sweep_id>        # size sweep: accuracy and training time vs size
-    python figures.py --all                     # everything above that the store has
+    python figures.py --all                     # everything above that the store has (the paper-seed* group too)
 
 Figures are PNG + PDF under --out (default docs/figures) and are logged as artifacts to the run
 or runs they came from.
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
     p.add_argument("--prefix", default="seeds", help="file name prefix of the group figures (default: seeds)")
     p.add_argument("--sweep", help="sweep id (tag) of a size sweep")
     p.add_argument("--results", action="store_true", help="write docs/results.md and the comparison figures")
-    p.add_argument("--all", action="store_true", help="--results, plus the paper figures of paper-seed0")
+    p.add_argument("--all", action="store_true", help="--results, plus the paper figures of paper-seed0 and of the paper-seed0-2 group")
     p.add_argument("--out", default=str(REPO_ROOT / "docs" / "figures"))
     p.add_argument("--results-md", default=str(REPO_ROOT / "docs" / "results.md"))
     args = p.parse_args(argv)
@@ -310,6 +310,9 @@ def main(argv=None) -> int:
         runs = find_runs(client, args.experiment)
         if args.all and "paper-seed0" in runs:
             paper_figures(client, runs["paper-seed0"].info.run_id, out)
+        seeds = [runs[f"paper-seed{s}"].info.run_id for s in range(3) if f"paper-seed{s}" in runs]
+        if args.all and len(seeds) >= 2:
+            seed_group_figures(client, seeds, out, "paper_3seeds")
         print(results_table(client, args.experiment, Path(args.results_md), out))
         length_figure(client, runs, out)
         success_vs_failure(client, args.experiment, out)
