@@ -14,6 +14,7 @@ optimizer:
   _target_: torch.optim.Adam
   _partial_: true
   lr: 0.001
+  eps: 1.0e-8  # PyTorch's default (Keras's is 1e-7: experiment=paper_keras)
   fused: true  # one kernel for all parameters: faster steps at batch 4 on CPU (docs/benchmarks.md)
 # The weight of arg_loss (the mean of the x and y losses); 2.0 is Keras's equal-weight sum of three losses.
 arg_loss_weight: 1.0
