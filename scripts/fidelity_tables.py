@@ -35,9 +35,9 @@ def training_run(client, exp_id: str, name: str):
 
 
 def evaluations(client, exp_id: str, run_id: str) -> dict[tuple[str, str], object]:
-    """(failure_p, disturb_p) -> the newest grid evaluation of this training run."""
+    """(failure_p, disturb_p) -> the newest grid evaluation of this training run (arm runs left out)."""
     out = {}
-    query = f"tags.run_type = 'eval' and tags.training_run_id = '{run_id}'"
+    query = f"tags.run_type = 'eval' and tags.env = 'grid' and tags.training_run_id = '{run_id}'"
     for r in client.search_runs([exp_id], query, order_by=["attributes.start_time DESC"]):
         key = (r.data.params.get("eval.failure_p"), r.data.params.get("eval.disturb_p"))
         out.setdefault(key, r)
