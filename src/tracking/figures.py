@@ -34,46 +34,23 @@ def save_figure(fig, out: Path, name: str, client=None, run_ids=(), formats=("pn
     return paths
 
 
-def paper_figures(client, run_id: str, out: Path, formats=("png", "pdf")) -> list[Path]:
-    """Fig. 6a/6b/7a/7b: train (blue) and validation (red) against epoch, as in the paper; logged to the run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def _check_training_run(client, run_id: str) -> None:
     if not client.get_metric_history(run_id, "val/action_acc"):
         raise ValueError(f"run {run_id} has no val/action_acc history; is it a training run?")
-    made = []
-    for name, (title, metric, ylabel) in PAPER_FIGURES.items():
-        fig, ax = plt.subplots(figsize=(5, 3.6))
-        for split, colour in (("train", "tab:blue"), ("val", "tab:red")):
-            x, y = history(client, run_id, f"{split}/{metric}")
-            ax.plot(x, y, color=colour, label="training" if split == "train" else "validation")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel(ylabel)
-        ax.set_title(title)
-        ax.grid(alpha=0.3)
-        ax.legend()
-        made += save_figure(fig, out, name, client, [run_id], formats)
-    return made
 
 
-def seed_group_figures(
-    client, run_ids: list[str], out: Path, prefix: str = "seeds", formats=("png", "pdf")
-) -> list[Path]:
-    """Fig. 6a/6b/7a/7b over a group of runs (e.g. seeds): per epoch the mean, and a min-max band, of train
-    (blue) and validation (red). Epochs are those every run has; the figures are logged to every run."""
+def _draw(client, run_ids: list[str], out: Path, prefix: str, formats) -> list[Path]:
+    """Fig. 6a/6b/7a/7b, train (blue) and validation (red) against epoch, logged to every run: one run's
+    curves, or for several the per-epoch mean with a min-max band (over the epochs every run has)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    if len(run_ids) < 2:
-        raise ValueError(f"a group needs at least two runs, got {len(run_ids)}")
     for rid in run_ids:
-        if not client.get_metric_history(rid, "val/action_acc"):
-            raise ValueError(f"run {rid} has no val/action_acc history; is it a training run?")
+        _check_training_run(client, rid)
+    group = len(run_ids) > 1
     made = []
     for name, (title, metric, ylabel) in PAPER_FIGURES.items():
         fig, ax = plt.subplots(figsize=(5, 3.6))
@@ -82,12 +59,28 @@ def seed_group_figures(
             epochs = sorted(set.intersection(*(set(s) for s in series)))
             values = np.array([[s[e] for e in epochs] for s in series])
             label = "training" if split == "train" else "validation"
-            ax.plot(epochs, values.mean(0), color=colour, label=f"{label} (mean of {len(run_ids)})")
-            ax.fill_between(epochs, values.min(0), values.max(0), color=colour, alpha=0.25, linewidth=0)
+            if group:
+                label += f" (mean of {len(run_ids)})"
+                ax.fill_between(epochs, values.min(0), values.max(0), color=colour, alpha=0.25, linewidth=0)
+            ax.plot(epochs, values.mean(0), color=colour, label=label)
         ax.set_xlabel("epoch")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"{title} (min-max band)")
+        ax.set_title(f"{title} (min-max band)" if group else title)
         ax.grid(alpha=0.3)
         ax.legend()
-        made += save_figure(fig, out, f"{prefix}_{name}", client, run_ids, formats)
+        made += save_figure(fig, out, f"{prefix}_{name}" if prefix else name, client, run_ids, formats)
     return made
+
+
+def paper_figures(client, run_id: str, out: Path, formats=("png", "pdf")) -> list[Path]:
+    """Fig. 6a/6b/7a/7b of one training run, as in the paper; logged to the run."""
+    return _draw(client, [run_id], out, "", formats)
+
+
+def seed_group_figures(
+    client, run_ids: list[str], out: Path, prefix: str = "seeds", formats=("png", "pdf")
+) -> list[Path]:
+    """Fig. 6a/6b/7a/7b over a group of runs (e.g. seeds): the mean and a min-max band; logged to every run."""
+    if len(run_ids) < 2:
+        raise ValueError(f"a group needs at least two runs, got {len(run_ids)}")
+    return _draw(client, run_ids, out, prefix, formats)
