@@ -280,7 +280,11 @@ def main(argv=None) -> int:
     p.add_argument("--prefix", default="seeds", help="file name prefix of the group figures (default: seeds)")
     p.add_argument("--sweep", help="sweep id (tag) of a size sweep")
     p.add_argument("--results", action="store_true", help="write docs/results.md and the comparison figures")
-    p.add_argument("--all", action="store_true", help="--results, plus the paper figures of paper-seed0 and of the paper-seed0-2 group")
+    p.add_argument(
+        "--all",
+        action="store_true",
+        help="--results, plus the paper figures of paper-seed0 and of the paper-seed0-2 group",
+    )
     p.add_argument("--out", default=str(REPO_ROOT / "docs" / "figures"))
     p.add_argument("--results-md", default=str(REPO_ROOT / "docs" / "results.md"))
     args = p.parse_args(argv)

@@ -180,3 +180,39 @@ def test_mlflow_models_serve_answers_an_episode(trained):
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
+
+
+_RACE = """
+import sys, time
+import numpy as np
+from mlflow.tracking import MlflowClient
+from src.tracking.datasets import log_splits
+uri, run_id, start = sys.argv[1], sys.argv[2], float(sys.argv[3])
+client = MlflowClient(uri)
+while time.time() < start:
+    time.sleep(0.001)
+for k in range(6):  # six splits, each new to the store, logged by every process at about the same time
+    split = {"features": np.zeros((2, 3, 7), dtype=np.int16), "settings": {"k": k}, "digest": f"d{k:015d}",
+             "profile": {"episodes": 2}}
+    log_splits(client, run_id, {f"long{k}": split})
+"""
+
+
+def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path):
+    """Sweep jobs share the long split; MLflow's insert-if-missing races between processes (a CI failure)."""
+    from mlflow.tracking import MlflowClient
+
+    from src.tracking.store import ensure_experiment
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    exp = ensure_experiment(uri, "race", str(tmp_path / "artifacts"))
+    client = MlflowClient(uri)
+    runs = [client.create_run(exp).info.run_id for _ in range(6)]
+    start = time.time() + 8  # every process imported and waiting before the first insert
+    procs = [subprocess.Popen([sys.executable, "-c", _RACE, uri, rid, str(start)], cwd=REPO, env=_env(),
+                              stderr=subprocess.PIPE, text=True) for rid in runs]  # fmt: skip
+    errors = [p.communicate(timeout=120)[1] for p in procs]
+    assert all(p.returncode == 0 for p in procs), "\n".join(e[-1500:] for e in errors if e)
+    for rid in runs:
+        names = {d.dataset.name for d in client.get_run(rid).inputs.dataset_inputs}
+        assert names == {f"long{k}" for k in range(6)}

@@ -41,7 +41,7 @@ def test_failure_sweep_on_joblib_records_one_run_per_job(tmp_path):
 @pytest.mark.slow
 def test_four_parallel_jobs_one_failing_give_four_runs_and_a_nonzero_exit(tmp_path):
     # eps=-1 passes the config checks and fails at run time, in torch.optim.Adam.
-    proc = _multirun(tmp_path, "pj", "+model.optimizer.eps=1e-8,1e-7,-1.0,1e-6", "hydra/launcher=joblib",
+    proc = _multirun(tmp_path, "pj", "model.optimizer.eps=1e-8,1e-7,-1.0,1e-6", "hydra/launcher=joblib",
                      "hydra.launcher.n_jobs=2")  # fmt: skip
     assert proc.returncode != 0, "a failed job is reported, not swallowed"
     runs = _runs(tmp_path, "pj")

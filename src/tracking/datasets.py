@@ -34,5 +34,26 @@ def log_splits(client, run_id: str, splits: dict[str, dict]) -> list[str]:
         ds = GeneratedSplit(s["features"], s["settings"], name, s["digest"], s["profile"])
         inputs.append(DatasetInput(ds._to_mlflow_entity(), tags=[InputTag(MLFLOW_DATASET_CONTEXT, name)]))
     if inputs:
-        client.log_inputs(run_id, datasets=inputs)
+        _log_inputs(client, run_id, inputs)
     return [i.dataset.name for i in inputs]
+
+
+def _log_inputs(client, run_id: str, inputs: list, attempts: int = 5) -> None:
+    """``client.log_inputs``, retried when another process inserted the same dataset first.
+
+    MLflow's sqlite store looks a dataset up by (experiment, name, digest) and inserts it when missing; two
+    sweep jobs logging one split (the long split is the same for every failure_p) can both miss it, and the
+    second insert fails on the unique key. On the retry the lookup finds the other's row and links to it.
+    """
+    import time
+
+    from mlflow.exceptions import MlflowException
+
+    for attempt in range(attempts):
+        try:
+            client.log_inputs(run_id, datasets=inputs)
+            return
+        except MlflowException as exc:
+            if "UNIQUE constraint failed: datasets" not in str(exc) or attempt == attempts - 1:
+                raise
+            time.sleep(0.05 * (attempt + 1))
