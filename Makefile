@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: train test bench lint clean
+.PHONY: train test bench lint clean keras-venv
 
 $(STAMP): requirements.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -23,8 +23,15 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench $(ARGS)
 
+# The paper's stack (Keras 3 on TensorFlow) in its own virtualenv, for `python -m bench --only keras`.
+keras-venv: .venv-keras/.installed
+.venv-keras/.installed:
+	$(PY) -m venv .venv-keras
+	.venv-keras/bin/python -m pip install --quiet tensorflow-cpu==2.21.0
+	touch $@
+
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check . && $(BIN)/lint-imports
 
 clean:
-	rm -rf $(VENV) .cache outputs multirun
+	rm -rf $(VENV) .venv-keras .cache outputs multirun

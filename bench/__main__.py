@@ -5,6 +5,7 @@ Every figure is a median over repeats; ratios compare runs measured in the same 
     python -m bench                  # everything quick (a few minutes)
     python -m bench --full           # also a full 150-epoch paper run and time-to-accuracy runs (~10 min more)
     python -m bench --only planner generator
+    python -m bench --only keras     # the paper's stack beside the project (needs `make keras-venv`)
 
 Each group is a module of this package with ``GROUPS`` (the row groups it writes) and ``run(record)``.
 """
@@ -15,25 +16,27 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench import full_runs, generator, grid, planner, robosuite, serving, training
+from bench import full_runs, generator, grid, keras_reference, planner, robosuite, serving, training
 from bench.common import Recorder, machine
 from bench.markdown import write_markdown
 from src import REPO_ROOT
 
 BENCHES = {"training": training, "generator": generator, "planner": planner, "grid": grid, "robosuite": robosuite,
            "serving": serving}  # fmt: skip
+# Run only when asked for with --only: they need something the project's environment does not have.
+OPTIONAL = {"keras": keras_reference}
 
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--only", nargs="*", choices=sorted(BENCHES), help="run only these groups")
+    p.add_argument("--only", nargs="*", choices=sorted(BENCHES | OPTIONAL), help="run only these groups")
     p.add_argument("--full", action="store_true", help="also run full paper/fast trainings (about 10 min)")
     p.add_argument("--out", default=str(REPO_ROOT / "docs" / "benchmarks.md"))
     args = p.parse_args(argv)
     desc = machine()
     print(desc)
-    modules = [BENCHES[name] for name in args.only or BENCHES] + ([full_runs] if args.full else [])
+    modules = [(BENCHES | OPTIONAL)[name] for name in args.only or BENCHES] + ([full_runs] if args.full else [])
     rows, fresh = [], set()
     for module in modules:
         record = Recorder(module.GROUPS)

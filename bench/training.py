@@ -22,7 +22,6 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     import hydra
     import lightning as L
 
-    from src.models.lit_module import TeacherForcingModule
     from src.models.metrics import step_stats
 
     cfg = compose(["experiment=paper"])  # the paper's data, network and optimizer; the Trainer is built here
@@ -32,26 +31,8 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     steps_per_epoch = len(dm.train_dataloader())
     make_optimizer = hydra.utils.instantiate(cfg.model.optimizer)
 
-    class EpochTimer(L.Callback):
-        def __init__(self):
-            self.times, self._t = [], 0.0
-
-        def on_train_epoch_start(self, trainer, module):
-            self._t = time.perf_counter()
-
-        def on_train_epoch_end(self, trainer, module):
-            self.times.append(time.perf_counter() - self._t)
-
     def lightning_epochs() -> list[float]:
-        _, net, _ = build(cfg)
-        module = TeacherForcingModule(net, optimizer=make_optimizer, encoder_config=enc.config())
-        timer = EpochTimer()
-        trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
-                            enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                            deterministic=True, callbacks=[timer])  # fmt: skip
-        trainer.fit(module, datamodule=dm)
-        # Train epoch time includes the validation pass that Lightning runs inside it.
-        return timer.times[1:]
+        return lightning_epoch_times(cfg, dm, enc, epochs)[1:]
 
     def plain_epochs() -> list[float]:
         _, net, _ = build(cfg)
@@ -118,3 +99,34 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         f"{kernel_step * steps_per_epoch / plain_epoch:.0%} of a plain-loop epoch; "
         f"150 epochs of it alone: {150 * kernel_step * steps_per_epoch / 60:.1f} min",
     )
+
+
+def lightning_epoch_times(cfg, dm, enc, epochs: int) -> list[float]:
+    """Seconds per training epoch (Lightning's validation pass included) of ``epochs`` epochs of the composed
+    config's network and optimizer on ``dm``, with no logger or checkpoints: the training step's own cost."""
+    import hydra
+    import lightning as L
+
+    from src.models.lit_module import TeacherForcingModule
+
+    class EpochTimer(L.Callback):
+        def __init__(self):
+            self.times, self._t = [], 0.0
+
+        def on_train_epoch_start(self, trainer, module):
+            self._t = time.perf_counter()
+
+        def on_train_epoch_end(self, trainer, module):
+            self.times.append(time.perf_counter() - self._t)
+
+    _, net, _ = build(cfg)
+    module = TeacherForcingModule(
+        net, optimizer=hydra.utils.instantiate(cfg.model.optimizer), encoder_config=enc.config()
+    )
+    timer = EpochTimer()
+    trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        deterministic=True, callbacks=[timer])  # fmt: skip
+    trainer.fit(module, datamodule=dm)
+    # Train epoch time includes the validation pass that Lightning runs inside it.
+    return timer.times
