@@ -17,6 +17,7 @@ from mlflow.tracking import MlflowClient
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from src import REPO_ROOT  # noqa: E402
+from src.tracking.figures import history  # noqa: E402
 
 HEADS = [("discrete", "classification"), ("continuous", "classification"), ("continuous", "regression"),
          ("discrete", "regression")]  # fmt: skip
@@ -24,7 +25,7 @@ SIGNAL = ["fast-signal-off", "fast-signal-on", "fast-disturb-signal-off", "fast-
 
 
 def best(client, run_id: str, key: str) -> float | None:
-    values = [m.value for m in client.get_metric_history(run_id, key)]
+    _, values = history(client, run_id, key)
     return max(values) if values else None
 
 

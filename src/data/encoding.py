@@ -63,7 +63,7 @@ class Encoder:
         return np.concatenate([base, report])
 
     def encode_one_base(self, obs: tuple[int, ...]) -> np.ndarray:
-        return self.encode_base(torch.tensor(obs).view(1, -1))[0].numpy()
+        raise NotImplementedError
 
     def config(self) -> dict:
         # failure_signal only when set: checkpoints and cache keys from before it stay as they were.

@@ -45,9 +45,10 @@ class TeacherForcingModule(L.LightningModule):
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.arg_loss_weight = arg_loss_weight
-        if getattr(net, "arg_head", arg_head) != arg_head:
+        # The network's own head decides the loss; ``arg_head`` is the config's record of it, which the
+        # start-up checks keep equal to model.net.arg_head.
+        if net.arg_head != arg_head:
             raise ValueError(f"model.arg_head={arg_head!r} but the network was built with {net.arg_head!r}")
-        self.arg_head = arg_head
         self._counts: dict[str, torch.Tensor] = {}  # per split: the summed counts vector
 
     def forward(self, x, state=None):
@@ -56,7 +57,7 @@ class TeacherForcingModule(L.LightningModule):
     def _step(self, batch, prefix: str) -> torch.Tensor:
         action_logits, x_out, y_out, _ = self.net(batch["obs"])
         action_loss, arg_loss, counts = step_stats(
-            action_logits, x_out, y_out, batch, self.arg_head, getattr(self.net, "grid_size", None)
+            action_logits, x_out, y_out, batch, self.net.arg_head, self.net.grid_size
         )
         if prefix in self._counts:
             self._counts[prefix] += counts

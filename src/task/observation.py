@@ -28,15 +28,14 @@ REPORT_LABELS = tuple(e.label for e in REPORTS)
 
 
 def report_of(event: Event, action: int) -> Event:
-    """The executor's report of an action with this outcome: a pick or place that failed in the simulator
-    (nothing injected) reads as a slip or a misplace too; an invalid action changed nothing: ok."""
-    if event == Event.PHYSICAL_FAILURE:
-        return Event.PICK_SLIP if action in (PICK_A, PICK_B) else Event.MISPLACE
-    return event if event in REPORTS else Event.OK
+    """The executor's report of one action with this outcome (see `report_codes`)."""
+    return REPORTS[int(report_codes(event, action))]
 
 
 def report_codes(event: np.ndarray, action: np.ndarray) -> np.ndarray:
-    """`report_of` over arrays of events and actions: codes into `REPORTS`."""
+    """The executor's reports of actions with these outcomes, as codes into `REPORTS`: a pick or place that
+    failed in the simulator (nothing injected) reads as a slip or a misplace too; an invalid action changed
+    nothing: ok."""
     event, action = np.asarray(event), np.asarray(action)
     code = np.zeros(event.shape, dtype=np.int64)
     is_pick = (action == PICK_A) | (action == PICK_B)
