@@ -147,9 +147,11 @@ def test_bad_input_fails_fast_with_one_line(override, key, tmp_path):
     assert not (tmp_path / "c").exists(), "no data is generated"
 
 
-def test_rollout_callback_logs_success_and_drives_checkpoint_selection(tmp_path, tiny_overrides):
+@pytest.mark.parametrize("batched", [True, False])
+def test_rollout_callback_logs_success_and_drives_checkpoint_selection(tmp_path, tiny_overrides, batched):
     cfg = compose_train([*tiny_overrides, "callbacks=rollout", "callbacks.grid_rollout.episodes=5",
-                         "callbacks.progress_bar=null", "logger.experiment_name=ro"], tmp_path)  # fmt: skip
+                         f"callbacks.grid_rollout.batched={batched}", "callbacks.progress_bar=null",
+                         "logger.experiment_name=ro"], tmp_path)  # fmt: skip
     metrics = run_training(cfg)
     client = MlflowClient(cfg.logger.tracking_uri)
     history = client.get_metric_history(metrics["run_id"], "rollout/success_rate")

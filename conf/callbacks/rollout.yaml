@@ -5,10 +5,13 @@ defaults:
 
 grid_rollout:
   _target_: src.training.callbacks.GridRollout
-  episodes: 200
+  episodes: 1000
   every_n_epochs: 1
   failure_p: ${data.failure_p}
   disturb_p: ${data.disturb_p}
   max_steps: 100
+  # All episodes as one batch (about 50x faster than one at a time; other episodes for the seed, the
+  # same distribution). false: one at a time through GridWorld, as before.
+  batched: true
 model_checkpoint:
   monitor: rollout/success_rate

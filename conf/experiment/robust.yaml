@@ -1,14 +1,19 @@
 # @package _global_
-# Our recipe for closed-loop reliability: 40,000 episodes drawn at a higher failure rate (0.3, so
-# recoveries are frequent in the data), 128 units, batch 64, cosine-annealed Adam, and the checkpoint
-# chosen on closed-loop grid success (300 episodes at failure_p 0.2 after every epoch) rather than on
-# teacher-forced accuracy, as robomimic does.
+# Our recipe for closed-loop reliability, in under 3 minutes on 2 CPU cores: the paper's network
+# (3 LSTM layers x 50 units) given the executor's report of the last action (encoding.failure_signal),
+# 40,000 episodes drawn at a higher failure rate (0.3, so recoveries are frequent in the data), batch 64,
+# cosine-annealed Adam over 10 epochs, and the checkpoint chosen on closed-loop grid success (2,000
+# batched episodes at failure_p 0.2 after every epoch) rather than on teacher-forced accuracy, as
+# robomimic does. Measurements and the recipe it replaced (128 units, no report, 20 epochs, 7 min):
+# docs/benchmarks.md, "robust".
 defaults:
   - override /encoding: discrete
-  - override /model: lstm3_wide
+  - override /model: lstm3
   - override /scheduler: cosine
   - override /callbacks: rollout
 
+encoding:
+  failure_signal: true
 data:
   n_train: 40000
   n_val: 1000
@@ -22,10 +27,10 @@ scheduler:
 # Batches this large run faster on all cores (docs/benchmarks.md).
 threads: null
 trainer:
-  max_epochs: 20
+  max_epochs: 10
 callbacks:
   grid_rollout:
-    episodes: 300
+    episodes: 2000
     failure_p: 0.2
 logger:
   run_name: robust
