@@ -11,7 +11,8 @@ net:
   # torch: PyTorch's default initialisers; keras: Keras's (experiment=paper_keras).
   init: torch
 optimizer:
-  _target_: torch.optim.Adam
+  # torch.optim.Adam with less Python per step, bit for bit the same updates (src/models/optim.py).
+  _target_: src.models.optim.LeanAdam
   _partial_: true
   lr: 0.001
   eps: 1.0e-8  # PyTorch's default (Keras's is 1e-7: experiment=paper_keras)

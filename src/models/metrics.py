@@ -57,10 +57,11 @@ def step_stats(
         step_ok = action_ok & (both_ok | ~place_mask)
         seq_ok = (step_ok | ~mask).all(dim=1)
         n_steps, n_places = mask.sum(), place_mask.sum()
-        # float64 so that epoch sums stay exact however large the split.
-        parts = (n_steps, action_ok.sum(), n_places, xy_ok.sum(), both_ok.sum(), torch.tensor(mask.shape[0]),
-                 seq_ok.sum(), action_loss, arg_loss)  # fmt: skip
-        counts = torch.stack([p.double() for p in parts])
+        # Integer counts stacked once, then float64 (exact however large the split) with the two loss sums:
+        # four ops where a cast per count cost ~15 us each at batch 4 (docs/benchmarks.md, "train").
+        ints = torch.stack((n_steps, action_ok.sum(), n_places, xy_ok.sum(), both_ok.sum(),
+                            n_steps.new_tensor(mask.shape[0]), seq_ok.sum()))  # fmt: skip
+        counts = torch.cat((ints.double(), torch.stack((action_loss, arg_loss)).double()))
     return action_loss / n_steps.clamp(min=1), arg_loss / n_places.clamp(min=1), counts
 
 

@@ -1,0 +1,102 @@
+"""The training step's fast parts change no number: Lightning's step equals a plain PyTorch reference step, and
+`LeanAdam` equals ``torch.optim.Adam(fused=True)``, bit for bit, for every model config."""
+
+from __future__ import annotations
+
+import hydra
+import lightning as L
+import pytest
+import torch
+
+from src.data.datamodule import SwapDataModule
+from src.models.metrics import step_stats
+from src.models.optim import LeanAdam
+from src.training.run import build_model
+from tests.conftest import compose_train
+
+MODELS = ["lstm1", "lstm2", "lstm3", "lstm3_wide", "gru3"]
+HEADS = ["classification", "regression"]
+
+
+def _module_and_data(tmp_path, model: str, arg_head: str, scheduler: str = "none"):
+    cfg = compose_train([f"model={model}", f"model.arg_head={arg_head}", f"scheduler={scheduler}", "data.n_train=48",
+                         "data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01"], tmp_path)  # fmt: skip
+    encoder = hydra.utils.instantiate(cfg.encoding)
+    dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
+    dm.setup()
+    torch.manual_seed(0)
+    return cfg, build_model(cfg, encoder), dm
+
+
+def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor]:
+    """The step written out in plain PyTorch: loss, zero_grad, backward, torch.optim.Adam(fused=True)."""
+    net = module.net
+    opt = torch.optim.Adam(net.parameters(), **{k: v for k, v in module.optimizer_factory.keywords.items()
+                                                 if k != "fused"}, fused=True)  # fmt: skip
+    sched = module.scheduler_factory(optimizer=opt) if module.scheduler_factory else None
+    loader = dm.train_dataloader()
+    for epoch in range(epochs):
+        loader.sampler.set_epoch(epoch)
+        for batch in loader:
+            a, x, y, _ = net(batch["obs"])
+            action_loss, arg_loss, _ = step_stats(a, x, y, batch, net.arg_head, net.grid_size)
+            opt.zero_grad()
+            (action_loss + module.arg_loss_weight * arg_loss).backward()
+            opt.step()
+        if sched is not None:
+            sched.step()
+    return [p.detach().clone() for p in net.parameters()]
+
+
+@pytest.mark.parametrize("arg_head", HEADS)
+@pytest.mark.parametrize("model", MODELS)
+def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_head):
+    cfg, module, dm = _module_and_data(tmp_path, model, arg_head, scheduler="cosine")
+    assert isinstance(module.optimizer_factory(params=module.parameters()), LeanAdam)
+    reference = _module_and_data(tmp_path, model, arg_head, scheduler="cosine")[1]
+    reference.net.load_state_dict(module.net.state_dict())
+    expected = _reference_fit(reference, dm, epochs=2)
+    trainer = L.Trainer(accelerator="cpu", max_epochs=2, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                        limit_val_batches=0, deterministic=True)  # fmt: skip
+    trainer.fit(module, datamodule=dm)
+    got = [p.detach() for p in module.net.parameters()]
+    assert len(got) == len(expected)
+    assert all(torch.equal(g, e) for g, e in zip(got, expected, strict=True)), f"{model}/{arg_head} drifted"
+    # The fit moved the weights at all (a fit that trains nothing would pass the comparison trivially).
+    untrained = _module_and_data(tmp_path, model, arg_head)[1].net.parameters()
+    assert not all(torch.equal(g, p) for g, p in zip(got, untrained, strict=True))
+
+
+def _random_grads(params, seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    for p in params:
+        p.grad = torch.randn(p.shape, generator=g)
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"weight_decay": 0.01}, {"weight_decay": 0.01, "decoupled_weight_decay": True},
+                                    {"amsgrad": True}, {"fused": False}])  # fmt: skip
+def test_lean_adam_equals_torch_adam_and_their_states_interchange(kwargs):
+    def net():
+        torch.manual_seed(0)
+        return torch.nn.LSTM(7, 5, 2)
+
+    a, b = net(), net()
+    ref = torch.optim.Adam(a.parameters(), lr=1e-2, **{"fused": True, **kwargs})
+    lean = LeanAdam(b.parameters(), lr=1e-2, **kwargs)
+    for step in range(4):
+        _random_grads(a.parameters(), step)
+        _random_grads(b.parameters(), step)
+        ref.step()
+        lean.step()
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+    # A checkpoint of one loads into the other and continues identically.
+    swapped = torch.optim.Adam(b.parameters(), lr=1e-2, **{"fused": True, **kwargs})
+    swapped.load_state_dict(lean.state_dict())
+    lean_again = LeanAdam(a.parameters(), lr=1e-2, **kwargs)
+    lean_again.load_state_dict(ref.state_dict())
+    _random_grads(a.parameters(), 9)
+    _random_grads(b.parameters(), 9)
+    swapped.step()
+    lean_again.step()
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
