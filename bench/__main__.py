@@ -6,6 +6,7 @@ Every figure is a median over repeats; ratios compare runs measured in the same 
     python -m bench --full           # also a full 150-epoch paper run and time-to-accuracy runs (~10 min more)
     python -m bench --only planner generator
     python -m bench --only keras     # the paper's stack beside the project (needs `make keras-venv`)
+    python -m bench --only recipes   # fast and robust as a user runs them, robust's closed loop (~3 min)
 
 Each group is a module of this package with ``GROUPS`` (the row groups it writes) and ``run(record)``.
 """
@@ -16,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench import full_runs, generator, grid, keras_reference, planner, robosuite, serving, training
+from bench import full_runs, generator, grid, keras_reference, planner, recipes, robosuite, serving, training
 from bench.common import Recorder, machine
 from bench.markdown import write_markdown
 from src import REPO_ROOT
@@ -24,7 +25,7 @@ from src import REPO_ROOT
 BENCHES = {"training": training, "generator": generator, "planner": planner, "grid": grid, "robosuite": robosuite,
            "serving": serving}  # fmt: skip
 # Run only when asked for with --only: they need something the project's environment does not have.
-OPTIONAL = {"keras": keras_reference}
+OPTIONAL = {"keras": keras_reference, "recipes": recipes}
 
 
 def main(argv=None) -> int:
