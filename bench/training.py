@@ -66,12 +66,45 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
             times.append(time.perf_counter() - t0)
         return times[1:]
 
-    lightning, plain, kernel = [], [], []
+    def piece_epochs() -> dict[str, float]:
+        """The plain step built up piece by piece (one epoch each, no validation): where its time goes."""
+        _, net, _ = build(cfg)
+        opt = make_optimizer(params=net.parameters())
+        batches = list(dm.train_dataloader())
+
+        def heads(batch):
+            a, x, y, _ = net(batch["obs"])
+            (a.sum() + x.sum() + y.sum()).backward()
+
+        def loss(batch):
+            al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
+            (al + gl).backward()
+
+        def step(batch):
+            al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
+            opt.zero_grad()
+            (al + gl).backward()
+            opt.step()
+
+        out = {}
+        for name, fn in (("+ heads", heads), ("+ losses and counts", loss), ("+ zero_grad and Adam", step)):
+            t0 = time.perf_counter()
+            for batch in batches:
+                fn(batch)
+            out[name] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in dm.train_dataloader():
+            pass
+        out["batch assembly alone"] = time.perf_counter() - t0
+        return out
+
+    lightning, plain, kernel, pieces = [], [], [], []
     for _ in range(rounds):
         L.seed_everything(0, verbose=False)
         lightning += lightning_epochs()
         plain += plain_epochs()
         kernel += lstm_kernel_epochs()
+        pieces.append(piece_epochs())
     lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
     note = f"median of {len(lightning)} epochs; {threads} thread(s)"
     record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s", note)
@@ -91,7 +124,18 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     record(
         "train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x", "goal <= 1.2x"
     )
-    kernel_step = statistics.median(kernel) / steps_per_epoch
+    kernel_epoch = statistics.median(kernel)
+    kernel_step = kernel_epoch / steps_per_epoch
+    record(
+        "train",
+        "paper recipe epoch (Lightning, incl. validation) / nn.LSTM forward + backward alone",
+        f"{lightning_epoch / kernel_epoch:.2f}x",
+        f"{lightning_epoch:.2f} s / {kernel_epoch:.2f} s for the same {steps_per_epoch} batches; goal <= 1.3x",
+    )
+    for name in pieces[0]:
+        ms = 1e3 * statistics.median(p[name] for p in pieces) / steps_per_epoch
+        record("train", f"per step: nn.LSTM {name}" if name.startswith("+") else f"per step: {name}", f"{ms:.2f} ms",
+               "cumulative: each row adds its piece to the row above" if name.startswith("+") else "")  # fmt: skip
     record(
         "train",
         "nn.LSTM forward + backward alone, per step (the bound)",

@@ -4,8 +4,7 @@
 # 40,000 episodes drawn at a higher failure rate (0.3, so recoveries are frequent in the data), batch 64,
 # cosine-annealed Adam over 10 epochs, and the checkpoint chosen on closed-loop grid success (2,000
 # batched episodes at failure_p 0.2 after every epoch) rather than on teacher-forced accuracy, as
-# robomimic does. Measurements and the recipe it replaced (128 units, no report, 20 epochs, 7 min):
-# docs/benchmarks.md, "robust".
+# robomimic does. Measurements, and the recipe this replaced: docs/performance.md.
 defaults:
   - override /encoding: discrete
   - override /model: lstm3

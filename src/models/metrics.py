@@ -58,7 +58,7 @@ def step_stats(
         seq_ok = (step_ok | ~mask).all(dim=1)
         n_steps, n_places = mask.sum(), place_mask.sum()
         # Integer counts stacked once, then float64 (exact however large the split) with the two loss sums:
-        # four ops where a cast per count cost ~15 us each at batch 4 (docs/benchmarks.md, "train").
+        # four ops instead of a cast per count, a cost that shows at batch 4 (docs/performance.md).
         ints = torch.stack((n_steps, action_ok.sum(), n_places, xy_ok.sum(), both_ok.sum(),
                             n_steps.new_tensor(mask.shape[0]), seq_ok.sum()))  # fmt: skip
         counts = torch.cat((ints.double(), torch.stack((action_loss, arg_loss)).double()))

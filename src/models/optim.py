@@ -2,7 +2,7 @@
 
 At the paper's batch of 4 a step of the 3x50 network takes ~2.5 ms, and ``Adam.step`` ~0.17 ms of it, most
 of that the generic per-step bookkeeping (grouping tensors by device and dtype, state checks) rather than
-the kernel (docs/benchmarks.md, "train"). `LeanAdam` calls the kernel directly once every parameter has
+the kernel (docs/performance.md). `LeanAdam` calls the kernel directly once every parameter has
 state; the updates and the state dict are bit for bit those of ``torch.optim.Adam(fused=True)``
 (tests/test_metrics.py), so checkpoints move freely between the two.
 """
