@@ -28,10 +28,11 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     threads = cfg.threads or os.cpu_count()
     torch.set_num_threads(threads)
     dm, _, enc = build(cfg)
-    steps_per_epoch = len(dm.train_dataloader())
+    steps_per_epoch = len(dm.train_minibatches())
     make_optimizer = hydra.utils.instantiate(cfg.model.optimizer)
 
-    def lightning_epochs() -> list[float]:
+    def lightning_epochs(steps_per_batch: int) -> list[float]:
+        dm.steps_per_batch = steps_per_batch
         return lightning_epoch_times(cfg, dm, enc, epochs)[1:]
 
     def plain_epochs() -> list[float]:
@@ -41,7 +42,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         for _ in range(epochs):
             t0 = time.perf_counter()
             net.train()
-            for batch in dm.train_dataloader():
+            for batch in dm.train_minibatches():
                 a, x, y, _ = net(batch["obs"])
                 al, gl, _ = step_stats(a, x, y, batch)
                 opt.zero_grad()
@@ -60,7 +61,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         times = []
         for _ in range(2):
             t0 = time.perf_counter()
-            for batch in dm.train_dataloader():
+            for batch in dm.train_minibatches():
                 h, _ = net.rnn(batch["obs"])
                 h.sum().backward()
             times.append(time.perf_counter() - t0)
@@ -70,7 +71,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         """The plain step built up piece by piece (one epoch each, no validation): where its time goes."""
         _, net, _ = build(cfg)
         opt = make_optimizer(params=net.parameters())
-        batches = list(dm.train_dataloader())
+        batches = list(dm.train_minibatches())
 
         def heads(batch):
             a, x, y, _ = net(batch["obs"])
@@ -93,21 +94,28 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
                 fn(batch)
             out[name] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        for _ in dm.train_dataloader():
+        for _ in dm.train_minibatches():
             pass
         out["batch assembly alone"] = time.perf_counter() - t0
         return out
 
-    lightning, plain, kernel, pieces = [], [], [], []
+    grouped = cfg.data.steps_per_batch
+    lightning, automatic, plain, kernel, pieces = [], [], [], [], []
     for _ in range(rounds):
         L.seed_everything(0, verbose=False)
-        lightning += lightning_epochs()
+        lightning += lightning_epochs(grouped)
+        L.seed_everything(0, verbose=False)
+        automatic += lightning_epochs(1)
         plain += plain_epochs()
         kernel += lstm_kernel_epochs()
         pieces.append(piece_epochs())
     lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
+    automatic_epoch = statistics.median(automatic)
     note = f"median of {len(lightning)} epochs; {threads} thread(s)"
-    record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s", note)
+    record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s",
+           f"{note}; data.steps_per_batch={grouped}, as train.py runs it")  # fmt: skip
+    record("train", "the same, Lightning's automatic optimization (data.steps_per_batch=1, the reference)",
+           f"{automatic_epoch:.2f} s", note)  # fmt: skip
     record(
         "train",
         "paper recipe: optimizer steps per second at batch 4",
@@ -121,9 +129,8 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         "goal <= 5 min; without per-epoch checkpointing and MLflow logging",
     )
     record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s", note)
-    record(
-        "train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x", "goal <= 1.2x"
-    )
+    record("train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x",
+           f"goal <= 1.2x; automatic optimization: {automatic_epoch / plain_epoch:.2f}x")  # fmt: skip
     kernel_epoch = statistics.median(kernel)
     kernel_step = kernel_epoch / steps_per_epoch
     record(
@@ -147,7 +154,8 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
 
 def lightning_epoch_times(cfg, dm, enc, epochs: int) -> list[float]:
     """Seconds per training epoch (Lightning's validation pass included) of ``epochs`` epochs of the composed
-    config's network and optimizer on ``dm``, with no logger or checkpoints: the training step's own cost."""
+    config's network and optimizer on ``dm`` (grouped as ``dm.steps_per_batch`` says), with no logger or
+    checkpoints: the training step's own cost."""
     import hydra
     import lightning as L
 
@@ -164,9 +172,8 @@ def lightning_epoch_times(cfg, dm, enc, epochs: int) -> list[float]:
             self.times.append(time.perf_counter() - self._t)
 
     _, net, _ = build(cfg)
-    module = TeacherForcingModule(
-        net, optimizer=hydra.utils.instantiate(cfg.model.optimizer), encoder_config=enc.config()
-    )
+    module = TeacherForcingModule(net, optimizer=hydra.utils.instantiate(cfg.model.optimizer),
+                                  encoder_config=enc.config(), steps_per_batch=dm.steps_per_batch)  # fmt: skip
     timer = EpochTimer()
     trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,

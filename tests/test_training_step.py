@@ -1,5 +1,6 @@
-"""The training step's fast parts change no number: Lightning's step equals a plain PyTorch reference step, and
-`LeanAdam` equals ``torch.optim.Adam(fused=True)``, bit for bit, for every model config."""
+"""The training step's fast parts change no number: Lightning's step, automatic or grouped (data.steps_per_batch),
+equals a plain PyTorch reference step, and `LeanAdam` equals ``torch.optim.Adam(fused=True)``, bit for bit, for
+every model config."""
 
 from __future__ import annotations
 
@@ -18,9 +19,10 @@ MODELS = ["lstm1", "lstm2", "lstm3", "lstm3_wide", "gru3"]
 HEADS = ["classification", "regression"]
 
 
-def _module_and_data(tmp_path, model: str, arg_head: str, scheduler: str = "none"):
+def _module_and_data(tmp_path, model: str, arg_head: str, scheduler: str = "none", steps_per_batch: int = 1):
     cfg = compose_train([f"model={model}", f"model.arg_head={arg_head}", f"scheduler={scheduler}", "data.n_train=48",
-                         "data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01"], tmp_path)  # fmt: skip
+                         "data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01",
+                         f"data.steps_per_batch={steps_per_batch}"], tmp_path)  # fmt: skip
     encoder = hydra.utils.instantiate(cfg.encoding)
     dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
     dm.setup()
@@ -34,7 +36,7 @@ def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor
     opt = torch.optim.Adam(net.parameters(), **{k: v for k, v in module.optimizer_factory.keywords.items()
                                                  if k != "fused"}, fused=True)  # fmt: skip
     sched = module.scheduler_factory(optimizer=opt) if module.scheduler_factory else None
-    loader = dm.train_dataloader()
+    loader = dm.train_minibatches()
     for epoch in range(epochs):
         loader.sampler.set_epoch(epoch)
         for batch in loader:
@@ -48,10 +50,15 @@ def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor
     return [p.detach().clone() for p in net.parameters()]
 
 
+@pytest.mark.parametrize("steps_per_batch", [1, 2])
 @pytest.mark.parametrize("arg_head", HEADS)
 @pytest.mark.parametrize("model", MODELS)
-def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_head):
-    cfg, module, dm = _module_and_data(tmp_path, model, arg_head, scheduler="cosine")
+def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_head, steps_per_batch):
+    """Automatic optimization (steps_per_batch=1) and grouped manual steps (2: 3 minibatches per epoch, so
+    a full group and a short one) both give the weights of the plain loop, with a cosine schedule."""
+    cfg, module, dm = _module_and_data(tmp_path, model, arg_head, "cosine", steps_per_batch)
+    assert module.automatic_optimization == (steps_per_batch == 1)
+    assert len(dm.train_dataloader()) == (3 + steps_per_batch - 1) // steps_per_batch
     assert isinstance(module.optimizer_factory(params=module.parameters()), LeanAdam)
     reference = _module_and_data(tmp_path, model, arg_head, scheduler="cosine")[1]
     reference.net.load_state_dict(module.net.state_dict())

@@ -96,6 +96,46 @@ class EpochShuffledBatches(Sampler[list[int]]):
         return (self.n + self.batch_size - 1) // self.batch_size
 
 
+class BatchGroups(Sampler[list[list[int]]]):
+    """Consecutive batches of another batch sampler, ``size`` at a time: one training step's minibatches.
+
+    The batches, and their order, are those of ``batches``; so a run with any ``size`` sees the same
+    minibatches in the same order as one with ``size=1``.
+    """
+
+    def __init__(self, batches: EpochShuffledBatches, size: int):
+        self.batches, self.size = batches, size
+
+    def set_epoch(self, epoch: int) -> None:
+        self.batches.set_epoch(epoch)
+
+    def __iter__(self):
+        group = []
+        for batch in self.batches:
+            group.append(batch)
+            if len(group) == self.size:
+                yield group
+                group = []
+        if group:
+            yield group
+
+    def __len__(self) -> int:
+        return (len(self.batches) + self.size - 1) // self.size
+
+
+class GroupedBatches(Dataset):
+    """`SequenceBatches` indexed by a group of index lists: a list of padded, trimmed batches."""
+
+    def __init__(self, batches: SequenceBatches):
+        self.batches = batches
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+    def __getitem__(self, group) -> list[dict[str, torch.Tensor]]:
+        return [self.batches[idx] for idx in group]
+
+
 class SwapDataModule(L.LightningDataModule):
     """Train/val/test splits of length <= ``maxlen`` and a long split of unseen lengths.
 
@@ -123,6 +163,7 @@ class SwapDataModule(L.LightningDataModule):
         long_disturb_p: float = 0.0,
         batch_size: int = 4,
         eval_batch_size: int = 512,
+        steps_per_batch: int = 1,
         seed: int = 0,
         cache_dir: str | None = None,
         generator: str = "reference",
@@ -142,6 +183,7 @@ class SwapDataModule(L.LightningDataModule):
         self.long_range = (long_min_len, long_max_len)
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size
+        self.steps_per_batch = steps_per_batch
         self.seed = seed
         self.cache_dir = cache_dir
         self.splits: dict[str, SequenceBatches] = {}
@@ -201,8 +243,16 @@ class SwapDataModule(L.LightningDataModule):
             return batch
         return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
-    def train_dataloader(self) -> DataLoader:
+    def train_minibatches(self) -> DataLoader:
+        """The shuffled train batches one at a time, whatever ``steps_per_batch``: what a plain loop iterates."""
         return self._loader("train", self.batch_size, shuffle=True)
+
+    def train_dataloader(self) -> DataLoader:
+        loader = self.train_minibatches()
+        if self.steps_per_batch == 1:
+            return loader
+        groups = BatchGroups(loader.sampler, self.steps_per_batch)
+        return DataLoader(GroupedBatches(loader.dataset), batch_size=None, sampler=groups)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader("val", self.eval_batch_size, shuffle=False)

@@ -27,6 +27,12 @@ class TeacherForcingModule(L.LightningModule):
     Logs per epoch, for prefix in train/val (and test/long in the test stage): loss, action_loss,
     arg_loss, action_acc, arg_acc (per coordinate), place_acc (both), seq_acc (whole sequence).
     The checkpoint carries what `src.policies.lstm.Planner` needs: the encoder and network configs.
+
+    ``steps_per_batch`` > 1 (with ``data.steps_per_batch``, which groups the minibatches) takes that many
+    optimizer steps in one Lightning training step, through Lightning's manual optimization: zero_grad,
+    backward and step per minibatch, as the automatic loop orders them, so the weights are bit for bit those
+    of ``steps_per_batch=1`` (tests/test_training_step.py), while Lightning's per-step hooks run once per group
+    (their cost per step: docs/performance.md). The learning-rate scheduler steps per epoch either way.
     """
 
     def __init__(
@@ -38,6 +44,7 @@ class TeacherForcingModule(L.LightningModule):
         arg_head: str = "classification",
         encoder_config: dict | None = None,
         net_config: dict | None = None,
+        steps_per_batch: int = 1,
     ):
         super().__init__()
         self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"], logger=False)
@@ -50,6 +57,7 @@ class TeacherForcingModule(L.LightningModule):
         if net.arg_head != arg_head:
             raise ValueError(f"model.arg_head={arg_head!r} but the network was built with {net.arg_head!r}")
         self._counts: dict[str, torch.Tensor] = {}  # per split: the summed counts vector
+        self.automatic_optimization = steps_per_batch == 1
 
     def forward(self, x, state=None):
         return self.net(x, state)
@@ -73,7 +81,22 @@ class TeacherForcingModule(L.LightningModule):
         self.log_dict({f"{prefix}/{k}": v for k, v in metrics.items()}, prog_bar=False)
 
     def training_step(self, batch, batch_idx):
-        return self._step(batch, "train")
+        if self.automatic_optimization:
+            return self._step(batch, "train")
+        optimizer = self.optimizers()
+        for minibatch in batch:
+            loss = self._step(minibatch, "train")
+            optimizer.zero_grad()
+            self.manual_backward(loss)
+            optimizer.step()
+        return loss
+
+    def on_train_epoch_start(self):
+        # Manual optimization steps the scheduler itself: to the epoch about to run, which also puts right a
+        # scheduler restored from a checkpoint saved at the end of the previous epoch, before its step.
+        scheduler = None if self.automatic_optimization else self.lr_schedulers()
+        while scheduler is not None and scheduler.last_epoch < self.current_epoch:
+            scheduler.step()
 
     def on_train_epoch_end(self):
         self._log_epoch("train")

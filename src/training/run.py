@@ -127,7 +127,8 @@ def build_model(cfg: DictConfig, encoder):
     # scheduler=none is an empty node: no scheduler, a constant learning rate.
     scheduler = hydra.utils.instantiate(cfg.scheduler) if cfg.get("scheduler") else None
     return hydra.utils.instantiate(cfg.model, net=net, scheduler=scheduler, encoder_config=encoder.config(),
-                                   net_config=net_config, _convert_="all")  # fmt: skip
+                                   net_config=net_config, steps_per_batch=cfg.data.steps_per_batch,
+                                   _convert_="all")  # fmt: skip
 
 
 def run_training(cfg: DictConfig) -> dict[str, float]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from src.config.checks import check_choice, check_int, check_prob, check_tracking_uri, check_writable_dir, get_key
 from src.config.errors import ConfigError
@@ -31,6 +31,13 @@ def validate_train_config(cfg: DictConfig) -> None:
     for key in ("data.n_train", "data.n_val", "data.n_test", "data.n_long", "data.batch_size",
                 "data.eval_batch_size"):  # fmt: skip
         check_int(cfg, key, 1)
+    if check_int(cfg, "data.steps_per_batch", 1) > 1:
+        # Lightning's manual optimization, which steps_per_batch > 1 runs on, refuses these two.
+        for key, neutral in (("trainer.gradient_clip_val", (None, 0)), ("trainer.accumulate_grad_batches", (None, 1))):
+            value = OmegaConf.select(cfg, key)
+            if value not in neutral:
+                raise ConfigError(f"{key}={value!r} is not allowed with data.steps_per_batch="
+                                  f"{get_key(cfg, 'data.steps_per_batch')}; set data.steps_per_batch=1 to use it")  # fmt: skip
     lo = check_int(cfg, "data.long_min_len", maxlen + 1, " (data.maxlen + 1: long sequences never occur in training)")
     check_int(cfg, "data.long_max_len", lo, " (data.long_min_len)")
     if not get_key(cfg, "data.long_failure_p") and not get_key(cfg, "data.long_disturb_p"):
