@@ -286,7 +286,7 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     assert len(moved) == 1 and obs[moved[0]] not in arm_env.state.key_cells()
 
 
-SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3"]  # docs/arm.md: Baxter, Sawyer, IIWA and Jaco do not yet
+SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3", "Sawyer"]  # docs/arm.md: Baxter, IIWA and Jaco do not yet
 
 
 @pytest.mark.slow

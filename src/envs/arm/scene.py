@@ -44,6 +44,10 @@ REACH = {
 # The gripper each robot swaps with under env.gripper=default: UR5e's Robotiq85 does not close in robosuite 1.5,
 # and Kinova3's three-finger hand did not hold a 3 cm cube (docs/arm.md).
 GRIPPER_FOR = {"UR5e": "PandaGripper", "Kinova3": "PandaGripper"}
+# Collision geoms switched off per robot model: robosuite's Sawyer has its first link touching the arm's base at
+# the reset pose, and Baxter's right elbow meets the torso's collision mesh over most of the grid; the friction of
+# either contact holds the shoulder still, so the arm stalls short of the cube (docs/arm.md, "Other robots").
+SELF_CONTACT_OFF = {"Sawyer": ("robot0_link0_collision",), "Baxter": ("robot0_base_link_col",)}
 
 # The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue), and
 # the camera that frames the board and the gripper for videos.
@@ -321,6 +325,11 @@ class SwapCubes(ManipulationEnv):
 
         xpos = self.robots[0].robot_model.base_xpos_offset["table"](self.table_full_size[0])
         self.robots[0].robot_model.set_base_xpos(xpos)
+        off = SELF_CONTACT_OFF.get(type(self.robots[0].robot_model).__name__, ())
+        for geom in self.robots[0].robot_model.worldbody.iter("geom"):
+            if geom.get("name") in off:
+                geom.set("contype", "0")
+                geom.set("conaffinity", "0")
         if self._grid_origin_arg is None:
             # Centre the grid in front of the base; xpos is relative to the world origin (arena origin is 0).
             ahead = GRID_CENTRE_FROM_BASE.get(type(self.robots[0].robot_model).__name__, GRID_CENTRE_FROM_BASE["Panda"])
