@@ -109,6 +109,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         plain += plain_epochs()
         kernel += lstm_kernel_epochs()
         pieces.append(piece_epochs())
+    adam_step_rows(record, cfg)
     lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
     automatic_epoch = statistics.median(automatic)
     note = f"median of {len(lightning)} epochs; {threads} thread(s)"
@@ -150,6 +151,28 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         f"{kernel_step * steps_per_epoch / plain_epoch:.0%} of a plain-loop epoch; "
         f"150 epochs of it alone: {150 * kernel_step * steps_per_epoch / 60:.1f} min",
     )
+
+
+def adam_step_rows(record: Recorder, cfg, calls: int = 3000) -> None:
+    """One optimizer step on the paper network's parameters (gradients set): torch's fused Adam and LeanAdam."""
+    from src.models.optim import LeanAdam
+
+    _, net, _ = build(cfg)
+    for p in net.parameters():
+        p.grad = torch.randn_like(p)
+    times = {}
+    for name, opt in (("torch.optim.Adam(fused=True)", torch.optim.Adam(net.parameters(), fused=True)),
+                      ("LeanAdam", LeanAdam(net.parameters()))):  # fmt: skip
+        opt.step()  # creates the state
+        samples = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                opt.step()
+            samples.append((time.perf_counter() - t0) / calls)
+        times[name] = min(samples)
+    for name, t in times.items():
+        record("train", f"one optimizer step, {name}", f"{1e6 * t:.0f} us", "the paper network's 18 tensors; best of 3")
 
 
 def lightning_epoch_times(cfg, dm, enc, epochs: int) -> list[float]:

@@ -84,7 +84,7 @@ class TeacherForcingModule(L.LightningModule):
         if self.automatic_optimization:
             return self._step(batch, "train")
         optimizer = self.optimizers()
-        for minibatch in batch:
+        for minibatch in batch if isinstance(batch, list) else [batch]:  # a loader that does not group: one
             loss = self._step(minibatch, "train")
             optimizer.zero_grad()
             self.manual_backward(loss)
