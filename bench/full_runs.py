@@ -20,8 +20,6 @@ def run(record: Recorder) -> None:
 def recipe_rows(record: Recorder, group: str, experiments: tuple[str, ...]) -> None:
     """For each ``experiment=<name>``, one train.py process timed whole; rows for its fit time, its time to
     val/action_acc >= 0.973 and, for recipes that select on rollouts, closed-loop grid success."""
-    import re
-
     from mlflow.tracking import MlflowClient
 
     for exp in experiments:
@@ -43,7 +41,7 @@ def recipe_rows(record: Recorder, group: str, experiments: tuple[str, ...]) -> N
                f"fit {m['time/fit_seconds'] / 60:.1f} min; run {run_id[:8]}")  # fmt: skip
         t = m.get("time/to_target_seconds")
         record(group, f"experiment={exp}: wall s to val/action_acc >= 0.973", f"{t:.0f} s" if t else "not reached",
-               re.sub(r"\s+", " ", run_id[:8]))  # fmt: skip
+               run_id[:8])  # fmt: skip
         if "rollout/success_rate" in m:
             closed_loop_rows(record, group, exp, f"runs:/{run_id}", tracking_uri)
 

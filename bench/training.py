@@ -35,6 +35,12 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         dm.steps_per_batch = steps_per_batch
         return lightning_epoch_times(cfg, dm, enc, epochs)[1:]
 
+    def plain_step(net, opt, batch) -> None:
+        al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
+        opt.zero_grad()
+        (al + gl).backward()
+        opt.step()
+
     def plain_epochs() -> list[float]:
         _, net, _ = build(cfg)
         opt = make_optimizer(params=net.parameters())
@@ -43,11 +49,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
             t0 = time.perf_counter()
             net.train()
             for batch in dm.train_minibatches():
-                a, x, y, _ = net(batch["obs"])
-                al, gl, _ = step_stats(a, x, y, batch)
-                opt.zero_grad()
-                (al + gl).backward()
-                opt.step()
+                plain_step(net, opt, batch)
             net.eval()
             with torch.inference_mode():
                 for batch in dm.val_dataloader():
@@ -81,14 +83,9 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
             al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
             (al + gl).backward()
 
-        def step(batch):
-            al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
-            opt.zero_grad()
-            (al + gl).backward()
-            opt.step()
-
         out = {}
-        for name, fn in (("+ heads", heads), ("+ losses and counts", loss), ("+ zero_grad and Adam", step)):
+        for name, fn in (("+ heads", heads), ("+ losses and counts", loss),
+                         ("+ zero_grad and Adam", lambda batch: plain_step(net, opt, batch))):  # fmt: skip
             t0 = time.perf_counter()
             for batch in batches:
                 fn(batch)

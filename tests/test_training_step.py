@@ -4,6 +4,8 @@ every model config."""
 
 from __future__ import annotations
 
+import copy
+
 import hydra
 import lightning as L
 import pytest
@@ -60,9 +62,8 @@ def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_hea
     assert module.automatic_optimization == (steps_per_batch == 1)
     assert len(dm.train_dataloader()) == (3 + steps_per_batch - 1) // steps_per_batch
     assert isinstance(module.optimizer_factory(params=module.parameters()), LeanAdam)
-    reference = _module_and_data(tmp_path, model, arg_head, scheduler="cosine")[1]
-    reference.net.load_state_dict(module.net.state_dict())
-    expected = _reference_fit(reference, dm, epochs=2)
+    untrained = [p.detach().clone() for p in module.net.parameters()]
+    expected = _reference_fit(copy.deepcopy(module), dm, epochs=2)
     trainer = L.Trainer(accelerator="cpu", max_epochs=2, logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
                         limit_val_batches=0, deterministic=True)  # fmt: skip
@@ -71,7 +72,6 @@ def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_hea
     assert len(got) == len(expected)
     assert all(torch.equal(g, e) for g, e in zip(got, expected, strict=True)), f"{model}/{arg_head} drifted"
     # The fit moved the weights at all (a fit that trains nothing would pass the comparison trivially).
-    untrained = _module_and_data(tmp_path, model, arg_head)[1].net.parameters()
     assert not all(torch.equal(g, p) for g, p in zip(got, untrained, strict=True))
 
 

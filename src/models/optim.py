@@ -4,7 +4,7 @@ At the paper's batch of 4 a step of the 3x50 network takes ~2.5 ms, and ``Adam.s
 of that the generic per-step bookkeeping (grouping tensors by device and dtype, state checks) rather than
 the kernel (docs/performance.md). `LeanAdam` calls the kernel directly once every parameter has
 state; the updates and the state dict are bit for bit those of ``torch.optim.Adam(fused=True)``
-(tests/test_metrics.py), so checkpoints move freely between the two.
+(tests/test_training_step.py), so checkpoints move freely between the two.
 """
 
 from __future__ import annotations
@@ -50,7 +50,8 @@ class LeanAdam(torch.optim.Adam):
                 loss = closure()
         groups = self._short_path()
         if groups is None:
-            return super().step() if loss is None else (super().step(), loss)[1]
+            super().step()  # the closure, if any, has run above
+            return loss
         for group, params, grads, exp_avgs, exp_avg_sqs, steps in groups:
             if not params:
                 continue

@@ -325,14 +325,15 @@ class SwapCubes(ManipulationEnv):
 
         xpos = self.robots[0].robot_model.base_xpos_offset["table"](self.table_full_size[0])
         self.robots[0].robot_model.set_base_xpos(xpos)
-        off = SELF_CONTACT_OFF.get(type(self.robots[0].robot_model).__name__, ())
+        model_name = type(self.robots[0].robot_model).__name__
+        off = SELF_CONTACT_OFF.get(model_name, ())
         for geom in self.robots[0].robot_model.worldbody.iter("geom"):
             if geom.get("name") in off:
                 geom.set("contype", "0")
                 geom.set("conaffinity", "0")
         if self._grid_origin_arg is None:
             # Centre the grid in front of the base; xpos is relative to the world origin (arena origin is 0).
-            ahead = GRID_CENTRE_FROM_BASE.get(type(self.robots[0].robot_model).__name__, GRID_CENTRE_FROM_BASE["Panda"])
+            ahead = GRID_CENTRE_FROM_BASE.get(model_name, GRID_CENTRE_FROM_BASE["Panda"])
             centre = np.array([xpos[0] + ahead, self.table_offset[1]])
             self.grid_origin = centre - self.cell_size * (self.grid_size - 1) / 2
         else:
