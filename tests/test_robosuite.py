@@ -286,7 +286,7 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     assert len(moved) == 1 and obs[moved[0]] not in arm_env.state.key_cells()
 
 
-SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3", "Sawyer"]  # docs/arm.md: Baxter, IIWA and Jaco do not yet
+SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3", "Sawyer", "Baxter"]  # docs/arm.md: IIWA and Jaco do not yet
 
 
 @pytest.mark.slow
@@ -311,3 +311,40 @@ def test_an_unknown_robot_is_refused_before_anything_runs():
 
     with pytest.raises(EnvConfigError, match=r"env\.robot='NoSuchRobot' is not a robosuite robot; choose one of \["):
         build_scene("NoSuchRobot", 10, 0.04)
+
+
+@pytest.mark.slow
+def test_baxter_recovers_an_injected_slip_and_misplace_as_the_expert_directs():
+    """The paper's robot: each injected failure shows in the planner's observation, and the expert's next
+    action, taken from that observation, undoes it (pick again after a slip; pick from the wrong cell after a
+    misplace, then place where it was meant to go)."""
+    from src.envs.arm.env import build_scene
+    from src.task.world import FailureModel
+
+    scene = build_scene("Baxter", 10, 0.04)
+    try:
+        scene.reset_to((3, 3), (6, 6), (0, 9))
+        enc = SceneObserver(scene)
+        out = P.pick(scene, "A", failure_p=1.0, rng=np.random.default_rng(0))
+        assert (out.success, out.injected) == (False, Event.PICK_SLIP), out
+        seen = enc()
+        assert seen.failure is None and seen.obs["gripper_full"] is False and seen.obs["cube_a"] == (3, 3)
+        action, cell = expert_action(seen.world_state(scene))
+        assert P.execute_action(scene, action, cell).success  # PickA again
+        assert enc().held == CUBE_A
+
+        action, target = expert_action(enc().world_state(scene))  # Place A on TEMP
+        assert target == (0, 9)
+        always_misplace = FailureModel(0.0, 1.0, 0.0)
+        out = P.execute_action(scene, action, target, failures=always_misplace, rng=np.random.default_rng(0))
+        assert (out.success, out.injected) == (False, Event.MISPLACE), out
+        seen = enc()
+        assert seen.failure is None and not seen.obs["gripper_full"]
+        assert seen.obs["cube_a"] in neighbours(target, scene.grid_size) and seen.obs["cube_a"] == out.cell
+        for _ in range(2):  # PickA from where it landed, then Place on TEMP
+            action, cell = expert_action(enc().world_state(scene))
+            assert P.execute_action(scene, action, cell).success, (action, cell)
+        final = enc()
+        assert final.obs["cube_a"] == (0, 9) and not final.obs["gripper_full"]
+    finally:
+        scene.close()

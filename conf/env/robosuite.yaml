@@ -1,7 +1,7 @@
 # The swap-cubes task on a simulated arm (src/envs/arm/), driven by the same planner and rollout loop.
 # Geometry choices and their measurements: docs/arm.md.
 _target_: src.envs.arm.env.ArmEnv
-robot: Panda            # Panda, UR5e, Kinova3, Sawyer swap (docs/arm.md); Baxter, IIWA, Jaco do not yet
+robot: Panda            # Panda, Baxter (the paper's), UR5e, Kinova3, Sawyer swap (docs/arm.md); IIWA, Jaco do not
 gripper: default        # default: the robot's tested gripper (PandaGripper on UR5e and Kinova3)
 controller: BASIC       # robosuite 1.5 composite controller; the arm part is OSC_POSE
 control_freq: 20

@@ -47,6 +47,7 @@ TRANSIT_SPEED = 0.3  # m/s of the setpoint
 DESCENT_SPEED = 0.15  # m/s for the last few centimetres to a grasp or release
 TURN_SPEED = 1.5  # rad/s of the setpoint
 ORI_WEIGHT = 0.05  # m per rad: how stall detection trades orientation progress against position progress
+WRIST_LIMIT_MARGIN = 0.35  # rad: a grasp turn that would bring the last joint closer to its stop is flipped
 
 
 class Abort(Exception):
@@ -123,7 +124,9 @@ class Driver:
             raise Abort(BUDGET)
         pos_err = self.sp_pos - self.eef_pos
         rot_err = Rotation.from_matrix(self.sp_rot @ self.eef_rot.T).as_rotvec()
-        base_rot = np.asarray(self.robot.base_ori, dtype=float)  # OSC's "base" input_ref_frame
+        # OSC's "base" input_ref_frame is the arm's mount (`origin_ori`), not the robot base: on Baxter each arm's
+        # mount is turned 45 degrees about z (docs/arm.md, "Baxter").
+        base_rot = np.asarray(self.controller.origin_ori, dtype=float)
         dpos = np.clip(base_rot.T @ pos_err / self.pos_scale, -1.0, 1.0)
         drot = np.clip(base_rot.T @ rot_err / self.ori_scale, -1.0, 1.0)
         action = self.robot.create_action_vector(
@@ -278,4 +281,27 @@ def grip_orientation(
 
     best = min(candidates, key=score)
     rot = _top_down(drv.eef_rot)
-    return _yawed(rot, _wrap_pi(best - heading(rot, axis)))
+    turn = _wrap_pi(best - heading(rot, axis))
+    if wrist_margin_after(env, drv, turn) < WRIST_LIMIT_MARGIN:
+        # Two fingers grip the same pair of faces half a turn round, and that turn may keep the wrist off its
+        # stop: the arm's other joints wind the wrist up over an episode (Baxter's, docs/arm.md).
+        flipped = _wrap_pi(turn + np.pi)
+        if wrist_margin_after(env, drv, flipped) > wrist_margin_after(env, drv, turn):
+            turn = flipped
+    return _yawed(rot, turn)
+
+
+def wrist_margin_after(env: SwapCubes, drv: Driver, turn: float) -> float:
+    """How far (rad) the arm's last joint would stay from its nearer limit after turning the gripper by ``turn``
+    about world z (inf for an unlimited joint).
+
+    A prediction: with the gripper pointing down the last joint's axis is vertical, so it takes the whole turn;
+    OSC shares some of it out among the other joints.
+    """
+    model, data = env.sim.model, env.sim.data
+    joint = drv.controller.joint_index[-1]
+    if not model.jnt_limited[joint]:
+        return float("inf")
+    lo, hi = model.jnt_range[joint]
+    q = data.qpos[model.jnt_qposadr[joint]] + turn * float(data.xaxis[joint][2])
+    return float(min(q - lo, hi - q))

@@ -28,18 +28,24 @@ from src.task.world import Cell, WorldState, sample_initial_state
 DEFAULT_GRID_SIZE = 10
 DEFAULT_CELL_SIZE = 0.04
 DEFAULT_CUBE_HALF_SIZE = 0.015
-# Distance in front of the robot base (world x) of the default grid's centre, per robot model (others: Panda's),
-# chosen with `python -m bench.reach` (docs/arm.md, "Other robots").
-GRID_CENTRE_FROM_BASE = {"Panda": 0.47, "UR5e": 0.56, "Kinova3": 0.40}
+# Where the default grid's centre lies from the robot base, per robot model (others: Panda's): ahead (world x)
+# and to the side (world y, from the table's centre line), chosen with `python -m bench.reach` (docs/arm.md).
+# Baxter works with its right arm, whose shoulder is 0.26 m to the base's right: its grid lies beyond that shoulder.
+GRID_CENTRE_FROM_BASE = {"Panda": (0.47, 0.0), "UR5e": (0.56, 0.0), "Kinova3": (0.40, 0.0), "Baxter": (0.55, -0.35)}
+# Table (x depth, y width, thickness) per robot model (others: robosuite's 0.8 m square): Baxter's grid, off to
+# its right, needs a 1.2 m wide table.
+TABLE_SIZE = {"Baxter": (0.8, 1.2, 0.05)}
+DEFAULT_TABLE_SIZE = (0.8, 0.8, 0.05)
 
 # Horizontal distance (m) from the robot base within which top-down picks at table height succeeded in our
 # reach sweeps (grasp-site 1.5 cm above the table, approached from 10 cm); a grid with any cell outside this
-# annulus is rejected at construction. Robots not listed get the Panda's numbers. For Kinova3 the
+# annulus is rejected at construction. Robots not listed get the Panda's numbers. For Kinova3 and Baxter the
 # range is only that of the probed grid (its nearest edge to its farthest corner), not a measured annulus.
 REACH = {
     "Panda": (0.25, 0.72),
     "UR5e": (0.33, 0.85),
     "Kinova3": (0.22, 0.62),
+    "Baxter": (0.40, 0.91),
 }
 # The gripper each robot swaps with under env.gripper=default: UR5e's Robotiq85 does not close in robosuite 1.5,
 # and Kinova3's three-finger hand did not hold a 3 cm cube (docs/arm.md).
@@ -48,6 +54,10 @@ GRIPPER_FOR = {"UR5e": "PandaGripper", "Kinova3": "PandaGripper"}
 # the reset pose, and Baxter's right elbow meets the torso's collision mesh over most of the grid; the friction of
 # either contact holds the shoulder still, so the arm stalls short of the cube (docs/arm.md, "Other robots").
 SELF_CONTACT_OFF = {"Sawyer": ("robot0_link0_collision",), "Baxter": ("robot0_base_link_col",)}
+# Joint dry friction (MuJoCo frictionloss, N m) per robot model, replacing the model's. robosuite's Baxter has the
+# Panda's 0.1 N m on joints with 1/100 of its armature, so the force OSC applies per millimetre of error is below
+# that friction and the gripper stops 4-9 mm short of a grasp pose; at 0.02 it arrives (docs/arm.md, "Baxter").
+JOINT_FRICTIONLOSS = {"Baxter": 0.02}
 
 # The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue), and
 # the camera that frames the board and the gripper for videos.
@@ -117,7 +127,7 @@ class SwapCubes(ManipulationEnv):
         grid_size: cells per side, as in `src.task.world`.
         cell_size: metres between neighbouring cell centres.
         grid_origin: world ``(x, y)`` of cell ``(0, 0)``'s centre; ``None`` centres the grid
-            `GRID_CENTRE_FROM_BASE` in front of the robot base (and on the table's y centre).
+            `GRID_CENTRE_FROM_BASE` from the robot base.
         cube_half_size: half the cube's edge (m).
         success_tol: how far (m, in xy) a cube may rest from the other's start-cell centre and still count as
             swapped; defaults to 0.4 * ``cell_size``.
@@ -142,7 +152,7 @@ class SwapCubes(ManipulationEnv):
         gripper_types="default",
         base_types="default",
         initialization_noise="default",
-        table_full_size=(0.8, 0.8, 0.05),
+        table_full_size=None,  # None: `TABLE_SIZE` for the robot model
         table_friction=(1.0, 5e-3, 1e-4),
         grid_size: int = DEFAULT_GRID_SIZE,
         cell_size: float = DEFAULT_CELL_SIZE,
@@ -180,7 +190,9 @@ class SwapCubes(ManipulationEnv):
                 f"env.cell_size={cell_size} must exceed the cube's edge {2 * cube_half_size}, or cubes on "
                 "neighbouring cells overlap"
             )
-        self.table_full_size = table_full_size
+        self._table_size_arg = None if table_full_size is None else tuple(table_full_size)
+        # Resolved per robot model in `_load_model` (`TABLE_SIZE`) when not given.
+        self.table_full_size = self._table_size_arg or DEFAULT_TABLE_SIZE
         self.table_friction = table_friction
         self.table_offset = np.array((0, 0, 0.8))
         self.grid_size = int(grid_size)
@@ -323,18 +335,25 @@ class SwapCubes(ManipulationEnv):
         """Table arena, the robot at the table's edge, and the two cubes (placed later by `_reset_internal`)."""
         super()._load_model()
 
-        xpos = self.robots[0].robot_model.base_xpos_offset["table"](self.table_full_size[0])
-        self.robots[0].robot_model.set_base_xpos(xpos)
-        model_name = type(self.robots[0].robot_model).__name__
+        robot_model = self.robots[0].robot_model
+        model_name = type(robot_model).__name__
+        if self._table_size_arg is None:
+            self.table_full_size = TABLE_SIZE.get(model_name, DEFAULT_TABLE_SIZE)
+        xpos = robot_model.base_xpos_offset["table"](self.table_full_size[0])
+        robot_model.set_base_xpos(xpos)
         off = SELF_CONTACT_OFF.get(model_name, ())
-        for geom in self.robots[0].robot_model.worldbody.iter("geom"):
+        for geom in robot_model.worldbody.iter("geom"):
             if geom.get("name") in off:
                 geom.set("contype", "0")
                 geom.set("conaffinity", "0")
+        if model_name in JOINT_FRICTIONLOSS:
+            for joint in robot_model.worldbody.iter("joint"):
+                if joint.get("name") in robot_model.joints:
+                    joint.set("frictionloss", str(JOINT_FRICTIONLOSS[model_name]))
         if self._grid_origin_arg is None:
             # Centre the grid in front of the base; xpos is relative to the world origin (arena origin is 0).
-            ahead = GRID_CENTRE_FROM_BASE.get(model_name, GRID_CENTRE_FROM_BASE["Panda"])
-            centre = np.array([xpos[0] + ahead, self.table_offset[1]])
+            ahead, side = GRID_CENTRE_FROM_BASE.get(model_name, GRID_CENTRE_FROM_BASE["Panda"])
+            centre = np.array([xpos[0] + ahead, self.table_offset[1] + side])
             self.grid_origin = centre - self.cell_size * (self.grid_size - 1) / 2
         else:
             self.grid_origin = self._grid_origin_arg
