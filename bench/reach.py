@@ -1,5 +1,5 @@
 """Reach probe for a robosuite arm: pick at the 10x10 grid's corners and centre and place back, for candidate
-grid centres. ``python -m bench.reach Baxter --centres 0.65,-0.19 0.75,-0.19`` (ahead of the base, lateral, m).
+grid centres. ``python -m bench.reach Baxter --centres 0.55,-0.35 0.52,-0.35`` (ahead of the base, lateral, m).
 What docs/arm.md reports for robots other than the Panda comes from this command."""
 
 from __future__ import annotations
