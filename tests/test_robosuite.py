@@ -1,7 +1,7 @@
-"""The robosuite `SwapCubes` env and its motion primitives (headless Panda).
+"""The robosuite `SwapCubes` env and its motion primitives (headless; the Panda, and each supported robot once).
 
-One env is built per module (construction costs seconds) and every test resets it to the cells it needs.
-The slow tests drive the simulated arm; together they take well under the file's four-minute budget.
+One Panda env is built per module (construction costs seconds) and every test resets it to the cells it needs;
+the per-robot tests build their own.
 """
 
 from __future__ import annotations
@@ -190,6 +190,57 @@ def test_pick_and_place_reach_full_grid(env):
     for x in range(env.grid_size):
         for y in range(env.grid_size):
             _pick_with_neighbour_then_place(env, (x, y), rng, (x, y))
+
+
+def test_a_grasp_turn_towards_the_wrists_stop_is_flipped_half_a_turn(env):
+    env.reset_to((2, 2), (6, 6), (0, 9))
+    model, data = env.sim.model, env.sim.data
+    drv = M.Driver(env, 10)
+    joint = drv.controller.joint_index[-1]
+    lo, hi = model.jnt_range[joint]
+    axis = M.closing_axis_local(env, drv)
+
+    def grasp_turn(q_last: float, wanted: float) -> float:
+        """The world-z turn `grip_orientation` chooses for a cube whose faces sit ``wanted`` from the fingers."""
+        data.qpos[model.jnt_qposadr[joint]] = q_last
+        env.sim.forward()
+        d = M.Driver(env, 10)
+        env.home_eef_rot = M._top_down(d.eef_rot)  # the reset heading: no turn from it is preferred
+        start = M.heading(env.home_eef_rot, axis)
+        rot = M.grip_orientation(env, d, start + wanted, np.zeros(2), None)
+        return M._wrap_pi(M.heading(rot, axis) - start), d
+
+    towards_stop = 0.3 * np.sign(data.xaxis[joint][2])  # a world-z turn that raises the last joint's angle
+    turn, d = grasp_turn(0.0, towards_stop)
+    assert turn == pytest.approx(towards_stop, abs=1e-6)  # mid-range: the smallest turn
+    assert M.wrist_margin_after(env, d, 0.0) == pytest.approx(min(-lo, hi))
+    turn, d = grasp_turn(hi - 0.1, towards_stop)
+    assert M.wrist_margin_after(env, d, 0.0) == pytest.approx(0.1, abs=1e-6)
+    assert M.wrist_margin_after(env, d, towards_stop) < 0  # the smallest turn would pass the stop
+    assert turn == pytest.approx(M._wrap_pi(towards_stop + np.pi), abs=1e-6)  # the same faces, half a turn round
+    assert M.wrist_margin_after(env, d, turn) > M.WRIST_LIMIT_MARGIN
+
+
+def test_baxter_grid_table_and_delta_frame():
+    """Baxter's grid lies beyond its right shoulder on a wider table, and a correction along world x moves its
+    gripper along world x: its arm mounts are turned 45 degrees about z, and the driver's deltas follow them."""
+    from src.envs.arm.env import build_scene
+    from src.envs.arm.scene import GRID_CENTRE_FROM_BASE, TABLE_SIZE
+
+    scene = build_scene("Baxter", 10, 0.04)
+    try:
+        assert scene.table_full_size == TABLE_SIZE["Baxter"]
+        centre = scene.grid_origin + scene.cell_size * (scene.grid_size - 1) / 2
+        assert np.allclose(centre - np.asarray(scene.robots[0].base_pos)[:2], GRID_CENTRE_FROM_BASE["Baxter"])
+        drv = M.Driver(scene, 100)
+        start = drv.eef_pos
+        drv.sp_pos = start + np.array([0.03, 0.0, 0.0])
+        for _ in range(10):
+            drv.step()
+        moved = drv.eef_pos - start
+        assert moved[0] > 0.015 and abs(moved[1]) < 0.3 * moved[0], moved
+    finally:
+        scene.close()
 
 
 @pytest.mark.slow

@@ -2,7 +2,8 @@
 
 `Driver` steps the env along end-effector waypoints under a step budget, checking the simulation's health
 every step; the primitives (`src.envs.arm.primitives`) are sequences of its moves. OSC_POSE (the arm part of
-robosuite 1.5's ``BASIC`` composite controller) takes *delta* actions in the robot-base frame, scaled by the
+robosuite 1.5's ``BASIC`` composite controller) takes *delta* actions in the frame of the arm's mount (its
+``origin_ori``; the robot base's orientation except on Baxter and the IIWA), scaled by the
 controller's ``output_max`` and added to the current end-effector pose; each step sends
 ``clip((setpoint - pose) / output_max, -1, 1)``, which makes the OSC goal the setpoint itself.
 Why each constant has its value: docs/arm.md.
@@ -48,6 +49,7 @@ DESCENT_SPEED = 0.15  # m/s for the last few centimetres to a grasp or release
 TURN_SPEED = 1.5  # rad/s of the setpoint
 ORI_WEIGHT = 0.05  # m per rad: how stall detection trades orientation progress against position progress
 WRIST_LIMIT_MARGIN = 0.35  # rad: a grasp turn that would bring the last joint closer to its stop is flipped
+FLIP_AMBIGUITY = 0.15  # rad: a flipped turn this close to pi is not taken (`grip_orientation`)
 
 
 class Abort(Exception):
@@ -259,7 +261,8 @@ def grip_orientation(
     """Top-down orientation whose fingers close on a pair of faces of a cube with faces at ``face_yaw`` (mod 90).
 
     Of the four face headings, those within 90 degrees of the reset pose's closing heading are kept (so the
-    wrist never winds up over an episode). When the other cube is near (any 8-neighbour, up to ~2 cells), the
+    wrist does not wind up over an episode; the arm's other joints can still wind it, and a turn that would
+    bring the last joint near its stop is flipped half a turn, `WRIST_LIMIT_MARGIN`). When the other cube is near (any 8-neighbour, up to ~2 cells), the
     fingers close across the direction to it: the open Panda fingers reach ~7 cm along the closing axis but only
     ~1.1 cm across it, so this is what lets cells be just 1 cm wider than a cube. Otherwise the smallest
     rotation from the reset pose wins.
@@ -284,9 +287,12 @@ def grip_orientation(
     turn = _wrap_pi(best - heading(rot, axis))
     if wrist_margin_after(env, drv, turn) < WRIST_LIMIT_MARGIN:
         # Two fingers grip the same pair of faces half a turn round, and that turn may keep the wrist off its
-        # stop: the arm's other joints wind the wrist up over an episode (Baxter's, docs/arm.md).
+        # stop: the arm's other joints wind the wrist up over an episode (Baxter's, docs/arm.md). A flipped turn
+        # within `FLIP_AMBIGUITY` of half a turn is not taken: the setpoint slides the shorter way round, and
+        # with the tilt `_top_down` removes that could be either way.
         flipped = _wrap_pi(turn + np.pi)
-        if wrist_margin_after(env, drv, flipped) > wrist_margin_after(env, drv, turn):
+        if (abs(flipped) < np.pi - FLIP_AMBIGUITY
+                and wrist_margin_after(env, drv, flipped) > wrist_margin_after(env, drv, turn)):  # fmt: skip
             turn = flipped
     return _yawed(rot, turn)
 

@@ -30,7 +30,8 @@ DEFAULT_CELL_SIZE = 0.04
 DEFAULT_CUBE_HALF_SIZE = 0.015
 # Where the default grid's centre lies from the robot base, per robot model (others: Panda's): ahead (world x)
 # and to the side (world y, from the table's centre line), chosen with `python -m bench.reach` (docs/arm.md).
-# Baxter works with its right arm, whose shoulder is 0.26 m to the base's right: its grid lies beyond that shoulder.
+# Baxter works with its right arm, mounted 0.22 m to the base's right (its shoulder joint 0.26 m): its grid lies
+# beyond that shoulder.
 GRID_CENTRE_FROM_BASE = {"Panda": (0.47, 0.0), "UR5e": (0.56, 0.0), "Kinova3": (0.40, 0.0), "Baxter": (0.55, -0.35)}
 # Table (x depth, y width, thickness) per robot model (others: robosuite's 0.8 m square): Baxter's grid, off to
 # its right, needs a 1.2 m wide table.
@@ -40,7 +41,8 @@ DEFAULT_TABLE_SIZE = (0.8, 0.8, 0.05)
 # Horizontal distance (m) from the robot base within which top-down picks at table height succeeded in our
 # reach sweeps (grasp-site 1.5 cm above the table, approached from 10 cm); a grid with any cell outside this
 # annulus is rejected at construction. Robots not listed get the Panda's numbers. For Kinova3 and Baxter the
-# range is only that of the probed grid (its nearest edge to its farthest corner), not a measured annulus.
+# range is only that of the probed grid (its nearest edge to its farthest corner), not a measured annulus; for
+# Baxter it is measured from the torso, so it cannot tell the right arm's side from the left's.
 REACH = {
     "Panda": (0.25, 0.72),
     "UR5e": (0.33, 0.85),
@@ -128,6 +130,8 @@ class SwapCubes(ManipulationEnv):
         cell_size: metres between neighbouring cell centres.
         grid_origin: world ``(x, y)`` of cell ``(0, 0)``'s centre; ``None`` centres the grid
             `GRID_CENTRE_FROM_BASE` from the robot base.
+        table_full_size: the table's (x, y, thickness); ``None`` takes `TABLE_SIZE` for the robot model
+            (robosuite's 0.8 m square for most).
         cube_half_size: half the cube's edge (m).
         success_tol: how far (m, in xy) a cube may rest from the other's start-cell centre and still count as
             swapped; defaults to 0.4 * ``cell_size``.
@@ -468,8 +472,9 @@ class SwapCubes(ManipulationEnv):
         self._mark_key_cells(state)
         for obj, cell in ((self.cube_a, state.a), (self.cube_b, state.b)):
             self._put_cube(obj, cell)
-        # The primitives choose wrist yaws relative to the reset pose, so rotations never accumulate over an
-        # episode towards the wrist's joint limit; forward() makes the site pose reflect the new joint state.
+        # The primitives choose wrist yaws relative to the reset pose, so their turns do not accumulate over an
+        # episode towards the wrist's joint limit (`grip_orientation`); forward() makes the site pose reflect
+        # the new joint state.
         self.sim.forward()
         arm = self.robots[0].arms[0]
         self.home_eef_rot = np.array(self.sim.data.site_xmat[self.robots[0].eef_site_id[arm]]).reshape(3, 3)
