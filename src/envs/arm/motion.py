@@ -49,7 +49,6 @@ DESCENT_SPEED = 0.15  # m/s for the last few centimetres to a grasp or release
 TURN_SPEED = 1.5  # rad/s of the setpoint
 ORI_WEIGHT = 0.05  # m per rad: how stall detection trades orientation progress against position progress
 WRIST_LIMIT_MARGIN = 0.35  # rad: a grasp turn that would bring the last joint closer to its stop is flipped
-FLIP_AMBIGUITY = 0.15  # rad: a flipped turn this close to pi is not taken (`grip_orientation`)
 
 
 class Abort(Exception):
@@ -288,11 +287,10 @@ def grip_orientation(
     if wrist_margin_after(env, drv, turn) < WRIST_LIMIT_MARGIN:
         # Two fingers grip the same pair of faces half a turn round, and that turn may keep the wrist off its
         # stop: the arm's other joints wind the wrist up over an episode (Baxter's, docs/arm.md). A flipped turn
-        # within `FLIP_AMBIGUITY` of half a turn is not taken: the setpoint slides the shorter way round, and
-        # with the tilt `_top_down` removes that could be either way.
+        # near half a turn relies on the setpoint sliding the intended way round (the shorter way, with the
+        # tilt `_top_down` removes); keeping such flips out made two of Baxter's 50 episodes fail (docs/arm.md).
         flipped = _wrap_pi(turn + np.pi)
-        if (abs(flipped) < np.pi - FLIP_AMBIGUITY
-                and wrist_margin_after(env, drv, flipped) > wrist_margin_after(env, drv, turn)):  # fmt: skip
+        if wrist_margin_after(env, drv, flipped) > wrist_margin_after(env, drv, turn):
             turn = flipped
     return _yawed(rot, turn)
 
