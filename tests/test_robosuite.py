@@ -360,7 +360,11 @@ def test_an_unknown_robot_is_refused_before_anything_runs():
     from src.envs.arm.env import build_scene
     from src.envs.base import EnvConfigError
 
-    with pytest.raises(EnvConfigError, match=r"env\.robot='NoSuchRobot' is not a robosuite robot; choose one of \["):
+    with pytest.raises(
+        EnvConfigError,
+        match=r"env\.robot='NoSuchRobot' is not a robosuite robot; the supported "
+        r"robots: Panda, Baxter, UR5e, Kinova3, Sawyer \(robosuite also builds .*IIWA, Jaco",
+    ):
         build_scene("NoSuchRobot", 10, 0.04)
 
 

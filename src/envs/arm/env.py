@@ -15,7 +15,7 @@ import numpy as np
 from src.envs.arm.motion import NAN_STATE, OFF_TABLE
 from src.envs.arm.observer import SceneObservation, SceneObserver
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action
-from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
+from src.envs.arm.scene import GRIPPER_FOR, SUPPORTED_ROBOTS, SwapCubes
 from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
 from src.task.decision import Decision
@@ -43,7 +43,8 @@ def build_scene(
 
     if robot not in robosuite.ALL_ROBOTS:
         raise EnvConfigError(
-            f"env.robot={robot!r} is not a robosuite robot; choose one of {sorted(robosuite.ALL_ROBOTS)}"
+            f"env.robot={robot!r} is not a robosuite robot; the supported robots: {', '.join(SUPPORTED_ROBOTS)} "
+            f"(robosuite also builds {', '.join(sorted(set(robosuite.ALL_ROBOTS) - set(SUPPORTED_ROBOTS)))})"
         )
     kwargs = dict(
         robots=robot,

@@ -49,6 +49,8 @@ REACH = {
     "Kinova3": (0.22, 0.62),
     "Baxter": (0.40, 0.91),
 }
+# The robots that swap the cubes (50/50 episodes each, README); robosuite builds others, which do not (docs/arm.md).
+SUPPORTED_ROBOTS = ("Panda", "Baxter", "UR5e", "Kinova3", "Sawyer")
 # The gripper each robot swaps with under env.gripper=default: UR5e's Robotiq85 does not close in robosuite 1.5,
 # and Kinova3's three-finger hand did not hold a 3 cm cube (docs/arm.md).
 GRIPPER_FOR = {"UR5e": "PandaGripper", "Kinova3": "PandaGripper"}
