@@ -48,7 +48,7 @@ TRANSIT_SPEED = 0.3  # m/s of the setpoint
 DESCENT_SPEED = 0.15  # m/s for the last few centimetres to a grasp or release
 TURN_SPEED = 1.5  # rad/s of the setpoint
 ORI_WEIGHT = 0.05  # m per rad: how stall detection trades orientation progress against position progress
-WRIST_LIMIT_MARGIN = 0.35  # rad: a grasp turn that would bring the last joint closer to its stop is flipped
+WRIST_LIMIT_MARGIN = 0.25  # rad: a grasp turn that would bring the last joint closer to its stop is flipped
 
 
 class Abort(Exception):
