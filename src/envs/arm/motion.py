@@ -261,10 +261,10 @@ def grip_orientation(
 
     Of the four face headings, those within 90 degrees of the reset pose's closing heading are kept (so the
     wrist does not wind up over an episode; the arm's other joints can still wind it, and a turn that would
-    bring the last joint near its stop is flipped half a turn, `WRIST_LIMIT_MARGIN`). When the other cube is near (any 8-neighbour, up to ~2 cells), the
-    fingers close across the direction to it: the open Panda fingers reach ~7 cm along the closing axis but only
-    ~1.1 cm across it, so this is what lets cells be just 1 cm wider than a cube. Otherwise the smallest
-    rotation from the reset pose wins.
+    bring the last joint near its stop is flipped half a turn, `WRIST_LIMIT_MARGIN`). When the other cube is
+    near (any 8-neighbour, up to ~2 cells), the fingers close across the direction to it: the open Panda
+    fingers reach ~7 cm along the closing axis but only ~1.1 cm across it, so this is what lets cells be just
+    1 cm wider than a cube. Otherwise the smallest rotation from the reset pose wins.
     """
     axis = closing_axis_local(env, drv)
     home = env.home_eef_rot if env.home_eef_rot is not None else drv.eef_rot
@@ -284,13 +284,14 @@ def grip_orientation(
     best = min(candidates, key=score)
     rot = _top_down(drv.eef_rot)
     turn = _wrap_pi(best - heading(rot, axis))
-    if wrist_margin_after(env, drv, turn) < WRIST_LIMIT_MARGIN:
+    margin = wrist_margin_after(env, drv, turn)
+    if margin < WRIST_LIMIT_MARGIN:
         # Two fingers grip the same pair of faces half a turn round, and that turn may keep the wrist off its
         # stop: the arm's other joints wind the wrist up over an episode (Baxter's, docs/arm.md). A flipped turn
         # near half a turn relies on the setpoint sliding the intended way round (the shorter way, with the
         # tilt `_top_down` removes); keeping such flips out made two of Baxter's 50 episodes fail (docs/arm.md).
         flipped = _wrap_pi(turn + np.pi)
-        if wrist_margin_after(env, drv, flipped) > wrist_margin_after(env, drv, turn):
+        if wrist_margin_after(env, drv, flipped) > margin:
             turn = flipped
     return _yawed(rot, turn)
 

@@ -352,10 +352,8 @@ class SwapCubes(ManipulationEnv):
             if geom.get("name") in off:
                 geom.set("contype", "0")
                 geom.set("conaffinity", "0")
-        if model_name in JOINT_FRICTIONLOSS:
-            for joint in robot_model.worldbody.iter("joint"):
-                if joint.get("name") in robot_model.joints:
-                    joint.set("frictionloss", str(JOINT_FRICTIONLOSS[model_name]))
+        if model_name in JOINT_FRICTIONLOSS:  # every joint of the model: both of Baxter's arms
+            robot_model.set_joint_attribute("frictionloss", np.full(robot_model.dof, JOINT_FRICTIONLOSS[model_name]))
         if self._grid_origin_arg is None:
             # Centre the grid in front of the base; xpos is relative to the world origin (arena origin is 0).
             ahead, side = GRID_CENTRE_FROM_BASE.get(model_name, GRID_CENTRE_FROM_BASE["Panda"])
