@@ -22,7 +22,8 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     import hydra
     import lightning as L
 
-    from src.models.metrics import step_stats
+    from src.models.fused import fused_loss, head_loss_weights
+    from src.models.metrics import EpochCounts, step_stats
 
     cfg = compose(["experiment=paper"])  # the paper's data, network and optimizer; the Trainer is built here
     threads = cfg.threads or os.cpu_count()
@@ -31,14 +32,26 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     steps_per_epoch = len(dm.train_minibatches())
     make_optimizer = hydra.utils.instantiate(cfg.model.optimizer)
 
-    def lightning_epochs(steps_per_batch: int) -> list[float]:
-        dm.steps_per_batch = steps_per_batch
-        return lightning_epoch_times(cfg, dm, enc, epochs)[1:]
+    fused = cfg.model.fused_loss
+    loss_weights = head_loss_weights(cfg.model.arg_loss_weight)
 
-    def plain_step(net, opt, batch) -> None:
+    def lightning_epochs(steps_per_batch: int, fused_loss: bool = fused) -> list[float]:
+        dm.steps_per_batch = steps_per_batch
+        return lightning_epoch_times(cfg, dm, enc, epochs, fused_loss)[1:]
+
+    def reference_loss(net, batch):
         al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
+        return al + gl
+
+    def fused_step_loss(net, batch):
+        return fused_loss(net, batch, loss_weights, EpochCounts())
+
+    step_loss = fused_step_loss if fused else reference_loss
+
+    def plain_step(net, opt, batch, loss_fn=step_loss) -> None:
+        loss = loss_fn(net, batch)
         opt.zero_grad()
-        (al + gl).backward()
+        loss.backward()
         opt.step()
 
     def plain_epochs() -> list[float]:
@@ -53,7 +66,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
             net.eval()
             with torch.inference_mode():
                 for batch in dm.val_dataloader():
-                    step_stats(*net(batch["obs"])[:3], batch)
+                    step_loss(net, batch)
             times.append(time.perf_counter() - t0)
         return times[1:]
 
@@ -79,13 +92,11 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
             a, x, y, _ = net(batch["obs"])
             (a.sum() + x.sum() + y.sum()).backward()
 
-        def loss(batch):
-            al, gl, _ = step_stats(*net(batch["obs"])[:3], batch)
-            (al + gl).backward()
-
         out = {}
-        for name, fn in (("+ heads", heads), ("+ losses and counts", loss),
-                         ("+ zero_grad and Adam", lambda batch: plain_step(net, opt, batch))):  # fmt: skip
+        for name, fn in (("+ heads", heads), ("+ losses and counts", lambda b: reference_loss(net, b).backward()),
+                         ("+ zero_grad and Adam", lambda b: plain_step(net, opt, b, reference_loss)),
+                         ("+ fused heads, losses and counts", lambda b: fused_step_loss(net, b).backward()),
+                         ("+ fused, zero_grad and Adam", lambda b: plain_step(net, opt, b, fused_step_loss))):  # fmt: skip
             t0 = time.perf_counter()
             for batch in batches:
                 fn(batch)
@@ -97,22 +108,25 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         return out
 
     grouped = cfg.data.steps_per_batch
-    lightning, automatic, plain, kernel, pieces = [], [], [], [], []
+    lightning, unfused, automatic, plain, kernel, pieces = [], [], [], [], [], []
     for _ in range(rounds):
         L.seed_everything(0, verbose=False)
         lightning += lightning_epochs(grouped)
         L.seed_everything(0, verbose=False)
-        automatic += lightning_epochs(1)
+        unfused += lightning_epochs(grouped, fused_loss=False)
+        L.seed_everything(0, verbose=False)
+        automatic += lightning_epochs(1, fused_loss=False)
         plain += plain_epochs()
         kernel += lstm_kernel_epochs()
         pieces.append(piece_epochs())
     adam_step_rows(record, cfg)
     lightning_epoch, plain_epoch = statistics.median(lightning), statistics.median(plain)
-    automatic_epoch = statistics.median(automatic)
+    automatic_epoch, unfused_epoch = statistics.median(automatic), statistics.median(unfused)
     note = f"median of {len(lightning)} epochs; {threads} thread(s)"
     record("train", "paper recipe: seconds per epoch (Lightning, incl. validation)", f"{lightning_epoch:.2f} s",
-           f"{note}; data.steps_per_batch={grouped}, as train.py runs it")  # fmt: skip
-    record("train", "the same, Lightning's automatic optimization (data.steps_per_batch=1, the reference)",
+           f"{note}; data.steps_per_batch={grouped}, model.fused_loss={fused}, as train.py runs it")  # fmt: skip
+    record("train", "the same with the reference loss (model.fused_loss=false)", f"{unfused_epoch:.2f} s", note)
+    record("train", "the same, also automatic optimization (data.steps_per_batch=1): the reference step",
            f"{automatic_epoch:.2f} s", note)  # fmt: skip
     record(
         "train",
@@ -126,7 +140,8 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         f"{150 * lightning_epoch / 60:.1f} min",
         "goal <= 5 min; without per-epoch checkpointing and MLflow logging",
     )
-    record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s", note)
+    record("train", "plain PyTorch loop: seconds per epoch (same data, incl. validation)", f"{plain_epoch:.2f} s",
+           f"{note}; model.fused_loss={fused}, as Lightning's")  # fmt: skip
     record("train", "Lightning overhead (Lightning / plain loop)", f"{lightning_epoch / plain_epoch:.2f}x",
            f"goal <= 1.2x; automatic optimization: {automatic_epoch / plain_epoch:.2f}x")  # fmt: skip
     kernel_epoch = statistics.median(kernel)
@@ -137,10 +152,13 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
         f"{lightning_epoch / kernel_epoch:.2f}x",
         f"{lightning_epoch:.2f} s / {kernel_epoch:.2f} s for the same {steps_per_epoch} batches; goal <= 1.3x",
     )
+    notes = {"+ heads": "the reference path, cumulative: each row adds its piece to the row above",
+             "+ fused heads, losses and counts": "model.fused_loss=true: nn.LSTM and the one op in place of the "
+             "three rows above; cumulative again below"}  # fmt: skip
     for name in pieces[0]:
         ms = 1e3 * statistics.median(p[name] for p in pieces) / steps_per_epoch
         record("train", f"per step: nn.LSTM {name}" if name.startswith("+") else f"per step: {name}", f"{ms:.2f} ms",
-               "cumulative: each row adds its piece to the row above" if name.startswith("+") else "")  # fmt: skip
+               notes.get(name, ""))  # fmt: skip
     record(
         "train",
         "nn.LSTM forward + backward alone, per step (the bound)",
@@ -172,10 +190,10 @@ def adam_step_rows(record: Recorder, cfg, calls: int = 3000) -> None:
         record("train", f"one optimizer step, {name}", f"{1e6 * t:.0f} us", "the paper network's 18 tensors; best of 3")
 
 
-def lightning_epoch_times(cfg, dm, enc, epochs: int) -> list[float]:
+def lightning_epoch_times(cfg, dm, enc, epochs: int, fused_loss: bool | None = None) -> list[float]:
     """Seconds per training epoch (Lightning's validation pass included) of ``epochs`` epochs of the composed
     config's network and optimizer on ``dm`` (grouped as ``dm.steps_per_batch`` says), with no logger or
-    checkpoints: the training step's own cost."""
+    checkpoints: the training step's own cost. ``fused_loss``: None takes the config's ``model.fused_loss``."""
     import hydra
     import lightning as L
 
@@ -193,7 +211,8 @@ def lightning_epoch_times(cfg, dm, enc, epochs: int) -> list[float]:
 
     _, net, _ = build(cfg)
     module = TeacherForcingModule(net, optimizer=hydra.utils.instantiate(cfg.model.optimizer),
-                                  encoder_config=enc.config(), steps_per_batch=dm.steps_per_batch)  # fmt: skip
+                                  encoder_config=enc.config(), steps_per_batch=dm.steps_per_batch,
+                                  fused_loss=cfg.model.fused_loss if fused_loss is None else fused_loss)  # fmt: skip
     timer = EpochTimer()
     trainer = L.Trainer(accelerator="cpu", max_epochs=epochs, logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,

@@ -128,6 +128,7 @@ BAD_INPUTS = [
     ("model.net.arg_head=regression", "model.net.arg_head"),
     ("model.net.init=tf", "model.net.init"),
     ("encoding.failure_signal=maybe", "encoding.failure_signal"),
+    ("model.fused_loss=maybe", "model.fused_loss"),
     ("data.steps_per_batch=0", "data.steps_per_batch"),
     ("+trainer.gradient_clip_val=1.0", "trainer.gradient_clip_val"),
     ("+trainer.accumulate_grad_batches=2", "trainer.accumulate_grad_batches"),

@@ -1,6 +1,6 @@
 """The training step's fast parts change no number: Lightning's step, automatic or grouped (data.steps_per_batch),
 equals a plain PyTorch reference step, and `LeanAdam` equals ``torch.optim.Adam(fused=True)``, bit for bit, for
-every model config."""
+every model config. (The fused loss against the reference loss, to float rounding: tests/test_fused_loss.py.)"""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from src.data.datamodule import SwapDataModule
+from src.models.fused import fused_loss
 from src.models.metrics import step_stats
 from src.models.optim import LeanAdam
 from src.training.run import build_model
@@ -21,10 +22,12 @@ MODELS = ["lstm1", "lstm2", "lstm3", "lstm3_wide", "gru3"]
 HEADS = ["classification", "regression"]
 
 
-def _module_and_data(tmp_path, model: str, arg_head: str, scheduler: str = "none", steps_per_batch: int = 1):
+def _module_and_data(
+    tmp_path, model: str, arg_head: str, scheduler: str = "none", steps_per_batch: int = 1, fused: bool = True
+):
     cfg = compose_train([f"model={model}", f"model.arg_head={arg_head}", f"scheduler={scheduler}", "data.n_train=48",
                          "data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01",
-                         f"data.steps_per_batch={steps_per_batch}"], tmp_path)  # fmt: skip
+                         f"data.steps_per_batch={steps_per_batch}", f"model.fused_loss={fused}"], tmp_path)  # fmt: skip
     encoder = hydra.utils.instantiate(cfg.encoding)
     dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
     dm.setup()
@@ -33,7 +36,8 @@ def _module_and_data(tmp_path, model: str, arg_head: str, scheduler: str = "none
 
 
 def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor]:
-    """The step written out in plain PyTorch: loss, zero_grad, backward, torch.optim.Adam(fused=True)."""
+    """The step written out in plain PyTorch: loss (by the module's path), zero_grad, backward,
+    torch.optim.Adam(fused=True)."""
     net = module.net
     opt = torch.optim.Adam(net.parameters(), **{k: v for k, v in module.optimizer_factory.keywords.items()
                                                  if k != "fused"}, fused=True)  # fmt: skip
@@ -42,23 +46,31 @@ def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor
     for epoch in range(epochs):
         loader.sampler.set_epoch(epoch)
         for batch in loader:
-            a, x, y, _ = net(batch["obs"])
-            action_loss, arg_loss, _ = step_stats(a, x, y, batch, net.arg_head, net.grid_size)
+            if module.fused_loss:
+                loss = fused_loss(net, batch, module.head_loss_weights)
+            else:
+                a, x, y, _ = net(batch["obs"])
+                action_loss, arg_loss, _ = step_stats(a, x, y, batch, net.arg_head, net.grid_size)
+                loss = action_loss + module.arg_loss_weight * arg_loss
             opt.zero_grad()
-            (action_loss + module.arg_loss_weight * arg_loss).backward()
+            loss.backward()
             opt.step()
         if sched is not None:
             sched.step()
     return [p.detach().clone() for p in net.parameters()]
 
 
+CASES = [(m, h, False) for m in MODELS for h in HEADS] + [("lstm3", h, True) for h in HEADS]
+
+
 @pytest.mark.parametrize("steps_per_batch", [1, 2])
-@pytest.mark.parametrize("arg_head", HEADS)
-@pytest.mark.parametrize("model", MODELS)
-def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_head, steps_per_batch):
+@pytest.mark.parametrize("model,arg_head,reference_loss", CASES)
+def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_head, reference_loss, steps_per_batch):
     """Automatic optimization (steps_per_batch=1) and grouped manual steps (2: 3 minibatches per epoch, so
-    a full group and a short one) both give the weights of the plain loop, with a cosine schedule."""
-    cfg, module, dm = _module_and_data(tmp_path, model, arg_head, "cosine", steps_per_batch)
+    a full group and a short one) both give the weights of the plain loop, with a cosine schedule; with the
+    fused loss (the default) and, for lstm3, the reference loss."""
+    cfg, module, dm = _module_and_data(tmp_path, model, arg_head, "cosine", steps_per_batch, fused=not reference_loss)
+    assert module.fused_loss is not reference_loss
     assert module.automatic_optimization == (steps_per_batch == 1)
     assert len(dm.train_dataloader()) == (3 + steps_per_batch - 1) // steps_per_batch
     assert isinstance(module.optimizer_factory(params=module.parameters()), LeanAdam)
@@ -68,6 +80,9 @@ def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_hea
                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
                         limit_val_batches=0, deterministic=True)  # fmt: skip
     trainer.fit(module, datamodule=dm)
+    # Grouped steps call torch directly when no hook listens, and count Lightning's optimizer steps themselves.
+    assert module._direct_steps == (steps_per_batch > 1)
+    assert trainer.global_step == 2 * 3, "one optimizer step per minibatch, 3 minibatches per epoch"
     got = [p.detach() for p in module.net.parameters()]
     assert len(got) == len(expected)
     assert all(torch.equal(g, e) for g, e in zip(got, expected, strict=True)), f"{model}/{arg_head} drifted"
@@ -107,3 +122,58 @@ def test_lean_adam_equals_torch_adam_and_their_states_interchange(kwargs):
     swapped.step()
     lean_again.step()
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+
+
+def test_lean_adam_runs_step_hooks_and_skips_a_parameter_without_gradient_as_torch_does():
+    torch.manual_seed(0)
+    a = torch.nn.LSTM(7, 5, 2)
+    b = copy.deepcopy(a)
+    ref, lean = torch.optim.Adam(a.parameters(), lr=1e-2, fused=True), LeanAdam(b.parameters(), lr=1e-2)
+    calls = []
+    lean.register_step_pre_hook(lambda opt, args, kwargs: calls.append("pre"))
+    lean.register_step_post_hook(lambda opt, args, kwargs: calls.append("post"))
+    for step in range(4):
+        _random_grads(a.parameters(), step)
+        _random_grads(b.parameters(), step)
+        if step == 2:  # one parameter gets no gradient this step: torch skips it, and so must LeanAdam
+            next(a.parameters()).grad = None
+            next(b.parameters()).grad = None
+        ref.step()
+        lean.step()
+    assert calls == ["pre", "post"] * 4
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+    steps = [s["step"].item() for s in lean.state.values()]
+    assert steps == [s["step"].item() for s in ref.state.values()] and steps[0] == 3.0 and steps[1] == 4.0
+    lean.zero_grad()
+    assert all(p.grad is None for p in b.parameters())
+
+
+class _CountHooks(L.Callback):
+    def __init__(self):
+        self.calls = {"on_before_backward": 0, "on_after_backward": 0, "on_before_optimizer_step": 0}
+
+    def on_before_backward(self, trainer, pl_module, loss):
+        self.calls["on_before_backward"] += 1
+
+    def on_after_backward(self, trainer, pl_module):
+        self.calls["on_after_backward"] += 1
+
+    def on_before_optimizer_step(self, trainer, pl_module, optimizer):
+        self.calls["on_before_optimizer_step"] += 1
+
+
+def test_a_callback_on_the_step_hooks_gets_every_minibatch_and_the_same_weights(tmp_path):
+    """A callback that listens to backward or optimizer-step hooks turns the direct steps off: it is called once
+    per minibatch, and the weights are those of the direct steps."""
+    weights = {}
+    for listen in (False, True):
+        _, module, dm = _module_and_data(tmp_path / str(listen), "lstm3", "classification", "cosine", 2)
+        hooks = _CountHooks()
+        trainer = L.Trainer(accelerator="cpu", max_epochs=2, logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                            limit_val_batches=0, deterministic=True, callbacks=[hooks] if listen else [])  # fmt: skip
+        trainer.fit(module, datamodule=dm)
+        assert module._direct_steps is not listen and trainer.global_step == 6
+        assert hooks.calls == dict.fromkeys(hooks.calls, 6 if listen else 0)
+        weights[listen] = [p.detach() for p in module.net.parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(weights[False], weights[True], strict=True))

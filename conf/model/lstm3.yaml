@@ -19,6 +19,10 @@ optimizer:
   fused: true  # one kernel for all parameters: faster steps at batch 4 on CPU (docs/benchmarks.md)
 # The weight of arg_loss (the mean of the x and y losses); 2.0 is Keras's equal-weight sum of three losses.
 arg_loss_weight: 1.0
+# true: the heads, losses and counts as one autograd op with a hand-written backward (src/models/fused.py),
+# faster at small batches; false: the reference, RecurrentNet's heads then the separate torch ops of
+# src/models/metrics.py. Same losses, counts and gradients to float rounding (tests/test_fused_loss.py).
+fused_loss: true
 # Place heads: classification (softmax over the grid's cells, the paper's discrete domain) or
 # regression (x, y in [0, 1], squared error on Place steps, decoded to the nearest cell: the paper's
 # continuous domain, Fig. 3). Pair regression with encoding=continuous for the paper's continuous model.

@@ -43,7 +43,8 @@ class SequenceBatches(Dataset):
     """Indexed by a list of episode ids; returns one padded, trimmed batch.
 
     Batch keys: obs [B, T, F] float, action [B, T] long (-1 on padding), place [B, T, 2] long
-    (-1 off Place), mask [B, T] bool (real steps), place_mask [B, T] bool (Place steps).
+    (-1 off Place), mask [B, T] bool (real steps), place_mask [B, T] bool (Place steps), and labels_tb
+    [T, B, 3] long: action, x, y again, time-major, for the fused loss (src/models/fused.py).
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], encoder: Encoder):
@@ -57,6 +58,8 @@ class SequenceBatches(Dataset):
         steps = torch.arange(self.action.shape[1])
         self.mask = steps[None, :] < self.lengths[:, None]
         self.place_mask = self.action == PLACE
+        # Stored time-major, so that a batch's slice of it is already in the fused loss's row order.
+        self.labels_tb = torch.cat((self.action.unsqueeze(-1), self.place), dim=-1).transpose(0, 1).contiguous()
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -70,6 +73,7 @@ class SequenceBatches(Dataset):
             "place": self.place[idx, :t],
             "mask": self.mask[idx, :t],
             "place_mask": self.place_mask[idx, :t],
+            "labels_tb": self.labels_tb[:t, idx],
         }
 
 

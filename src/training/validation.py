@@ -51,6 +51,7 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_choice(cfg, "encoding.failure_signal", [False, True])
     check_choice(cfg, "model.net.cell", sorted(CELLS))
     check_choice(cfg, "model.arg_head", list(ARG_HEADS))
+    check_choice(cfg, "model.fused_loss", [False, True])
     if get_key(cfg, "model.net.arg_head") != get_key(cfg, "model.arg_head"):
         raise ConfigError(f"model.net.arg_head={get_key(cfg, 'model.net.arg_head')!r} is not allowed: it must equal "
                           f"model.arg_head={get_key(cfg, 'model.arg_head')!r}; set model.arg_head only")  # fmt: skip

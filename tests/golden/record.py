@@ -3,7 +3,9 @@
 It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of
 layout. `tests/test_golden.py` reruns it and compares with ``tests/golden/expected.json``, recorded before
 the architecture change (issue 11) at commit 4e425b5; the one value changed since is the expert's
-Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13).
+Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13). The training
+run takes the reference loss (``model.fused_loss=false``), as recorded: the fused loss, the default since
+issue 16, equals it to float rounding, not to the bit (tests/test_fused_loss.py).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def record(tmp: Path) -> dict:
         "trainer.max_epochs=6",
         "data.batch_size=16",
         "model.optimizer.lr=0.01",
+        "model.fused_loss=false",
         "logger.experiment_name=golden",
     )
     client = MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
