@@ -32,6 +32,22 @@ def compose_train(overrides: list[str], tmp_path: Path) -> DictConfig:
     return cfg
 
 
+def small_training_setup(tmp_path: Path, overrides: list[str]):
+    """(cfg, module, set-up datamodule) of a small training config: 8 validation episodes, batch 16, lr 0.01,
+    the weights drawn after seeding torch with 0."""
+    import hydra
+    import torch
+
+    from src.training.run import build_model
+
+    cfg = compose_train(["data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01", *overrides], tmp_path)
+    encoder = hydra.utils.instantiate(cfg.encoding)
+    dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
+    dm.setup()
+    torch.manual_seed(0)
+    return cfg, build_model(cfg, encoder), dm
+
+
 @pytest.fixture
 def tiny_overrides() -> list[str]:
     return ["debug=tiny", "data.n_train=24", "data.n_val=12", "data.n_test=12", "data.n_long=6"]

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import copy
 
-import hydra
 import lightning as L
 import pytest
 import torch
@@ -16,8 +15,7 @@ from src.models import native
 from src.models.fused import fused_loss, head_loss_weights
 from src.models.metrics import EpochCounts, count_dict, step_stats
 from src.task.world import PLACE
-from src.training.run import build_model
-from tests.conftest import compose_train
+from tests.conftest import small_training_setup
 
 MODELS = ["lstm1", "lstm2", "lstm3", "lstm3_wide", "gru3"]
 HEADS = ["classification", "regression"]
@@ -26,14 +24,10 @@ ARG_LOSS_WEIGHT = 2.0  # not 1, so that a weight applied to the wrong head shows
 
 def _module_and_data(tmp_path, model: str, arg_head: str, fused: bool, n_train: int = 48):
     enc = "discrete" if arg_head == "classification" else "continuous"
-    cfg = compose_train([f"model={model}", f"model.arg_head={arg_head}", f"encoding={enc}", f"data.n_train={n_train}",
-                         "data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01",
-                         f"model.arg_loss_weight={ARG_LOSS_WEIGHT}", f"model.fused_loss={fused}"], tmp_path)  # fmt: skip
-    encoder = hydra.utils.instantiate(cfg.encoding)
-    dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
-    dm.setup()
-    torch.manual_seed(0)
-    return build_model(cfg, encoder), dm
+    _, module, dm = small_training_setup(tmp_path, [f"model={model}", f"model.arg_head={arg_head}", f"encoding={enc}",
+                                                    f"data.n_train={n_train}", f"model.arg_loss_weight={ARG_LOSS_WEIGHT}",
+                                                    f"model.fused_loss={fused}"])  # fmt: skip
+    return module, dm
 
 
 def _labels_from_predictions(net, batch: dict, right: int) -> dict:

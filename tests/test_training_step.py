@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import copy
 
-import hydra
 import lightning as L
 import pytest
 import torch
@@ -15,8 +14,7 @@ from src.data.datamodule import SwapDataModule
 from src.models.fused import fused_loss
 from src.models.metrics import step_stats
 from src.models.optim import LeanAdam
-from src.training.run import build_model
-from tests.conftest import compose_train
+from tests.conftest import small_training_setup
 
 MODELS = ["lstm1", "lstm2", "lstm3", "lstm3_wide", "gru3"]
 HEADS = ["classification", "regression"]
@@ -25,14 +23,9 @@ HEADS = ["classification", "regression"]
 def _module_and_data(
     tmp_path, model: str, arg_head: str, scheduler: str = "none", steps_per_batch: int = 1, fused: bool = True
 ):
-    cfg = compose_train([f"model={model}", f"model.arg_head={arg_head}", f"scheduler={scheduler}", "data.n_train=48",
-                         "data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01",
-                         f"data.steps_per_batch={steps_per_batch}", f"model.fused_loss={fused}"], tmp_path)  # fmt: skip
-    encoder = hydra.utils.instantiate(cfg.encoding)
-    dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
-    dm.setup()
-    torch.manual_seed(0)
-    return cfg, build_model(cfg, encoder), dm
+    return small_training_setup(tmp_path, [f"model={model}", f"model.arg_head={arg_head}", f"scheduler={scheduler}",
+                                           "data.n_train=48", f"data.steps_per_batch={steps_per_batch}",
+                                           f"model.fused_loss={fused}"])  # fmt: skip
 
 
 def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor]:

@@ -21,8 +21,9 @@ from src.models.metrics import EpochCounts
 from src.models.native import softmax_ce_kernel
 from src.task.world import NUM_ACTIONS
 
-# Constant padding blocks by (shape, value, dtype, device); and "scratch", the C kernel's reused buffer.
-_PADS: dict = {}
+_PADS: dict[tuple, torch.Tensor] = {}  # constant padding blocks, by (shape, value, dtype, device)
+# The C kernel's per-sequence flags, reused: the kernel runs holding the GIL (src/models/native), so one at a time.
+_SCRATCH = [torch.empty(1024, dtype=torch.uint8)]
 
 
 def head_loss_weights(arg_loss_weight: float) -> torch.Tensor:
@@ -68,9 +69,9 @@ def _pad(shape: tuple, value: float, like: torch.Tensor) -> torch.Tensor:
 
 def _scratch(size: int) -> torch.Tensor:
     """A byte buffer of at least ``size`` for the C kernel's per-sequence flags, reused across calls."""
-    if _PADS.get("scratch") is None or _PADS["scratch"].numel() < size:
-        _PADS["scratch"] = torch.empty(max(size, 1024), dtype=torch.uint8)
-    return _PADS["scratch"]
+    if _SCRATCH[0].numel() < size:
+        _SCRATCH[0] = torch.empty(size, dtype=torch.uint8)
+    return _SCRATCH[0]
 
 
 def _softmax_ce_torch(z, labels, loss_weights, batch_size: int, counts: EpochCounts | None, want_dz: bool):

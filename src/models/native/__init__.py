@@ -62,7 +62,8 @@ def softmax_ce_kernel():
     if os.environ.get("SWAP_NATIVE", "1") == "0":
         return None
     try:
-        fn = ctypes.CDLL(str(_build())).swap_softmax_ce
+        # PyDLL keeps the GIL during the call (a few µs): callers may share its scratch buffer.
+        fn = ctypes.PyDLL(str(_build())).swap_softmax_ce
     except (OSError, subprocess.SubprocessError) as exc:
         log.warning("fused loss: the C kernel is not available (%s); using its torch implementation", exc)
         return None
