@@ -177,3 +177,25 @@ def test_batches_carry_their_labels_time_major_for_the_fused_op(tmp_path):
     for batch in (next(iter(dm.train_minibatches())), next(iter(dm.val_dataloader()))):
         expected = torch.cat((batch["action"].t().unsqueeze(-1), batch["place"].transpose(0, 1)), dim=-1)
         assert batch["labels_tb"].is_contiguous() and torch.equal(batch["labels_tb"], expected)
+
+
+def test_labels_of_another_shape_are_refused_and_of_another_int_type_read_right(tmp_path):
+    module, dm = _module_and_data(tmp_path, "lstm3", "classification", fused=True)
+    batch = next(iter(dm.train_minibatches()))
+    weights = head_loss_weights(ARG_LOSS_WEIGHT)
+    expected = fused_loss(module.net, batch, weights)
+    with pytest.raises(ValueError, match="labels_tb"):
+        fused_loss(module.net, {**batch, "labels_tb": batch["labels_tb"][:2]}, weights)
+    narrow = fused_loss(module.net, {**batch, "labels_tb": batch["labels_tb"].int()}, weights)
+    assert torch.equal(narrow, expected)
+
+
+def test_a_changed_arg_loss_weight_reaches_the_fused_loss(tmp_path):
+    """A callback may anneal model.arg_loss_weight: the fused path's per-head weights follow it."""
+    module, dm = _module_and_data(tmp_path, "lstm3", "classification", fused=True)
+    module.arg_loss_weight = 0.5
+    assert torch.equal(module.head_loss_weights, head_loss_weights(0.5))
+    batch = next(iter(dm.train_minibatches()))
+    a, x, y, _ = module.net(batch["obs"])
+    action_loss, arg_loss, _ = step_stats(a, x, y, batch)
+    torch.testing.assert_close(module._step(batch, "train"), action_loss + 0.5 * arg_loss)

@@ -170,3 +170,32 @@ def test_a_callback_on_the_step_hooks_gets_every_minibatch_and_the_same_weights(
         assert hooks.calls == dict.fromkeys(hooks.calls, 6 if listen else 0)
         weights[listen] = [p.detach() for p in module.net.parameters()]
     assert all(torch.equal(a, b) for a, b in zip(weights[False], weights[True], strict=True))
+
+
+def test_lean_adam_follows_torch_after_its_state_is_cleared_and_under_a_grad_scaler():
+    torch.manual_seed(0)
+    a = torch.nn.LSTM(7, 5, 2)
+    b = copy.deepcopy(a)
+    ref, lean = torch.optim.Adam(a.parameters(), lr=1e-2, fused=True), LeanAdam(b.parameters(), lr=1e-2)
+    for step in range(3):
+        _random_grads(a.parameters(), step)
+        _random_grads(b.parameters(), step)
+        ref.step()
+        lean.step()
+    ref.state.clear()  # torch starts the moments afresh; so must LeanAdam, not keep its cached ones
+    lean.state.clear()
+    for step in range(3, 5):
+        _random_grads(a.parameters(), step)
+        _random_grads(b.parameters(), step)
+        ref.step()
+        lean.step()
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+    assert [s["step"].item() for s in lean.state.values()] == [2.0] * len(lean.state)
+    # A GradScaler that finds an inf skips the step (torch's Adam reads its found_inf); LeanAdam must too.
+    for opt, net in ((ref, a), (lean, b)):
+        scaler = torch.amp.GradScaler("cpu")
+        loss = sum(p.sum() for p in net.parameters()) * float("inf")
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+    assert all(torch.equal(p, q) and p.isfinite().all() for p, q in zip(a.parameters(), b.parameters(), strict=True))

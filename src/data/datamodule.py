@@ -44,7 +44,8 @@ class SequenceBatches(Dataset):
 
     Batch keys: obs [B, T, F] float, action [B, T] long (-1 on padding), place [B, T, 2] long
     (-1 off Place), mask [B, T] bool (real steps), place_mask [B, T] bool (Place steps), and labels_tb
-    [T, B, 3] long: action, x, y again, time-major, for the fused loss (src/models/fused.py).
+    [T, B, 3] long: action, x, y again, time-major, for the fused loss (src/models/fused.py); code that
+    changes a batch's action or place labels must delete labels_tb, which the fused loss then rebuilds.
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], encoder: Encoder):

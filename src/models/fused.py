@@ -43,9 +43,12 @@ def fused_loss(
     """
     h, _ = net.rnn(batch["obs"])
     labels = batch.get("labels_tb")
-    if labels is None:  # a batch not from `SequenceBatches`
+    if labels is None:  # a batch not from `SequenceBatches`, or one whose labels a hook has changed
         labels = torch.cat((batch["action"].t().unsqueeze(-1), batch["place"].transpose(0, 1)), dim=-1)
-    labels = labels.contiguous()
+    if labels.shape != (h.shape[1], h.shape[0], 3):
+        raise ValueError(f"batch['labels_tb'] has shape {tuple(labels.shape)}; expected [T, B, 3] = "
+                         f"{[h.shape[1], h.shape[0], 3]} for obs of shape {tuple(batch['obs'].shape)}")  # fmt: skip
+    labels = labels.to(torch.int64).contiguous()  # what the C kernel reads
     # Non-tensor arguments travel in one tuple: autograd inspects every argument of `apply`.
     extras = (labels, loss_weights.to(h.dtype), net.grid_size, counts, torch.is_grad_enabled(), native)
     heads = (net.action_head, net.x_head, net.y_head)

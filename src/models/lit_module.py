@@ -92,6 +92,17 @@ class TeacherForcingModule(L.LightningModule):
         self.automatic_optimization = steps_per_batch == 1
         self._direct_steps = False  # set by on_train_start
 
+    @property
+    def arg_loss_weight(self) -> float:
+        return self._arg_loss_weight
+
+    @arg_loss_weight.setter
+    def arg_loss_weight(self, weight: float) -> None:
+        # A callback may anneal the weight: the fused loss's per-head weights follow it.
+        self._arg_loss_weight = weight
+        if "head_loss_weights" in self._buffers:
+            self.head_loss_weights.copy_(head_loss_weights(weight))
+
     def forward(self, x, state=None):
         return self.net(x, state)
 

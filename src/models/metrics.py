@@ -115,14 +115,14 @@ class EpochCounts:
         if self.parts:
             ok, seq_ok = torch.cat([p[0] for p in self.parts]), torch.cat([p[1] for p in self.parts])
             n_valid = torch.stack([p[2] for p in self.parts]).sum(0)
-            loss_sums = torch.stack([p[3] for p in self.parts]).double().sum(0)
+            loss_sums = torch.stack([p[3] for p in self.parts]).double().sum(0).cpu()
             action_ok, x_ok, y_ok = ok.sum(0).tolist()
             c = {"steps": n_valid[0].item(), "action_correct": action_ok, "places": n_valid[1].item(),
                  "coord_correct": x_ok + y_ok, "place_correct": ok[:, 1:].all(-1).sum().item(),
                  "seqs": seq_ok.numel(), "seq_correct": seq_ok.sum().item()}  # fmt: skip
             ints = torch.tensor([c[k] for k in COUNT_KEYS[:7]], dtype=torch.float64)
             parts = torch.cat((ints, torch.stack((loss_sums[0], 0.5 * (loss_sums[1] + loss_sums[2])))))
-            total = parts if total is None else total + parts
+            total = parts if total is None else total.cpu() + parts
         if total is None:
             raise ValueError("no step was counted")
         return total

@@ -19,12 +19,14 @@ from torch.optim.optimizer import _global_optimizer_post_hooks, _global_optimize
 class LeanAdam(torch.optim.Adam):
     """``torch.optim.Adam``, fused unless ``fused=False``. The first step, and any configuration the short path
     does not cover (not fused, amsgrad, maximize, capturable, differentiable, a tensor learning rate, a
-    parameter off the CPU or not float32, or without a gradient or state), take ``torch.optim.Adam``'s step."""
+    parameter off the CPU or not float32, or without a gradient or state, a GradScaler's scale), take
+    ``torch.optim.Adam``'s step."""
 
     def __init__(self, params, **kwargs):
         kwargs.setdefault("fused", True)
         super().__init__(params, **kwargs)
         self._lists: list[tuple[dict, list, list, list, list, torch.Tensor]] | None = None
+        self._state_count = 0
 
     def __setstate__(self, state):  # load_state_dict and unpickling: the state's tensors are new
         super().__setstate__(state)
@@ -78,10 +80,17 @@ class LeanAdam(torch.optim.Adam):
         if closure is not None:
             with torch.enable_grad():
                 loss = closure()
+        # Rebuilt when the state was replaced or cleared, or a group's params list edited in place.
+        if self._lists is not None and (len(self.state) != self._state_count
+                                        or any(len(ps) != len(ms) for _, ps, ms, *_ in self._lists)):  # fmt: skip
+            self._lists = None
         if self._lists is None and all(self._covered(g) for g in self.param_groups):
             self._lists = self._build_lists()
+            self._state_count = len(self.state)
         grads = None
-        if self._lists is not None and all(self._covered(g) for g in self.param_groups):
+        # A GradScaler's inf check and unscaling (grad_scale, found_inf) are torch's step's to apply.
+        if (self._lists is not None and all(self._covered(g) for g in self.param_groups)
+                and getattr(self, "grad_scale", None) is None and getattr(self, "found_inf", None) is None):  # fmt: skip
             grads = [[p.grad for p in params] for _, params, *_ in self._lists]
             # A parameter without a gradient is skipped by torch's step. (A sparse one the kernel refuses.)
             if any(g is None for gs in grads for g in gs):
