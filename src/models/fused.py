@@ -81,21 +81,34 @@ def _softmax_ce_torch(z, labels, loss_weights, batch_size: int, counts: EpochCou
     """What the C kernel computes, in torch ops: (loss, d loss / d z or None) for logits z [N, 3, K] and
     labels [N, 3] (-1: none); adds the step's counts to ``counts``."""
     idx = labels.clamp(min=0).unsqueeze(-1)
+    nll, e, s = _cross_entropy(z, idx)
+    valid, head_sums, n_valid, coef = _weighted_sums(nll.squeeze(-1), labels, loss_weights)
+    if counts is not None:
+        _add_counts(counts, z.argmax(-1), labels, valid, n_valid, head_sums, batch_size)
+    dz = _cross_entropy_grad(e, s, idx, (valid * coef).unsqueeze(-1)) if want_dz else None
+    return head_sums.dot(coef), dz
+
+
+def _cross_entropy(z, idx):
+    """Per-row cross-entropy [..., 1] of logits z [..., C] against indices idx [..., 1], and what its gradient
+    needs: exp(z - max) and its sum."""
     m = z.amax(-1, keepdim=True)
     e = (z - m).exp_()  # padding logits are -inf: exp 0
     s = e.sum(-1, keepdim=True)
-    nll = s.log().add_(m).sub_(z.gather(-1, idx)).squeeze(-1)
+    return s.log().add_(m).sub_(z.gather(-1, idx)), e, s
+
+
+def _cross_entropy_grad(e, s, idx, g):
+    """g * (softmax - onehot(idx)): the gradient of g * `_cross_entropy` in the logits (g 0 where no label)."""
+    return (e / s).mul_(g).scatter_add_(-1, idx, -g)
+
+
+def _weighted_sums(nll, labels, loss_weights):
+    """(valid, per-head loss sums, labelled rows per head, coef) for per-head losses nll [N, 3]; the loss is
+    sums . coef: each head's mean over its labelled rows, weighted by ``loss_weights``."""
     valid = labels >= 0
-    head_sums = (nll * valid).sum(0)  # cross-entropy sums: action, x, y
     n_valid = valid.sum(0)  # steps, places, places
-    coef = loss_weights / n_valid.clamp(min=1)
-    if counts is not None:
-        _add_counts(counts, z.argmax(-1), labels, valid, n_valid, head_sums, batch_size)
-    dz = None
-    if want_dz:  # coef * (softmax - onehot(label)) on labelled rows, 0 elsewhere
-        g = (valid * coef).unsqueeze(-1)
-        dz = (e / s).mul_(g).scatter_add_(-1, idx, -g)
-    return head_sums.dot(coef), dz
+    return valid, (nll * valid).sum(0), n_valid, loss_weights / n_valid.clamp(min=1)
 
 
 def _add_counts(counts: EpochCounts, pred, labels, valid, n_valid, loss_sums, batch_size: int) -> None:
@@ -167,17 +180,11 @@ class _RegressionHeads(torch.autograd.Function):
         za, xy = z[:, :NUM_ACTIONS], z[:, NUM_ACTIONS:].sigmoid()
         labels = labels.reshape(-1, 3)
         idx = labels[:, :1].clamp(min=0)
-        m = za.amax(-1, keepdim=True)
-        e = (za - m).exp_()
-        s = e.sum(-1, keepdim=True)
-        place = labels[:, 1:]
-        # Squared error in the [0, 1] scale; off Place steps the mask multiplies it by 0.
-        err = xy - place.clamp(min=0).to(xy.dtype) / scale
-        nll = torch.cat((s.log().add_(m).sub_(za.gather(-1, idx)), err.square()), dim=-1)
-        valid = labels >= 0
-        head_sums = (nll * valid).sum(0)  # action cross-entropy, x and y squared error
-        n_valid = valid.sum(0)
-        coef = loss_weights / n_valid.clamp(min=1)
+        nll_action, e, s = _cross_entropy(za, idx)
+        # Squared error in the [0, 1] scale; off Place steps `_weighted_sums` multiplies it by 0.
+        err = xy - labels[:, 1:].clamp(min=0).to(xy.dtype) / scale
+        valid, head_sums, n_valid, coef = _weighted_sums(torch.cat((nll_action, err.square()), dim=-1), labels,
+                                                         loss_weights)  # fmt: skip
         if counts is not None:
             cells = (xy * scale).round_().clamp_(0, scale).long()
             pred = torch.cat((za.argmax(-1, keepdim=True), cells), dim=-1)
@@ -190,8 +197,7 @@ class _RegressionHeads(torch.autograd.Function):
         hf, weight, e, s, idx, valid, coef, xy, err = ctx.saved_tensors
         t, batch_size, hidden = ctx.shape
         g = valid * (coef * grad_loss)  # [N, 3]
-        ga = g[:, :1]
-        dza = (e / s).mul_(ga).scatter_add_(-1, idx, -ga)
+        dza = _cross_entropy_grad(e, s, idx, g[:, :1])
         dxy = (2 * g[:, 1:]) * err * xy * (1 - xy)  # d/dz of g * (sigmoid(z) - target)^2
         dz = torch.cat((dza, dxy), dim=-1)
         dw, db, dh = dz.t().mm(hf), dz.sum(0), dz.mm(weight).view(t, batch_size, hidden).transpose(0, 1)

@@ -32,12 +32,12 @@ def _nothing_listens_to_step_hooks(module: L.LightningModule) -> bool:
     if (type(trainer.strategy) is not SingleDeviceStrategy or type(trainer.strategy.precision_plugin) is not Precision
             or type(trainer.profiler) is not PassThroughProfiler):  # fmt: skip
         return False
-    hooked = [type(cb) for cb in trainer.callbacks if any(getattr(type(cb), h) is not getattr(L.Callback, h)
-                                                          for h in STEP_HOOKS)]  # fmt: skip
-    module_hooks = [
-        h for h in (*STEP_HOOKS, "backward") if getattr(type(module), h) is not getattr(L.LightningModule, h)
-    ]
-    return not hooked and not module_hooks
+    callback_listens = any(getattr(type(cb), h) is not getattr(L.Callback, h) for cb in trainer.callbacks
+                           for h in STEP_HOOKS)  # fmt: skip
+    module_listens = any(
+        getattr(type(module), h) is not getattr(L.LightningModule, h) for h in (*STEP_HOOKS, "backward")
+    )
+    return not callback_listens and not module_listens
 
 
 class TeacherForcingModule(L.LightningModule):

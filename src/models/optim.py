@@ -84,12 +84,13 @@ class LeanAdam(torch.optim.Adam):
         if self._lists is not None and (len(self.state) != self._state_count
                                         or any(len(ps) != len(ms) for _, ps, ms, *_ in self._lists)):  # fmt: skip
             self._lists = None
-        if self._lists is None and all(self._covered(g) for g in self.param_groups):
+        covered = all(self._covered(g) for g in self.param_groups)
+        if self._lists is None and covered:
             self._lists = self._build_lists()
             self._state_count = len(self.state)
         grads = None
         # A GradScaler's inf check and unscaling (grad_scale, found_inf) are torch's step's to apply.
-        if (self._lists is not None and all(self._covered(g) for g in self.param_groups)
+        if (self._lists is not None and covered
                 and getattr(self, "grad_scale", None) is None and getattr(self, "found_inf", None) is None):  # fmt: skip
             grads = [[p.grad for p in params] for _, params, *_ in self._lists]
             # A parameter without a gradient is skipped by torch's step. (A sparse one the kernel refuses.)
