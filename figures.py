@@ -26,10 +26,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mlflow.tracking import MlflowClient  # noqa: E402
 
 from src import REPO_ROOT  # noqa: E402
-from src.tracking.figures import PAPER_FIGURES, history, save_figure, seed_group_figures  # noqa: E402, F401  (PAPER_FIGURES: the names it draws)
-from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
 
-DEFAULT_URI = f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db"
+# PAPER_FIGURES: the names it draws, re-exported for the tests.
+from src.tracking.figures import PAPER_FIGURES, history, save_figure, seed_group_figures  # noqa: E402, F401
+from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
+from src.tracking.store import DEFAULT_TRACKING_URI  # noqa: E402
+
 PAPER = {"val_action_acc": 0.973, "val_arg_acc": 0.995, "long_action_acc": 0.91}
 # Training recipes the results table reports, by MLflow run name, with the command behind each.
 RECIPES = {
@@ -77,9 +79,10 @@ def group_run_ids(client, experiment: str, runs: str | None, tag: str | None) ->
     if exp is None:
         raise FiguresError(f"no MLflow experiment {experiment!r} in this store")
     found = client.search_runs(
-        [exp.experiment_id], f"tags.`{key}` = '{value}' and attributes.status = 'FINISHED'",
+        [exp.experiment_id],
+        f"tags.`{key}` = '{value}' and attributes.status = 'FINISHED'",
         order_by=["attributes.start_time ASC"],
-    )  # fmt: skip
+    )
     return [r.info.run_id for r in found if r.data.tags.get("run_type") != "eval"]
 
 
@@ -103,7 +106,10 @@ def eval_runs_for(client, experiment: str) -> dict[str, object]:
     """Per training run id, its grid evaluation at failure_p 0.2 without disturbances (most episodes)."""
     exp = client.get_experiment_by_name(experiment)
     out = {}
-    query = "tags.run_type = 'eval' and tags.env = 'grid' and params.`eval.failure_p` = '0.2' and params.`eval.disturb_p` = '0.0'"
+    query = (
+        "tags.run_type = 'eval' and tags.env = 'grid' and params.`eval.failure_p` = '0.2' "
+        "and params.`eval.disturb_p` = '0.0'"
+    )
     for r in client.search_runs([exp.experiment_id], query, order_by=["attributes.start_time DESC"]):
         tid = r.data.tags.get("training_run_id")
         episodes = r.data.metrics.get("lstm/episodes", 0)
@@ -127,9 +133,11 @@ def results_table(client, experiment: str, out_md: Path, fig_dir: Path) -> Path:
         "expert sequences (val: <= 30 steps; long: 31-100 steps, never seen in training). Closed-loop success",
         "is `evaluate.py env=grid` at eval.failure_p=0.2 (the eval run's episode count is given).",
         "",
-        "| recipe | val action acc | val arg acc | long action acc | long arg acc | closed-loop success | train wall time | hardware | command | run |",
+        "| recipe | val action acc | val arg acc | long action acc | long arg acc | closed-loop success "
+        "| train wall time | hardware | command | run |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        f"| paper (Keras, Table I) | {PAPER['val_action_acc']} | {PAPER['val_arg_acc']} | {PAPER['long_action_acc']} | — | not reported | "
+        f"| paper (Keras, Table I) | {PAPER['val_action_acc']} | {PAPER['val_arg_acc']} "
+        f"| {PAPER['long_action_acc']} | — | not reported | "
         "'few minutes to 2-3 hours' | i5-2500K 4.2 GHz | — | — |",
     ]
     for name, cmd in RECIPES.items():
@@ -141,8 +149,10 @@ def results_table(client, experiment: str, out_md: Path, fig_dir: Path) -> Path:
         success = "—"
         if ev is not None:
             em = ev.data.metrics
-            success = (f"{em['lstm/success_rate']:.4f} [{em['lstm/success_ci_low']:.4f}, {em['lstm/success_ci_high']:.4f}] "
-                       f"({int(em['lstm/episodes'])} ep.)")  # fmt: skip
+            success = (
+                f"{em['lstm/success_rate']:.4f} [{em['lstm/success_ci_low']:.4f}, {em['lstm/success_ci_high']:.4f}] "
+                f"({int(em['lstm/episodes'])} ep.)"
+            )
         hw = f"{r.data.params.get('runtime/threads', '?')} CPU thread(s)"
         wall = m.get("time/fit_seconds")
         lines.append(
@@ -161,12 +171,14 @@ def results_table(client, experiment: str, out_md: Path, fig_dir: Path) -> Path:
             vals = [r.data.metrics[key] for r in seeds if key in r.data.metrics]
             if len(vals) >= 2:
                 lines.append(
-                    f"- `{key}` (last epoch; test/long: best checkpoint): {statistics.mean(vals):.4f} ± {statistics.stdev(vals):.4f}"
+                    f"- `{key}` (last epoch; test/long: best checkpoint): "
+                    f"{statistics.mean(vals):.4f} ± {statistics.stdev(vals):.4f}"
                 )
     lines += [
         "",
         "`val` columns: the best epoch's value; `long` and closed-loop columns: the selected checkpoint (best",
-        "val/action_acc, or best rollout/success_rate for robust and disturbances). Wall times were measured with up to",
+        "val/action_acc, or best rollout/success_rate for robust and disturbances). Wall times were measured "
+        "with up to",
         "five jobs sharing the 2 cores, so they overstate single-job times (see docs/benchmarks.md).",
     ]
     out_md.parent.mkdir(parents=True, exist_ok=True)
@@ -234,9 +246,17 @@ def success_vs_failure(client, experiment: str, out: Path) -> None:
             continue
         fig, ax = plt.subplots(figsize=(5, 3.6))
         for name, rows in table.items():
-            ax.errorbar([x["failure_p"] for x in rows], [x["success_rate"] for x in rows],
-                        yerr=[[x["success_rate"] - x["success_ci_low"] for x in rows],
-                              [x["success_ci_high"] - x["success_rate"] for x in rows]], marker="o", capsize=3, label=name)  # fmt: skip
+            ax.errorbar(
+                [x["failure_p"] for x in rows],
+                [x["success_rate"] for x in rows],
+                yerr=[
+                    [x["success_rate"] - x["success_ci_low"] for x in rows],
+                    [x["success_ci_high"] - x["success_rate"] for x in rows],
+                ],
+                marker="o",
+                capsize=3,
+                label=name,
+            )
         ax.set_xlabel("failure_p (evaluation)")
         ax.set_ylabel("closed-loop success")
         ax.grid(alpha=0.3)
@@ -272,7 +292,7 @@ def size_figure(client, experiment: str, sweep_id: str, out: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--tracking-uri", default=DEFAULT_URI)
+    p.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI)
     p.add_argument("--experiment", default="swap-cubes")
     p.add_argument("--run", help="training run id for the paper's four figures")
     p.add_argument("--runs", help="comma-separated training run ids: Fig. 6a-7b as mean and min-max band")

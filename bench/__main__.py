@@ -22,8 +22,14 @@ from bench.common import Recorder, machine
 from bench.markdown import write_markdown
 from src import REPO_ROOT
 
-BENCHES = {"training": training, "generator": generator, "planner": planner, "grid": grid, "robosuite": robosuite,
-           "serving": serving}  # fmt: skip
+BENCHES = {
+    "training": training,
+    "generator": generator,
+    "planner": planner,
+    "grid": grid,
+    "robosuite": robosuite,
+    "serving": serving,
+}
 # Run only when asked for with --only: they need something the project's environment does not have.
 OPTIONAL = {"keras": keras_reference, "recipes": recipes}
 

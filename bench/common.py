@@ -43,8 +43,10 @@ def machine() -> str:
     except OSError:
         pass
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return (f"{cpu}; {os.cpu_count()} cores; Python {platform.python_version()}; torch {torch.__version__}; "
-            f"load average at start {load:.2f}")  # fmt: skip
+    return (
+        f"{cpu}; {os.cpu_count()} cores; Python {platform.python_version()}; torch {torch.__version__}; "
+        f"load average at start {load:.2f}"
+    )
 
 
 def compose(overrides: list[str]):
@@ -63,16 +65,3 @@ def compose(overrides: list[str]):
     with open_dict(cfg):
         cfg.paths.output_dir = str(REPO_ROOT / "outputs" / "bench")
     return cfg
-
-
-def build(cfg):
-    """(datamodule set up, network, encoder) for a composed training config."""
-    import hydra
-    from omegaconf import OmegaConf
-
-    encoder = hydra.utils.instantiate(cfg.encoding)
-    dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
-    dm.setup()
-    net_cfg = OmegaConf.to_container(cfg.model.net, resolve=True)
-    net_cfg.update(input_size=encoder.input_size, grid_size=cfg.data.grid_size)
-    return dm, hydra.utils.instantiate(net_cfg), encoder

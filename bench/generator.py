@@ -17,8 +17,10 @@ def run(record: Recorder, repeats: int = 5) -> None:
     from src.task.world import FailureModel
 
     failures = FailureModel(0.2, 0.2, 0.0)
-    for label, gen, n in (("reference", lambda n, r: generate_episodes(n, 10, failures, seed=[99, r]), 3000),
-                          ("batched", lambda n, r: generate_padded_batched(n, 10, failures, seed=[99, r]), 30000)):  # fmt: skip
+    for label, gen, n in (
+        ("reference", lambda n, r: generate_episodes(n, 10, failures, seed=[99, r]), 3000),
+        ("batched", lambda n, r: generate_padded_batched(n, 10, failures, seed=[99, r]), 30000),
+    ):
         times = []
         for r in range(repeats):
             t0 = time.perf_counter()

@@ -34,5 +34,9 @@ def run(record: Recorder, episodes: int = 4000) -> None:
         runs = [evaluate_batch(make(), episodes, FailureModel(0.2, 0.2, 0.0), 10, seed=r) for r in range(3)]
         eps = statistics.median(r["episodes_per_s"] for r in runs)
         dec = statistics.median(r["decisions_per_s"] for r in runs)
-        record("grid", f"batched closed loop, {name}: episodes per second", f"{eps:,.0f}/s",
-               f"{episodes} episodes as one batch; {dec:,.0f} decisions/s; one thread")  # fmt: skip
+        record(
+            "grid",
+            f"batched closed loop, {name}: episodes per second",
+            f"{eps:,.0f}/s",
+            f"{episodes} episodes as one batch; {dec:,.0f} decisions/s; one thread",
+        )

@@ -61,11 +61,28 @@ def main() -> int:
     loss = {k: "sparse_categorical_crossentropy" for k in outputs}
     model.compile(optimizer=keras.optimizers.Adam(), loss=loss, weighted_metrics={k: ["accuracy"] for k in outputs})
     timer = EpochTimes()
-    hist = model.fit(x_tr, y_tr, sample_weight=w_tr, batch_size=4, epochs=epochs, validation_data=(x_va, y_va, w_va),
-                     callbacks=[timer], verbose=0)  # fmt: skip
+    hist = model.fit(
+        x_tr,
+        y_tr,
+        sample_weight=w_tr,
+        batch_size=4,
+        epochs=epochs,
+        validation_data=(x_va, y_va, w_va),
+        callbacks=[timer],
+        verbose=0,
+    )
     last = {k: float(v[-1]) for k, v in hist.history.items()}
-    print(json.dumps({"epoch_seconds": timer.times, "steps_per_epoch": -(-len(x_tr) // 4), "last": last,
-                      "keras": keras.__version__, "backend": keras.backend.backend()}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "epoch_seconds": timer.times,
+                "steps_per_epoch": -(-len(x_tr) // 4),
+                "last": last,
+                "keras": keras.__version__,
+                "backend": keras.backend.backend(),
+            }
+        )
+    )
     return 0
 
 

@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import Recorder, build, compose
+from bench.common import Recorder, compose
 from bench.training import lightning_epoch_times
 from src import REPO_ROOT
+from src.training.builder import build
 
 GROUPS = ("keras",)
 KERAS_PYTHON = REPO_ROOT / ".venv-keras" / "bin" / "python"
@@ -43,23 +44,36 @@ def run(record: Recorder, epochs: int = 4) -> None:
         return
     cfg = compose(["experiment=paper"])
     torch.set_num_threads(cfg.threads or 1)
-    dm, _, enc = build(cfg)
+    _, dm, module = build(cfg)
+    dm.setup()
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "paper.npz"
         export_splits(dm, data, cfg.data.grid_size)
-        done = subprocess.run([str(KERAS_PYTHON), str(REPO_ROOT / "bench" / "keras_fit.py"), str(data), str(epochs)],
-                              capture_output=True, text=True, check=False)  # fmt: skip
+        done = subprocess.run(
+            [str(KERAS_PYTHON), str(REPO_ROOT / "bench" / "keras_fit.py"), str(data), str(epochs)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
     if done.returncode != 0:
         raise RuntimeError(f"bench/keras_fit.py failed:\n{done.stderr[-3000:]}")
     keras_out = json.loads(done.stdout.strip().splitlines()[-1])
     keras_epoch = min(keras_out["epoch_seconds"][1:])
-    ours = lightning_epoch_times(cfg, dm, enc, epochs)
+    ours = lightning_epoch_times(module, dm, epochs)
     our_epoch = min(ours[1:])
     steps = keras_out["steps_per_epoch"]
-    record("keras", f"Keras {keras_out['keras']} ({keras_out['backend']}): paper recipe, s/epoch", f"{keras_epoch:.2f} s",
-           f"fastest of epochs 2-{epochs}; {steps} steps of batch 4, validation included; TensorFlow's default threads")  # fmt: skip
-    record("keras", "this project (Lightning), same episodes and network: s/epoch", f"{our_epoch:.2f} s",
-           f"fastest of epochs 2-{epochs}; {cfg.threads or 'all'} thread(s), as experiment=paper runs")  # fmt: skip
+    record(
+        "keras",
+        f"Keras {keras_out['keras']} ({keras_out['backend']}): paper recipe, s/epoch",
+        f"{keras_epoch:.2f} s",
+        f"fastest of epochs 2-{epochs}; {steps} steps of batch 4, validation included; TensorFlow's default threads",
+    )
+    record(
+        "keras",
+        "this project (Lightning), same episodes and network: s/epoch",
+        f"{our_epoch:.2f} s",
+        f"fastest of epochs 2-{epochs}; {cfg.threads or 'all'} thread(s), as experiment=paper runs",
+    )
     record(
         "keras",
         "Keras / this project, seconds per epoch",
@@ -67,6 +81,9 @@ def run(record: Recorder, epochs: int = 4) -> None:
         "measured one after the other",
     )
     last = keras_out["last"]
-    record("keras", f"Keras after {epochs} epochs: val action / x accuracy (weighted)",
-           f"{last.get('val_action_accuracy', float('nan')):.3f} / {last.get('val_x_accuracy', float('nan')):.3f}",
-           "a sanity check that Keras learns the same task")  # fmt: skip
+    record(
+        "keras",
+        f"Keras after {epochs} epochs: val action / x accuracy (weighted)",
+        f"{last.get('val_action_accuracy', float('nan')):.3f} / {last.get('val_x_accuracy', float('nan')):.3f}",
+        "a sanity check that Keras learns the same task",
+    )

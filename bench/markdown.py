@@ -29,11 +29,21 @@ def write_markdown(path: Path, desc: str, argv: list[str], fresh: set[str], rows
         runs = [r for r in runs if not set(r.split("groups: ")[-1].split(", ")) <= fresh]
     command = " ".join(["python -m bench", *argv])
     runs.append(f"- `{command}` at {now}; {desc}; groups: {', '.join(sorted(fresh))}")
-    lines = ["# Benchmarks", "", "Written by `make bench` (`python -m bench [--full] [--only ...]`). Each run lists the",
-             "groups it measured; a group's rows come from the last run that lists it.", "", *runs,
-             "", "Values are medians over repeats; ratios compare runs of one invocation. This shared 2-core VM",
-             "drifts: the same code measured up to ~1.9x slower in one session's later hours, so compare",
-             "within a run, not across runs.", "", HEADER, "|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "# Benchmarks",
+        "",
+        "Written by `make bench` (`python -m bench [--full] [--only ...]`). Each run lists the",
+        "groups it measured; a group's rows come from the last run that lists it.",
+        "",
+        *runs,
+        "",
+        "Values are medians over repeats; ratios compare runs of one invocation. This shared 2-core VM",
+        "drifts: the same code measured up to ~1.9x slower in one session's later hours, so compare",
+        "within a run, not across runs.",
+        "",
+        HEADER,
+        "|---|---|---|---|",
+    ]
     lines += kept + [f"| {r.group} | {r.measure} | {r.value} | {r.note} |" for r in rows]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")

@@ -41,8 +41,12 @@ def run(record: Recorder, calls: int = 20000) -> None:
             lat[i] = time.perf_counter_ns() - t0
             if i % 50 == 0:
                 planner.reset()
-        record("planner", f"act() latency, {label}, median / p99", f"{np.median(lat) / 1e3:.1f} / {np.percentile(lat, 99) / 1e3:.1f} us",
-               "one thread; goal <= 100 us median")  # fmt: skip
+        record(
+            "planner",
+            f"act() latency, {label}, median / p99",
+            f"{np.median(lat) / 1e3:.1f} / {np.percentile(lat, 99) / 1e3:.1f} us",
+            "one thread; goal <= 100 us median",
+        )
 
     # The same decision through nn.LSTM (one step, carried state, torch.inference_mode): the path
     # `act()` replaced with NumPy, for the ratio.
@@ -58,8 +62,12 @@ def run(record: Recorder, calls: int = 20000) -> None:
                 lat[i] = time.perf_counter_ns() - t0
                 if i % 50 == 0:
                     state = None
-        record("planner", f"one step through nn.LSTM (inference_mode), {label}, median", f"{np.median(lat) / 1e3:.1f} us",
-               "one thread; what act() would cost without its NumPy path")  # fmt: skip
+        record(
+            "planner",
+            f"one step through nn.LSTM (inference_mode), {label}, median",
+            f"{np.median(lat) / 1e3:.1f} us",
+            "one thread; what act() would cost without its NumPy path",
+        )
 
     net = RecurrentNet(enc.input_size, 10)
     batch = 4096

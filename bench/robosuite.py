@@ -29,10 +29,18 @@ def run(record: Recorder, episodes: int = 3) -> None:
     finally:
         env.close()
     first, rest = eps[0], eps[1:]
-    record("robosuite", "first episode of a process", f"{first['wall_s']:.1f} s",
-           "numba JIT; an empty numba cache (fresh venv) added ~13 s")  # fmt: skip
-    record("robosuite", "swap episode without rendering, median", f"{statistics.median(e['wall_s'] for e in rest):.1f} s",
-           f"{len(rest)} episodes, expert, no failures; goal <= 15 s")  # fmt: skip
+    record(
+        "robosuite",
+        "first episode of a process",
+        f"{first['wall_s']:.1f} s",
+        "numba JIT; an empty numba cache (fresh venv) added ~13 s",
+    )
+    record(
+        "robosuite",
+        "swap episode without rendering, median",
+        f"{statistics.median(e['wall_s'] for e in rest):.1f} s",
+        f"{len(rest)} episodes, expert, no failures; goal <= 15 s",
+    )
     for kind in ("pick", "place"):
         times = [t for e in rest for t in e["primitive_wall_s"].get(kind, [])]
         record("robosuite", f"{kind} primitive, median", f"{statistics.median(times):.2f} s")

@@ -24,13 +24,13 @@ def _checkpoint(path: Path) -> None:
     import torch
 
     from src.data.encoding import DiscreteEncoder
-    from src.models.lit_module import SPEC_KEY
     from src.models.networks import RecurrentNet
+    from src.models.spec import SPEC_KEY, make_spec
 
     enc = DiscreteEncoder(10)
     net = RecurrentNet(enc.input_size, 10)
-    spec = {"encoder": enc.config(), "net": {"input_size": enc.input_size, "grid_size": 10, "cell": "lstm",
-                                             "hidden_size": 50, "num_layers": 3, "dropout": 0.0}}  # fmt: skip
+    net_config = {"input_size": enc.input_size, "grid_size": 10, "cell": "lstm", "hidden_size": 50, "num_layers": 3}
+    spec = make_spec(enc.config(), net_config, None)
     torch.save({"state_dict": {f"net.{k}": v for k, v in net.state_dict().items()}, SPEC_KEY: spec}, path)
 
 
@@ -52,11 +52,31 @@ def run(record: Recorder, requests_n: int = 200) -> None:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-               "MLFLOW_TRACKING_URI": uri}  # fmt: skip
-        proc = subprocess.Popen(["mlflow", "models", "serve", "-m", info.model_uri, "--env-manager", "local",
-                                 "-h", "127.0.0.1", "-p", str(port)], env=env, cwd=tmp,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+        env = {
+            **os.environ,
+            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+            "MLFLOW_TRACKING_URI": uri,
+        }
+        proc = subprocess.Popen(
+            [
+                "mlflow",
+                "models",
+                "serve",
+                "-m",
+                info.model_uri,
+                "--env-manager",
+                "local",
+                "-h",
+                "127.0.0.1",
+                "-p",
+                str(port),
+            ],
+            env=env,
+            cwd=tmp,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         try:
             url = f"http://127.0.0.1:{port}"
             for _ in range(600):
@@ -83,8 +103,15 @@ def run(record: Recorder, requests_n: int = 200) -> None:
             t0 = time.perf_counter()
             planner.act(obs)
             act.append(time.perf_counter() - t0)
-    record("serving", "mlflow models serve: one 10-step episode per POST, median / p99",
-           f"{1e3 * statistics.median(times):.1f} / {1e3 * np.percentile(times, 99):.1f} ms",
-           f"{requests_n} requests over loopback; untrained 3x50 LSTM")  # fmt: skip
-    record("serving", "Planner.act in process, per decision, median", f"{1e6 * statistics.median(act):.0f} us",
-           "same checkpoint; the served episode is 10 such decisions plus HTTP and JSON")  # fmt: skip
+    record(
+        "serving",
+        "mlflow models serve: one 10-step episode per POST, median / p99",
+        f"{1e3 * statistics.median(times):.1f} / {1e3 * np.percentile(times, 99):.1f} ms",
+        f"{requests_n} requests over loopback; untrained 3x50 LSTM",
+    )
+    record(
+        "serving",
+        "Planner.act in process, per decision, median",
+        f"{1e6 * statistics.median(act):.0f} us",
+        "same checkpoint; the served episode is 10 such decisions plus HTTP and JSON",
+    )

@@ -35,17 +35,15 @@ def compose_train(overrides: list[str], tmp_path: Path) -> DictConfig:
 def small_training_setup(tmp_path: Path, overrides: list[str]):
     """(cfg, module, set-up datamodule) of a small training config: 8 validation episodes, batch 16, lr 0.01,
     the weights drawn after seeding torch with 0."""
-    import hydra
     import torch
 
-    from src.training.run import build_model
+    from src.training.builder import build
 
     cfg = compose_train(["data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01", *overrides], tmp_path)
-    encoder = hydra.utils.instantiate(cfg.encoding)
-    dm = hydra.utils.instantiate(cfg.data, encoder=encoder)
-    dm.setup()
     torch.manual_seed(0)
-    return cfg, build_model(cfg, encoder), dm
+    _, dm, module = build(cfg)
+    dm.setup()
+    return cfg, module, dm
 
 
 @pytest.fixture

@@ -9,8 +9,13 @@ from pathlib import Path
 
 from tests.conftest import REPO
 
-PROJECT_CODE = [*sorted((REPO / "src").rglob("*.py")), *sorted((REPO / "bench").rglob("*.py")),
-                REPO / "train.py", REPO / "evaluate.py", REPO / "figures.py"]  # fmt: skip
+PROJECT_CODE = [
+    *sorted((REPO / "src").rglob("*.py")),
+    *sorted((REPO / "bench").rglob("*.py")),
+    REPO / "train.py",
+    REPO / "evaluate.py",
+    REPO / "figures.py",
+]
 
 
 def test_import_contracts_hold():
@@ -61,3 +66,95 @@ print(len(names))
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert int(proc.stdout.split()[-1]) > 30
+
+
+# Libraries whose private names (a leading underscore anywhere in the dotted path) the project must not use:
+# such names change without notice between releases.
+GUARDED = ("torch", "lightning", "pytorch_lightning", "mlflow")
+
+
+def _private_library_uses(source: str) -> list[str]:
+    """``ctypes`` imports, and private names of `GUARDED` libraries: in an import (``torch._C``, ``from torch
+    import _x``), in an attribute chain on an imported name (``torch._foreach_add_``, ``L.trainer._x``), or
+    read by ``getattr(obj, "_name")`` from an object of theirs (a private attribute by string)."""
+    tree = ast.parse(source)
+    aliases: dict[str, str] = {}  # local name -> the module it is bound to
+    found = []
+
+    def private(dotted: str) -> bool:
+        return any(part.startswith("_") and not part.startswith("__") for part in dotted.split("."))
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.split(".")[0] == "ctypes":
+                    found.append(f"import {a.name}")
+                if a.name.split(".")[0] in GUARDED:
+                    aliases[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
+                    if private(a.name):
+                        found.append(f"import {a.name}")
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            root = node.module.split(".")[0]
+            if root == "ctypes":
+                found.append(f"from {node.module} import ...")
+            if root in GUARDED:
+                for a in node.names:
+                    if private(f"{node.module}.{a.name}"):
+                        found.append(f"from {node.module} import {a.name}")
+                    aliases[a.asname or a.name] = f"{node.module}.{a.name}"
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute):
+            chain, inner = [node.attr], node.value
+            while isinstance(inner, ast.Attribute):
+                chain.append(inner.attr)
+                inner = inner.value
+            if isinstance(inner, ast.Name) and inner.id in aliases:
+                dotted = ".".join([aliases[inner.id], *reversed(chain)])
+                if private(dotted):
+                    found.append(dotted)
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in ("getattr", "hasattr")
+            and len(node.args) >= 2
+            and isinstance(node.args[1], ast.Constant)
+            and isinstance(node.args[1].value, str)
+            and private(node.args[1].value)
+            and _root_name(node.args[0]) in aliases
+        ):
+            found.append(f"{node.func.id}(..., {node.args[1].value!r})")
+    return sorted(set(found))
+
+
+def _root_name(node: ast.expr) -> str | None:
+    while isinstance(node, ast.Attribute):
+        node = node.value
+    return node.id if isinstance(node, ast.Name) else None
+
+
+def test_no_ctypes_and_no_private_torch_lightning_or_mlflow_names():
+    hits = {str(p.relative_to(REPO)): _private_library_uses(p.read_text()) for p in PROJECT_CODE}
+    assert {path: found for path, found in hits.items() if found} == {}
+
+
+def test_private_library_check_sees_each_kind():
+    source = """
+import ctypes
+import torch
+import lightning as L
+from torch import _foreach_add_
+from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+torch._fused_adam_(1)
+x = L.pytorch.trainer.fit_loop._results
+y = torch.optim.Adam.step.__wrapped__
+getattr(SqlAlchemyStore, "_engine_map", {})
+getattr(my_function, "_marker", False)
+torch.nn.LSTM(1, 2)
+"""
+    assert _private_library_uses(source) == [
+        "from torch import _foreach_add_",
+        "getattr(..., '_engine_map')",
+        "import ctypes",
+        "lightning.pytorch.trainer.fit_loop._results",
+        "torch._fused_adam_",
+    ]

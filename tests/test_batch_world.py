@@ -116,8 +116,14 @@ def test_misplace_lands_where_world_would_for_every_choice():
         place = divmod(int(rng.integers(G * G)), G)
         places.append(place if place != other else s.temp if s.temp != other else s.a0)
     u = rng.random(len(states))
-    nxt, event = bw.apply_actions(bw.BatchState.from_states(states), np.full(len(states), world.PLACE),
-                                  np.array(places), failures, np.zeros(len(states)), u)  # fmt: skip
+    nxt, event = bw.apply_actions(
+        bw.BatchState.from_states(states),
+        np.full(len(states), world.PLACE),
+        np.array(places),
+        failures,
+        np.zeros(len(states)),
+        u,
+    )
     for i, s in enumerate(states):
         expected, ev = world.apply_action(s, world.PLACE, places[i], ReplayRng([0.0], [u[i]]), failures)
         assert nxt.row(i) == expected and event[i] == ev

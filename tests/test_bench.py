@@ -18,9 +18,18 @@ def _run(path, argv, fresh, rows, whole=False):
 
 def test_partial_rerun_keeps_other_groups_and_lists_each_run(tmp_path):
     out = tmp_path / "b.md"
-    _run(out, ["--full"], EVERY_QUICK_GROUP | {"full runs"},
-         [("train", "epoch", "4.0 s", ""), ("planner", "latency", "140 us", ""), ("grid", "eps", "100/s", ""),
-          ("full runs", "experiment=paper", "10 min", "")], whole=True)  # fmt: skip
+    _run(
+        out,
+        ["--full"],
+        EVERY_QUICK_GROUP | {"full runs"},
+        [
+            ("train", "epoch", "4.0 s", ""),
+            ("planner", "latency", "140 us", ""),
+            ("grid", "eps", "100/s", ""),
+            ("full runs", "experiment=paper", "10 min", ""),
+        ],
+        whole=True,
+    )
     text = _run(out, ["--only", "planner", "grid"], {"planner", "grid"}, [("planner", "latency", "70 us", "")])
     assert "| planner | latency | 70 us |" in text and "140 us" not in text
     assert "| grid | eps |" not in text, "a re-run group drops its old rows, even ones it no longer writes"

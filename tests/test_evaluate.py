@@ -28,8 +28,16 @@ def compose_eval(overrides, tmp_path):
 
 
 def test_evaluation_reports_baselines_and_links_the_training_run(tiny_checkpoint, tmp_path):
-    cfg = compose_eval([f"checkpoint={tiny_checkpoint}", "eval.episodes=20", "eval.sweep.failure_p=[0.0,0.5]",
-                        "eval.sweep.episodes=10", "logger.experiment_name=ev"], tmp_path)  # fmt: skip
+    cfg = compose_eval(
+        [
+            f"checkpoint={tiny_checkpoint}",
+            "eval.episodes=20",
+            "eval.sweep.failure_p=[0.0,0.5]",
+            "eval.sweep.episodes=10",
+            "logger.experiment_name=ev",
+        ],
+        tmp_path,
+    )
     results = run_evaluation(cfg)
     assert set(results) >= {"lstm", "expert", "pddl", "sweeps"}
     assert results["expert"]["success_rate"] == 1.0, "the oracle solves every episode"
@@ -54,8 +62,17 @@ def test_evaluation_reports_baselines_and_links_the_training_run(tiny_checkpoint
 
 
 def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoint, tmp_path):
-    cfg = compose_eval([f"checkpoint={tiny_checkpoint}", "eval.episodes=300", "eval.batched=true",
-                        "eval.sweep.failure_p=[0.0,0.5]", "eval.sweep.episodes=50", "~logger"], tmp_path)  # fmt: skip
+    cfg = compose_eval(
+        [
+            f"checkpoint={tiny_checkpoint}",
+            "eval.episodes=300",
+            "eval.batched=true",
+            "eval.sweep.failure_p=[0.0,0.5]",
+            "eval.sweep.episodes=50",
+            "~logger",
+        ],
+        tmp_path,
+    )
     results = run_evaluation(cfg)
     for name in ("lstm", "expert"):
         assert results[name]["episodes"] == 300 and "episodes_per_s" in results[name]
@@ -90,10 +107,15 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
 
 @pytest.mark.parametrize(
     "override,key",
-    [("checkpoint=/nonexistent.ckpt", "checkpoint"), ("eval.failure_p=1.2", "eval.failure_p"),
-     ("eval.episodes=0", "eval.episodes"), ("env=nope", "env"), ("eval.baselines=[oracle]", "eval.baselines"),
-     ("eval.batched=sometimes", "eval.batched")],
-)  # fmt: skip
+    [
+        ("checkpoint=/nonexistent.ckpt", "checkpoint"),
+        ("eval.failure_p=1.2", "eval.failure_p"),
+        ("eval.episodes=0", "eval.episodes"),
+        ("env=nope", "env"),
+        ("eval.baselines=[oracle]", "eval.baselines"),
+        ("eval.batched=sometimes", "eval.batched"),
+    ],
+)
 def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):
     args = [
         sys.executable,

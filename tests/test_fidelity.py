@@ -11,7 +11,8 @@ from src.models.networks import RecurrentNet
 from src.policies.lstm import BatchPlanner, Planner
 from src.task import world
 from src.task.events import Event
-from src.training.run import build_model, run_training
+from src.training.builder import build
+from src.training.run import run_training
 from tests.conftest import compose_train
 
 GRID = 10
@@ -20,8 +21,18 @@ GRID = 10
 @pytest.fixture(scope="module")
 def regression_checkpoint(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("regression")
-    cfg = compose_train(["debug=tiny", "~logger", "test=false", "encoding=continuous", "model.arg_head=regression",
-                         "data.n_train=200", "trainer.max_epochs=3"], tmp)  # fmt: skip
+    cfg = compose_train(
+        [
+            "debug=tiny",
+            "~logger",
+            "test=false",
+            "encoding=continuous",
+            "model.arg_head=regression",
+            "data.n_train=200",
+            "trainer.max_epochs=3",
+        ],
+        tmp,
+    )
     metrics = run_training(cfg)
     return tmp / "out" / "checkpoints" / "best.ckpt", metrics
 
@@ -110,11 +121,8 @@ def test_keras_init_is_applied():
 def test_paper_keras_loss_is_the_equal_weight_sum_of_three_cross_entropies(tmp_path):
     cfg = compose_train(["experiment=paper_keras", "~logger"], tmp_path)
     assert cfg.model.optimizer.eps == 1e-7
-    from src.data.encoding import build_encoder
-
-    encoder = build_encoder("discrete", GRID)
     torch.manual_seed(0)
-    module = build_model(cfg, encoder)
+    encoder, _, module = build(cfg)
     assert module.net.rnn.bias_ih_l0[50:100].eq(1).all()  # paper_keras really builds the Keras init
     optimizer = module.configure_optimizers()
     assert optimizer.defaults["eps"] == 1e-7

@@ -49,10 +49,26 @@ def _env(**extra) -> dict:
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("server")
     port = _free_port()
-    proc = subprocess.Popen([str(BIN / "mlflow"), "server", "--backend-store-uri", f"sqlite:///{tmp}/server.db",
-                             "--default-artifact-root", str(tmp / "artifacts"), "--host", "127.0.0.1",
-                             "--port", str(port), "--workers", "1"],
-                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            str(BIN / "mlflow"),
+            "server",
+            "--backend-store-uri",
+            f"sqlite:///{tmp}/server.db",
+            "--default-artifact-root",
+            str(tmp / "artifacts"),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+        ],
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     uri = f"http://127.0.0.1:{port}"
     try:
         _wait_http(f"{uri}/health", proc)
@@ -66,11 +82,22 @@ def server(tmp_path_factory):
 def trained(server):
     uri, tmp = server
     proc = subprocess.run(
-        [sys.executable, "train.py", "debug=tiny", f"logger.tracking_uri={uri}", "logger.experiment_name=served",
-         f"logger.register_model={MODEL}", f"hydra.run.dir={tmp}/run", f"paths.mlruns_dir={tmp}/mlruns",
-         f"paths.cache_dir={tmp}/cache"],
-        cwd=REPO, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "train.py",
+            "debug=tiny",
+            f"logger.tracking_uri={uri}",
+            "logger.experiment_name=served",
+            f"logger.register_model={MODEL}",
+            f"hydra.run.dir={tmp}/run",
+            f"paths.mlruns_dir={tmp}/mlruns",
+            f"paths.cache_dir={tmp}/cache",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return uri, tmp
 
@@ -104,12 +131,18 @@ def test_a_run_on_a_tracking_server_records_what_the_ui_shows(trained):
     assert profile["episodes"] == 32 and sum(profile["length_histogram"].values()) == 32
     assert {"pick_slip", "misplace"} <= set(profile)
 
-    arts = requests.get(f"{uri}/api/2.0/mlflow/artifacts/list", params={"run_id": run["info"]["run_id"],
-                        "path": "figures"}, timeout=30).json()  # fmt: skip
+    arts = requests.get(
+        f"{uri}/api/2.0/mlflow/artifacts/list", params={"run_id": run["info"]["run_id"], "path": "figures"}, timeout=30
+    ).json()
     assert {Path(f["path"]).name for f in arts["files"]} == {
-        "fig6a_action_accuracy.png", "fig6b_argument_accuracy.png", "fig7a_action_loss.png", "fig7b_argument_loss.png"}  # fmt: skip
-    models = requests.post(f"{uri}/api/2.0/mlflow/logged-models/search",
-                           json={"experiment_ids": [exp["experiment_id"]]}, timeout=30).json()  # fmt: skip
+        "fig6a_action_accuracy.png",
+        "fig6b_argument_accuracy.png",
+        "fig7a_action_loss.png",
+        "fig7b_argument_loss.png",
+    }
+    models = requests.post(
+        f"{uri}/api/2.0/mlflow/logged-models/search", json={"experiment_ids": [exp["experiment_id"]]}, timeout=30
+    ).json()
     assert [m["info"]["name"] for m in models["models"]] == ["planner"]
     version = _api(uri, "model-versions/get", name=MODEL, version="1")["model_version"]
     tags = {t["key"]: t["value"] for t in version.get("tags", [])}
@@ -147,8 +180,10 @@ def test_the_registered_model_decides_as_planner_act(trained, tmp_path, monkeypa
     # Our resolution first, with MLflow's process-wide URIs pointing elsewhere (the default ./mlruns).
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path}/elsewhere.db")
     mlflow.set_registry_uri(f"sqlite:///{tmp_path}/elsewhere.db")
-    decided = {ref: _planner_decisions(Planner.from_checkpoint(ref, tracking_uri=uri), frame)
-               for ref in (f"models:/{MODEL}/1", f"models:/{MODEL}@champion", str(tmp / "run" / "checkpoints" / "best.ckpt"))}  # fmt: skip
+    decided = {
+        ref: _planner_decisions(Planner.from_checkpoint(ref, tracking_uri=uri), frame)
+        for ref in (f"models:/{MODEL}/1", f"models:/{MODEL}@champion", str(tmp / "run" / "checkpoints" / "best.ckpt"))
+    }
     assert not (tmp_path / "mlflow.db").exists()
     mlflow.set_tracking_uri(uri)
     mlflow.set_registry_uri(uri)
@@ -164,15 +199,34 @@ def test_mlflow_models_serve_answers_an_episode(trained):
 
     uri, tmp = trained
     port = _free_port()
-    proc = subprocess.Popen([str(BIN / "mlflow"), "models", "serve", "-m", f"models:/{MODEL}/1", "--env-manager",
-                             "local", "-h", "127.0.0.1", "-p", str(port)], cwd=tmp,
-                            env=_env(MLFLOW_TRACKING_URI=uri), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            str(BIN / "mlflow"),
+            "models",
+            "serve",
+            "-m",
+            f"models:/{MODEL}/1",
+            "--env-manager",
+            "local",
+            "-h",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ],
+        cwd=tmp,
+        env=_env(MLFLOW_TRACKING_URI=uri),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         _wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
         frame = _episode_observations(seed=5)
-        r = requests.post(f"http://127.0.0.1:{port}/invocations", timeout=30,
-                          json={"dataframe_split": {"columns": list(frame.columns), "data": frame.values.tolist()}})  # fmt: skip
+        r = requests.post(
+            f"http://127.0.0.1:{port}/invocations",
+            timeout=30,
+            json={"dataframe_split": {"columns": list(frame.columns), "data": frame.values.tolist()}},
+        )
         assert r.status_code == 200, r.text
         served = [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]]
         want = _planner_decisions(Planner.from_checkpoint(tmp / "run" / "checkpoints" / "best.ckpt"), frame)
@@ -209,8 +263,12 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path):
     client = MlflowClient(uri)
     runs = [client.create_run(exp).info.run_id for _ in range(6)]
     start = time.time() + 8  # every process imported and waiting before the first insert
-    procs = [subprocess.Popen([sys.executable, "-c", _RACE, uri, rid, str(start)], cwd=REPO, env=_env(),
-                              stderr=subprocess.PIPE, text=True) for rid in runs]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _RACE, uri, rid, str(start)], cwd=REPO, env=_env(), stderr=subprocess.PIPE, text=True
+        )
+        for rid in runs
+    ]
     errors = [p.communicate(timeout=120)[1] for p in procs]
     assert all(p.returncode == 0 for p in procs), "\n".join(e[-1500:] for e in errors if e)
     for rid in runs:

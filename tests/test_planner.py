@@ -25,10 +25,15 @@ def _obs_dicts(ep):
     """The episode's observations as env dicts, with the executor's report the generator's events imply."""
     obs = with_reports(ep.obs[None], ep.event[None], ep.action[None])[0]
     return [
-        {"cube_a": (int(o[0]), int(o[1])), "cube_b": (int(o[2]), int(o[3])), "gripper_full": bool(o[4]),
-         "temp": (int(o[5]), int(o[6])), "last_report": REPORT_LABELS[o[7]]}
+        {
+            "cube_a": (int(o[0]), int(o[1])),
+            "cube_b": (int(o[2]), int(o[3])),
+            "gripper_full": bool(o[4]),
+            "temp": (int(o[5]), int(o[6])),
+            "last_report": REPORT_LABELS[o[7]],
+        }
         for o in obs
-    ]  # fmt: skip
+    ]
 
 
 @pytest.mark.parametrize("encoder_cls,cell", [(DiscreteEncoder, "lstm"), (ContinuousEncoder, "gru")])

@@ -20,11 +20,22 @@ EPOCHS = 5
 
 def _args(tmp: Path, run_dir: str, experiment: str, *extra: str) -> list[str]:
     return [
-        sys.executable, "train.py", "data.n_train=240", "data.n_val=40", "data.n_test=20", "data.n_long=10",
-        f"trainer.max_epochs={EPOCHS}", "threads=1", "callbacks.progress_bar=null",
-        f"hydra.run.dir={tmp / run_dir}", f"paths.mlruns_dir={tmp / 'mlruns'}", f"paths.cache_dir={tmp / 'cache'}",
-        f"paths.resume_search_dirs=[{tmp}]", f"logger.experiment_name={experiment}", *extra,
-    ]  # fmt: skip
+        sys.executable,
+        "train.py",
+        "data.n_train=240",
+        "data.n_val=40",
+        "data.n_test=20",
+        "data.n_long=10",
+        f"trainer.max_epochs={EPOCHS}",
+        "threads=1",
+        "callbacks.progress_bar=null",
+        f"hydra.run.dir={tmp / run_dir}",
+        f"paths.mlruns_dir={tmp / 'mlruns'}",
+        f"paths.cache_dir={tmp / 'cache'}",
+        f"paths.resume_search_dirs=[{tmp}]",
+        f"logger.experiment_name={experiment}",
+        *extra,
+    ]
 
 
 def _wait_for_checkpoint(proc, ckpt: Path, min_epoch: int, timeout: float = 240) -> None:
@@ -43,8 +54,9 @@ def _wait_for_checkpoint(proc, ckpt: Path, min_epoch: int, timeout: float = 240)
 
 def _histories(client, run_id):
     keys = sorted(client.get_run(run_id).data.metrics)
-    return {k: [(m.step, m.value) for m in sorted(client.get_metric_history(run_id, k), key=lambda m: m.step)]
-            for k in keys}  # fmt: skip
+    return {
+        k: [(m.step, m.value) for m in sorted(client.get_metric_history(run_id, k), key=lambda m: m.step)] for k in keys
+    }
 
 
 @pytest.mark.slow
@@ -77,8 +89,13 @@ def test_kill_9_then_resume_continues_the_same_run_exactly(tmp_path):
 def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
     from src.policies.lstm import Planner
 
-    proc = subprocess.Popen(_args(tmp_path, "run", "t", "trainer.max_epochs=50"), cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        _args(tmp_path, "run", "t", "trainer.max_epochs=50"),
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     last = tmp_path / "run" / "checkpoints" / "last.ckpt"
     _wait_for_checkpoint(proc, last, min_epoch=0)
     proc.send_signal(signal.SIGTERM)
@@ -91,8 +108,13 @@ def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
 
 
 def test_crash_is_failed_with_traceback_and_nonzero_exit(tmp_path):
-    proc = subprocess.run(_args(tmp_path, "run", "c", "+model.optimizer.betas=[2.0,0.9]", "trainer.max_epochs=1"),
-                          cwd=REPO, capture_output=True, text=True, timeout=300)  # fmt: skip
+    proc = subprocess.run(
+        _args(tmp_path, "run", "c", "+model.optimizer.betas=[2.0,0.9]", "trainer.max_epochs=1"),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode != 0
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("c").experiment_id])

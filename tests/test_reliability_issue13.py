@@ -47,8 +47,14 @@ def _wait_for(path: Path, proc, timeout: float = 240) -> None:
 def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(tmp_path, sig):
     marker = tmp_path / "testing"
     env = {**os.environ, STALL_TEST: str(marker)}
-    proc = subprocess.Popen(_args(tmp_path, "run1", "tp", FAULT), cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        _args(tmp_path, "run1", "tp", FAULT),
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     _wait_for(marker, proc)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
@@ -57,8 +63,9 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
     assert run.info.status != "FINISHED", "a run is FINISHED only once its test metrics and checkpoint are in"
     assert not any(k.startswith(("test/", "long/")) for k in run.data.metrics)
 
-    resumed = subprocess.run(_args(tmp_path, "run2", "tp", FAULT, "resume=true"), cwd=REPO,
-                             capture_output=True, text=True, timeout=300)  # fmt: skip
+    resumed = subprocess.run(
+        _args(tmp_path, "run2", "tp", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True, timeout=300
+    )
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     log = resumed.stdout + resumed.stderr
     assert "metrics: " in log and "'val/action_acc'" in log.split("metrics: ")[-1], "the returned metrics keep val"
@@ -72,9 +79,16 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
 
 @pytest.mark.slow
 def test_three_processes_on_a_brand_new_store_are_all_recorded(tmp_path):
-    procs = [subprocess.Popen(_args(tmp_path, f"run{i}", "fresh", "trainer.max_epochs=1", "data.n_train=24"),
-                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-             for i in range(3)]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            _args(tmp_path, f"run{i}", "fresh", "trainer.max_epochs=1", "data.n_train=24"),
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(3)
+    ]
     errors = [p.communicate(timeout=300)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0], [e[-1500:] for e in errors]
     assert len(_runs(tmp_path, "fresh")) == 3
@@ -86,8 +100,12 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
     for i, delay in enumerate((0.3, 0.8, 1.5, 2.5)):
         tmp = tmp_path / str(i)
         db = tmp / "mlruns" / "mlflow.db"
-        proc = subprocess.Popen(_args(tmp, "run1", "kill-db", "trainer.max_epochs=1"), cwd=REPO,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        proc = subprocess.Popen(
+            _args(tmp, "run1", "kill-db", "trainer.max_epochs=1"),
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         deadline = time.time() + 120
         while not (db.exists() or list(db.parent.glob(".mlflow.db.*.tmp"))):
             assert proc.poll() is None and time.time() < deadline
@@ -95,12 +113,22 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
         time.sleep(delay)
         proc.kill()
         proc.wait()
-        check = subprocess.run([sys.executable, "-c", "from mlflow.tracking import MlflowClient; "
-                                f"MlflowClient('sqlite:///{db}').create_experiment('after-kill')"],
-                               cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+        check = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "from mlflow.tracking import MlflowClient; "
+                f"MlflowClient('sqlite:///{db}').create_experiment('after-kill')",
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert check.returncode == 0, f"killed {delay} s into store creation: {check.stderr[-1500:]}"
-    ok = subprocess.run(_args(tmp, "run2", "kill-db", "trainer.max_epochs=1"), cwd=REPO,
-                        capture_output=True, text=True, timeout=300)  # fmt: skip
+    ok = subprocess.run(
+        _args(tmp, "run2", "kill-db", "trainer.max_epochs=1"), cwd=REPO, capture_output=True, text=True, timeout=300
+    )
     assert ok.returncode == 0, ok.stderr[-2000:]
     assert "FINISHED" in [r.info.status for r in _runs(tmp, "kill-db")]
 
@@ -108,10 +136,22 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
 def test_a_sweep_with_one_bad_value_runs_nothing_and_names_it(tmp_path):
     for values, launcher in (("0.1,1.5,0.2", []), ("1.5,0.1", ["hydra/launcher=joblib"])):
         proc = subprocess.run(
-            [sys.executable, "train.py", "-m", f"data.failure_p={values}", *launcher, "debug=tiny",
-             f"hydra.sweep.dir={tmp_path}/sweep", f"paths.mlruns_dir={tmp_path}/mlruns", f"paths.cache_dir={tmp_path}/c"],
-            cwd=REPO, capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "train.py",
+                "-m",
+                f"data.failure_p={values}",
+                *launcher,
+                "debug=tiny",
+                f"hydra.sweep.dir={tmp_path}/sweep",
+                f"paths.mlruns_dir={tmp_path}/mlruns",
+                f"paths.cache_dir={tmp_path}/c",
+            ],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         lines = [x for x in proc.stderr.splitlines() if x.strip()]
         assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
         assert "data.failure_p=1.5" in lines[0] and "none was started" in lines[0]
@@ -120,14 +160,18 @@ def test_a_sweep_with_one_bad_value_runs_nothing_and_names_it(tmp_path):
 
 @pytest.mark.slow
 def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
-    done = subprocess.run(_args(tmp_path, "run1", "ck", "trainer.max_epochs=2"), cwd=REPO, capture_output=True,
-                          text=True, timeout=300)  # fmt: skip
+    done = subprocess.run(
+        _args(tmp_path, "run1", "ck", "trainer.max_epochs=2"), cwd=REPO, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     last = tmp_path / "run1" / "checkpoints" / "last.ckpt"
     run_json = (tmp_path / "run1" / "run.json").read_text()
     (before,) = _runs(tmp_path, "ck")
-    for extra, words in ((["model.net.hidden_size=32"], "model.net.hidden_size"),
-                         (["data.n_train=300"], "data.n_train"), ([], "FINISHED")):  # fmt: skip
+    for extra, words in (
+        (["model.net.hidden_size=32"], "model.net.hidden_size"),
+        (["data.n_train=300"], "data.n_train"),
+        ([], "FINISHED"),
+    ):
         args = _args(tmp_path, "run2", "ck", "trainer.max_epochs=2", *extra, f"ckpt_path={last}")
         proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
         lines = [x for x in proc.stderr.splitlines() if x.strip()]
@@ -140,15 +184,27 @@ def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
 
 @pytest.mark.slow
 def test_two_resumes_at_once_never_share_a_run(tmp_path):
-    proc = subprocess.Popen(_args(tmp_path, "run1", "two", "trainer.max_epochs=5"), cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        _args(tmp_path, "run1", "two", "trainer.max_epochs=5"),
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     _wait_for_checkpoint(proc, tmp_path / "run1" / "checkpoints" / "last.ckpt", min_epoch=1)
     proc.kill()
     proc.wait()
     env = {**os.environ, EPOCH_SLEEP: "0.5"}  # keeps the first resume busy while the second starts
-    resumes = [subprocess.Popen(_args(tmp_path, f"r{i}", "two", "trainer.max_epochs=5", "resume=true"), cwd=REPO,
-                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-               for i in range(2)]  # fmt: skip
+    resumes = [
+        subprocess.Popen(
+            _args(tmp_path, f"r{i}", "two", "trainer.max_epochs=5", "resume=true"),
+            cwd=REPO,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     errs = [p.communicate(timeout=300)[1] for p in resumes]
     codes = sorted(p.returncode for p in resumes)
     assert codes == [0, 2], errs
@@ -167,8 +223,14 @@ def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path
     from tests.test_evaluate import compose_eval
 
     assert wilson_interval(300, 300)[1] == 1.0 and wilson_interval(0, 300)[0] == 0.0
-    overrides = [f"checkpoint={tiny_checkpoint}", "eval.episodes=20", "eval.baselines=[expert]",
-                 "eval.sweep.failure_p=[0.0,0.3]", "eval.sweep.episodes=300", "eval.max_steps=30"]  # fmt: skip
+    overrides = [
+        f"checkpoint={tiny_checkpoint}",
+        "eval.episodes=20",
+        "eval.baselines=[expert]",
+        "eval.sweep.failure_p=[0.0,0.3]",
+        "eval.sweep.episodes=300",
+        "eval.max_steps=30",
+    ]
     results = run_evaluation(compose_eval(overrides, tmp_path / "a"))
     assert results["sweeps"]["failure_p"]["expert"][0]["success_rate"] == 1.0
     assert (tmp_path / "a" / "out" / "sweep_failure_p.png").exists()
@@ -194,14 +256,25 @@ def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "override,key",
-    [("env.robot=NoSuchRobot", "env.robot"), ("env.cell_size=-1", "env.cell_size"),
-     ("env.grid_origin=[2.0,2.0]", "off the table"), ("eval.seed=-1", "eval.seed"),
-     ("eval.sweep.failure_p=0.1", "eval.sweep.failure_p"), ("eval.baselines=expert", "eval.baselines"),
-     ("eval.sweep.episodes=0 eval.sweep.failure_p=[0.1]", "eval.sweep.episodes")],
-)  # fmt: skip
+    [
+        ("env.robot=NoSuchRobot", "env.robot"),
+        ("env.cell_size=-1", "env.cell_size"),
+        ("env.grid_origin=[2.0,2.0]", "off the table"),
+        ("eval.seed=-1", "eval.seed"),
+        ("eval.sweep.failure_p=0.1", "eval.sweep.failure_p"),
+        ("eval.baselines=expert", "eval.baselines"),
+        ("eval.sweep.episodes=0 eval.sweep.failure_p=[0.1]", "eval.sweep.episodes"),
+    ],
+)
 def test_bad_eval_input_with_a_real_checkpoint_fails_with_one_line(override, key, tiny_checkpoint, tmp_path):
-    args = [sys.executable, "evaluate.py", f"checkpoint={tiny_checkpoint}", *override.split(),
-            f"paths.mlruns_dir={tmp_path}/mlruns", f"hydra.run.dir={tmp_path}/o"]  # fmt: skip
+    args = [
+        sys.executable,
+        "evaluate.py",
+        f"checkpoint={tiny_checkpoint}",
+        *override.split(),
+        f"paths.mlruns_dir={tmp_path}/mlruns",
+        f"hydra.run.dir={tmp_path}/o",
+    ]
     if override.startswith("env."):
         args.insert(2, "env=robosuite")
     proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
@@ -220,8 +293,19 @@ def test_a_checkpoint_that_is_text_or_a_directory_fails_with_one_line(content, t
         path.write_text("hello, not a checkpoint\n")
     else:
         path.mkdir()
-    proc = subprocess.run([sys.executable, "evaluate.py", f"checkpoint={path}", f"paths.mlruns_dir={tmp_path}/m",
-                           f"hydra.run.dir={tmp_path}/o"], cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "evaluate.py",
+            f"checkpoint={path}",
+            f"paths.mlruns_dir={tmp_path}/m",
+            f"hydra.run.dir={tmp_path}/o",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     lines = [x for x in proc.stderr.splitlines() if x.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: checkpoint="), proc.stderr
 
@@ -232,15 +316,21 @@ def test_a_checkpoint_that_is_text_or_a_directory_fails_with_one_line(content, t
 @pytest.mark.slow
 def test_a_run_killed_before_its_first_epoch_is_marked_killed_by_the_next_start(tmp_path):
     env = {**os.environ, EPOCH_SLEEP: "30"}
-    proc = subprocess.Popen(_args(tmp_path, "run1", "orphan", FAULT), cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        _args(tmp_path, "run1", "orphan", FAULT),
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     _wait_for(tmp_path / "run1" / "run.json", proc)
     proc.kill()
     proc.wait()
     (run,) = _runs(tmp_path, "orphan")
     assert run.info.status == "RUNNING"
-    later = subprocess.run(_args(tmp_path, "run2", "orphan", "trainer.max_epochs=1"), cwd=REPO,
-                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    later = subprocess.run(
+        _args(tmp_path, "run2", "orphan", "trainer.max_epochs=1"), cwd=REPO, capture_output=True, text=True, timeout=300
+    )
     assert later.returncode == 0, later.stderr[-2000:]
     statuses = {r.info.run_id: r.info.status for r in _runs(tmp_path, "orphan")}
     assert statuses[run.info.run_id] == "KILLED"
@@ -249,8 +339,14 @@ def test_a_run_killed_before_its_first_epoch_is_marked_killed_by_the_next_start(
 @pytest.mark.slow
 def test_sigterm_outside_fit_exits_143(tmp_path):
     marker = tmp_path / "testing"
-    proc = subprocess.Popen(_args(tmp_path, "run1", "term", FAULT), cwd=REPO, env={**os.environ, STALL_TEST: str(marker)},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        _args(tmp_path, "run1", "term", FAULT),
+        cwd=REPO,
+        env={**os.environ, STALL_TEST: str(marker)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     _wait_for(marker, proc)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
@@ -274,13 +370,15 @@ def test_cache_files_take_the_umask_not_0600(tmp_path):
 @pytest.mark.slow
 def test_fit_seconds_after_resume_count_the_interrupted_part(tmp_path):
     env = {**os.environ, EPOCH_SLEEP: "1.0"}
-    proc = subprocess.Popen(_args(tmp_path, "run1", "fs", FAULT), cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        _args(tmp_path, "run1", "fs", FAULT), cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     _wait_for_checkpoint(proc, tmp_path / "run1" / "checkpoints" / "last.ckpt", min_epoch=2)
     proc.kill()
     proc.wait()
-    resumed = subprocess.run(_args(tmp_path, "run2", "fs", FAULT, "resume=true"), cwd=REPO, capture_output=True,
-                             text=True, timeout=300)  # fmt: skip
+    resumed = subprocess.run(
+        _args(tmp_path, "run2", "fs", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True, timeout=300
+    )
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     (run,) = _runs(tmp_path, "fs")
     assert run.data.metrics["time/fit_seconds"] >= 3.0, "three slept epochs before the kill count"
@@ -291,9 +389,13 @@ def test_config_checks_name_the_key(tmp_path):
     from src.config.errors import ConfigError
     from src.training.run import run_training
 
-    cases = [("seed=99999999999", "seed"), ("model.optimizer.lr=-1", "model.optimizer.lr"),
-             ("data.grid_size=40000", "data.grid_size"), ("data.long_failure_p=0", "data.long_failure_p"),
-             ("logger.tracking_uri=garbage://x", "logger.tracking_uri")]  # fmt: skip
+    cases = [
+        ("seed=99999999999", "seed"),
+        ("model.optimizer.lr=-1", "model.optimizer.lr"),
+        ("data.grid_size=40000", "data.grid_size"),
+        ("data.long_failure_p=0", "data.long_failure_p"),
+        ("logger.tracking_uri=garbage://x", "logger.tracking_uri"),
+    ]
     for override, key in cases:
         cfg = compose_train(["debug=tiny", override], tmp_path)
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):

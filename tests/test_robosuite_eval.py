@@ -19,19 +19,40 @@ def _evaluate(tmp_path, name: str, *overrides: str) -> dict:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     proc = subprocess.run(
         [sys.executable, "evaluate.py", *overrides, f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"],
-        cwd=REPO, env=env, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads((out / "summary.json").read_text())
 
 
 @pytest.mark.slow
 def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(tiny_checkpoint, tmp_path):
-    common = [f"checkpoint={tiny_checkpoint}", "eval.failure_p=0.3", "eval.seed=3", "eval.baselines=[expert]",
-              "eval.max_steps=15", "eval.sweep.failure_p=[0.0,0.5]", "eval.sweep.episodes=1"]  # fmt: skip
+    common = [
+        f"checkpoint={tiny_checkpoint}",
+        "eval.failure_p=0.3",
+        "eval.seed=3",
+        "eval.baselines=[expert]",
+        "eval.max_steps=15",
+        "eval.sweep.failure_p=[0.0,0.5]",
+        "eval.sweep.episodes=1",
+    ]
     grid = _evaluate(tmp_path, "grid", *common, "eval.episodes=20")
-    arm = _evaluate(tmp_path, "arm", *common, "env=robosuite", "eval.episodes=2", "env.video.episodes=1",
-                    "env.video.policy=expert", "env.video.every=5", "env.video.width=160", "env.video.height=120")  # fmt: skip
+    arm = _evaluate(
+        tmp_path,
+        "arm",
+        *common,
+        "env=robosuite",
+        "eval.episodes=2",
+        "env.video.episodes=1",
+        "env.video.policy=expert",
+        "env.video.every=5",
+        "env.video.width=160",
+        "env.video.height=120",
+    )
 
     assert set(arm) == set(grid) == {"condition", "lstm", "expert", "sweeps"}
     for policy in ("lstm", "expert"):
@@ -48,7 +69,9 @@ def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(t
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     assert {r["policy"] for r in rows} == {"lstm", "expert"}
     assert set(rows[0]) == set(json.loads((tmp_path / "grid" / "episodes.jsonl").read_text().splitlines()[0])) | {
-        "primitive_wall_s", "sim_s"}  # fmt: skip
+        "primitive_wall_s",
+        "sim_s",
+    }
     frames = imageio.mimread(out / "episode_000.mp4", memtest=False)
     assert len(frames) > 20 and frames[0].shape == (120, 160, 3)
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
@@ -66,8 +89,17 @@ def test_one_and_two_workers_give_identical_episodes(tiny_checkpoint, tmp_path):
     many processes ran them."""
     rows = {}
     for w in (1, 2):
-        _evaluate(tmp_path, f"w{w}", "env=robosuite", f"checkpoint={tiny_checkpoint}", "eval.episodes=3",
-                  "eval.failure_p=0.3", "eval.baselines=[expert]", "eval.max_steps=12", f"eval.workers={w}")  # fmt: skip
+        _evaluate(
+            tmp_path,
+            f"w{w}",
+            "env=robosuite",
+            f"checkpoint={tiny_checkpoint}",
+            "eval.episodes=3",
+            "eval.failure_p=0.3",
+            "eval.baselines=[expert]",
+            "eval.max_steps=12",
+            f"eval.workers={w}",
+        )
         lines = (tmp_path / f"w{w}" / "episodes.jsonl").read_text().splitlines()
         rows[w] = [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in lines]
     assert len(rows[1]) == 6 and rows[1] == rows[2]

@@ -12,13 +12,30 @@ from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO
 
-TINY = ["debug=tiny", "data.n_train=16", "data.n_val=8", "data.n_test=8", "data.n_long=4", "trainer.max_epochs=1",
-        "threads=1", "test=false"]  # fmt: skip
+TINY = [
+    "debug=tiny",
+    "data.n_train=16",
+    "data.n_val=8",
+    "data.n_test=8",
+    "data.n_long=4",
+    "trainer.max_epochs=1",
+    "threads=1",
+    "test=false",
+]
 
 
 def _multirun(tmp: Path, experiment: str, *overrides: str, timeout=900) -> subprocess.CompletedProcess:
-    args = [sys.executable, "train.py", "-m", *overrides, *TINY, f"logger.experiment_name={experiment}",
-            f"paths.mlruns_dir={tmp / 'mlruns'}", f"paths.cache_dir={tmp / 'cache'}", f"hydra.sweep.dir={tmp / 'sweep'}"]  # fmt: skip
+    args = [
+        sys.executable,
+        "train.py",
+        "-m",
+        *overrides,
+        *TINY,
+        f"logger.experiment_name={experiment}",
+        f"paths.mlruns_dir={tmp / 'mlruns'}",
+        f"paths.cache_dir={tmp / 'cache'}",
+        f"hydra.sweep.dir={tmp / 'sweep'}",
+    ]
     return subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
@@ -41,8 +58,9 @@ def test_failure_sweep_on_joblib_records_one_run_per_job(tmp_path):
 @pytest.mark.slow
 def test_four_parallel_jobs_one_failing_give_four_runs_and_a_nonzero_exit(tmp_path):
     # eps=-1 passes the config checks and fails at run time, in torch.optim.Adam.
-    proc = _multirun(tmp_path, "pj", "model.optimizer.eps=1e-8,1e-7,-1.0,1e-6", "hydra/launcher=joblib",
-                     "hydra.launcher.n_jobs=2")  # fmt: skip
+    proc = _multirun(
+        tmp_path, "pj", "model.optimizer.eps=1e-8,1e-7,-1.0,1e-6", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"
+    )
     assert proc.returncode != 0, "a failed job is reported, not swallowed"
     runs = _runs(tmp_path, "pj")
     status = {float(r.data.params["model/optimizer/eps"]): r.info.status for r in runs}
@@ -51,8 +69,9 @@ def test_four_parallel_jobs_one_failing_give_four_runs_and_a_nonzero_exit(tmp_pa
 
 @pytest.mark.slow
 def test_submitit_local_runs_two_jobs(tmp_path):
-    proc = _multirun(tmp_path, "sl", "data.failure_p=0.1,0.2", "hydra/launcher=submitit_local",
-                     "hydra.launcher.timeout_min=10")  # fmt: skip
+    proc = _multirun(
+        tmp_path, "sl", "data.failure_p=0.1,0.2", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = _runs(tmp_path, "sl")
     assert sorted(float(r.data.params["data/failure_p"]) for r in runs) == [0.1, 0.2]

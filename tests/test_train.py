@@ -13,8 +13,11 @@ from mlflow.tracking import MlflowClient
 from src.training.run import run_training
 from tests.conftest import REPO, compose_train
 
-EPOCH_METRICS = [f"{split}/{name}" for split in ("train", "val")
-                 for name in ("loss", "action_loss", "arg_loss", "action_acc", "arg_acc", "place_acc", "seq_acc")]  # fmt: skip
+EPOCH_METRICS = [
+    f"{split}/{name}"
+    for split in ("train", "val")
+    for name in ("loss", "action_loss", "arg_loss", "action_acc", "arg_acc", "place_acc", "seq_acc")
+]
 TEST_METRICS = [f"{split}/{name}" for split in ("test", "long") for name in ("action_acc", "arg_acc", "seq_acc")]
 
 
@@ -90,8 +93,17 @@ def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_ke
 
     acc = {}
     for gen in ("reference", "batched"):
-        overrides = ["debug=tiny", "data.n_train=600", "data.n_val=200", "data.batch_size=16", "trainer.max_epochs=6",
-                     "model.optimizer.lr=0.01", "~logger", "test=false", f"data.generator={gen}"]  # fmt: skip
+        overrides = [
+            "debug=tiny",
+            "data.n_train=600",
+            "data.n_val=200",
+            "data.batch_size=16",
+            "trainer.max_epochs=6",
+            "model.optimizer.lr=0.01",
+            "~logger",
+            "test=false",
+            f"data.generator={gen}",
+        ]
         acc[gen] = run_training(compose_train(overrides, tmp_path / gen))["val/action_acc"]
     assert acc["batched"] > 0.75 and abs(acc["batched"] - acc["reference"]) < 0.06, acc
     kw = dict(n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path / "c"))
@@ -128,10 +140,8 @@ BAD_INPUTS = [
     ("model.net.arg_head=regression", "model.net.arg_head"),
     ("model.net.init=tf", "model.net.init"),
     ("encoding.failure_signal=maybe", "encoding.failure_signal"),
-    ("model.fused_loss=maybe", "model.fused_loss"),
-    ("data.steps_per_batch=0", "data.steps_per_batch"),
-    ("+trainer.gradient_clip_val=1.0", "trainer.gradient_clip_val"),
-    ("+trainer.accumulate_grad_batches=2", "trainer.accumulate_grad_batches"),
+    ("+trainer.gradient_clip_val=-1", "trainer.gradient_clip_val"),
+    ("+trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
 ]
 
 
@@ -139,10 +149,19 @@ BAD_INPUTS = [
 def test_bad_input_fails_fast_with_one_line(override, key, tmp_path):
     mlruns = tmp_path / "mlruns"
     proc = subprocess.run(
-        [sys.executable, "train.py", override, f"paths.mlruns_dir={mlruns}", f"paths.cache_dir={tmp_path}/c",
-         f"hydra.run.dir={tmp_path}/out"],
-        cwd=REPO, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "train.py",
+            override,
+            f"paths.mlruns_dir={mlruns}",
+            f"paths.cache_dir={tmp_path}/c",
+            f"hydra.run.dir={tmp_path}/out",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and key in lines[0], proc.stderr
@@ -153,9 +172,17 @@ def test_bad_input_fails_fast_with_one_line(override, key, tmp_path):
 
 @pytest.mark.parametrize("batched", [True, False])
 def test_rollout_callback_logs_success_and_drives_checkpoint_selection(tmp_path, tiny_overrides, batched):
-    cfg = compose_train([*tiny_overrides, "callbacks=rollout", "callbacks.grid_rollout.episodes=5",
-                         f"callbacks.grid_rollout.batched={batched}", "callbacks.progress_bar=null",
-                         "logger.experiment_name=ro"], tmp_path)  # fmt: skip
+    cfg = compose_train(
+        [
+            *tiny_overrides,
+            "callbacks=rollout",
+            "callbacks.grid_rollout.episodes=5",
+            f"callbacks.grid_rollout.batched={batched}",
+            "callbacks.progress_bar=null",
+            "logger.experiment_name=ro",
+        ],
+        tmp_path,
+    )
     metrics = run_training(cfg)
     client = MlflowClient(cfg.logger.tracking_uri)
     history = client.get_metric_history(metrics["run_id"], "rollout/success_rate")

@@ -20,6 +20,6 @@ progress_bar:
   _target_: lightning.pytorch.callbacks.TQDMProgressBar
   refresh_rate: 25
 time_to_target:
-  _target_: src.training.callbacks.TimeToTarget
+  _target_: src.callbacks.timing.TimeToTarget
   monitor: val/action_acc
   target: 0.973

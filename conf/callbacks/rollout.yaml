@@ -4,7 +4,7 @@ defaults:
   - default
 
 grid_rollout:
-  _target_: src.training.callbacks.GridRollout
+  _target_: src.callbacks.rollout.GridRollout
   episodes: 1000
   every_n_epochs: 1
   failure_p: ${data.failure_p}

@@ -22,11 +22,6 @@ long_failure_p: 0.5
 long_disturb_p: ${.disturb_p}
 batch_size: 4
 eval_batch_size: 500
-# Optimizer steps per Lightning training step: the train loader yields this many minibatches of batch_size
-# at a time, and the module steps once per minibatch. The weights are bit for bit those of 1; Lightning's
-# per-step hooks run once per group instead of per minibatch (docs/performance.md). 1: Lightning's automatic
-# optimization, the reference, and the only choice with trainer.gradient_clip_val or accumulate_grad_batches.
-steps_per_batch: 10
 seed: ${seed}
 # reference: one episode at a time (src/task/world.py; every run in the README used it). batched: all
 # episodes at once (src/task/batch_world.py), the same distribution but other episodes for a seed,

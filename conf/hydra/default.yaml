@@ -7,4 +7,4 @@ job:
   chdir: false
 callbacks:
   prepare_mlflow_store:
-    _target_: src.tracking.hydra_callbacks.PrepareMlflowStore
+    _target_: src.callbacks.mlflow_store.PrepareMlflowStore

@@ -91,8 +91,10 @@ def check_tracking_uri(uri: str, key: str = "logger.tracking_uri") -> None:
     """A scheme MLflow serves, and for sqlite a database whose directory this process can write."""
     scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""
     if scheme not in TRACKING_SCHEMES:
-        raise ConfigError(f"{key}={uri!r} is not allowed; use sqlite:///<path>.db or http(s)://<server> "
-                          f"(schemes: {', '.join(TRACKING_SCHEMES)})")  # fmt: skip
+        raise ConfigError(
+            f"{key}={uri!r} is not allowed; use sqlite:///<path>.db or http(s)://<server> "
+            f"(schemes: {', '.join(TRACKING_SCHEMES)})"
+        )
     if scheme == "sqlite":
         if not uri.startswith("sqlite:///"):
             raise ConfigError(f"{key}={uri!r} is not allowed; a sqlite store is sqlite:///<path>.db")

@@ -18,7 +18,7 @@ from src.data.cache import config_key, load_or_build
 from src.data.encoding import Encoder, with_reports
 from src.data.generator import GENERATORS
 from src.task.events import INJECTED_FAILURES
-from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel
+from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel, failure_model
 
 log = logging.getLogger(__name__)
 
@@ -30,8 +30,11 @@ def split_profile(arrays: dict[str, np.ndarray]) -> dict:
     """Episodes, steps, the length histogram and, where the cache holds events, failures per kind."""
     lengths = arrays["lengths"]
     values, counts = np.unique(lengths, return_counts=True)
-    profile = {"episodes": int(len(lengths)), "steps": int(lengths.sum()),
-               "length_histogram": {str(int(v)): int(c) for v, c in zip(values, counts, strict=True)}}  # fmt: skip
+    profile = {
+        "episodes": int(len(lengths)),
+        "steps": int(lengths.sum()),
+        "length_histogram": {str(int(v)): int(c) for v, c in zip(values, counts, strict=True)},
+    }
     if "event" in arrays:
         real = np.arange(arrays["event"].shape[1])[None, :] < lengths[:, None]
         for kind in INJECTED_FAILURES:
@@ -43,9 +46,7 @@ class SequenceBatches(Dataset):
     """Indexed by a list of episode ids; returns one padded, trimmed batch.
 
     Batch keys: obs [B, T, F] float, action [B, T] long (-1 on padding), place [B, T, 2] long
-    (-1 off Place), mask [B, T] bool (real steps), place_mask [B, T] bool (Place steps), and labels_tb
-    [T, B, 3] long: action, x, y again, time-major, for the fused loss (src/models/fused.py); code that
-    changes a batch's action or place labels must delete labels_tb, which the fused loss then rebuilds.
+    (-1 off Place), mask [B, T] bool (real steps), place_mask [B, T] bool (Place steps).
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], encoder: Encoder):
@@ -59,8 +60,6 @@ class SequenceBatches(Dataset):
         steps = torch.arange(self.action.shape[1])
         self.mask = steps[None, :] < self.lengths[:, None]
         self.place_mask = self.action == PLACE
-        # Stored time-major, so that a batch's slice of it is already in the fused loss's row order.
-        self.labels_tb = torch.cat((self.action.unsqueeze(-1), self.place), dim=-1).transpose(0, 1).contiguous()
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -74,7 +73,6 @@ class SequenceBatches(Dataset):
             "place": self.place[idx, :t],
             "mask": self.mask[idx, :t],
             "place_mask": self.place_mask[idx, :t],
-            "labels_tb": self.labels_tb[:t, idx],
         }
 
 
@@ -99,46 +97,6 @@ class EpochShuffledBatches(Sampler[list[int]]):
 
     def __len__(self) -> int:
         return (self.n + self.batch_size - 1) // self.batch_size
-
-
-class BatchGroups(Sampler[list[list[int]]]):
-    """Consecutive batches of another batch sampler, ``size`` at a time: one training step's minibatches.
-
-    The batches, and their order, are those of ``batches``; so a run with any ``size`` sees the same
-    minibatches in the same order as one with ``size=1``.
-    """
-
-    def __init__(self, batches: EpochShuffledBatches, size: int):
-        self.batches, self.size = batches, size
-
-    def set_epoch(self, epoch: int) -> None:
-        self.batches.set_epoch(epoch)
-
-    def __iter__(self):
-        group = []
-        for batch in self.batches:
-            group.append(batch)
-            if len(group) == self.size:
-                yield group
-                group = []
-        if group:
-            yield group
-
-    def __len__(self) -> int:
-        return (len(self.batches) + self.size - 1) // self.size
-
-
-class GroupedBatches(Dataset):
-    """`SequenceBatches` indexed by a group of index lists: a list of padded, trimmed batches."""
-
-    def __init__(self, batches: SequenceBatches):
-        self.batches = batches
-
-    def __len__(self) -> int:
-        return len(self.batches)
-
-    def __getitem__(self, group) -> list[dict[str, torch.Tensor]]:
-        return [self.batches[idx] for idx in group]
 
 
 class SwapDataModule(L.LightningDataModule):
@@ -168,7 +126,6 @@ class SwapDataModule(L.LightningDataModule):
         long_disturb_p: float = 0.0,
         batch_size: int = 4,
         eval_batch_size: int = 512,
-        steps_per_batch: int = 1,
         seed: int = 0,
         cache_dir: str | None = None,
         generator: str = "reference",
@@ -179,16 +136,13 @@ class SwapDataModule(L.LightningDataModule):
         self.generator = generator
         self.encoder = encoder
         self.grid_size = grid_size
-        pick = failure_p if pick_fail_p is None else pick_fail_p
-        place = failure_p if place_fail_p is None else place_fail_p
-        self.failures = FailureModel(pick, place, disturb_p)
-        self.long_failures = FailureModel(long_failure_p, long_failure_p, long_disturb_p)
+        self.failures = failure_model(failure_p, pick_fail_p, place_fail_p, disturb_p)
+        self.long_failures = failure_model(long_failure_p, disturb_p=long_disturb_p)
         self.maxlen = maxlen
         self.sizes = {"train": n_train, "val": n_val, "test": n_test, "long": n_long}
         self.long_range = (long_min_len, long_max_len)
         self.batch_size = batch_size
         self.eval_batch_size = eval_batch_size
-        self.steps_per_batch = steps_per_batch
         self.seed = seed
         self.cache_dir = cache_dir
         self.splits: dict[str, SequenceBatches] = {}
@@ -223,8 +177,12 @@ class SwapDataModule(L.LightningDataModule):
         config = self.split_config(split)
         arrays, status = load_or_build(self.cache_dir, config, lambda: self.build_split(split))
         self.cache_status[split] = status
-        self.datasets[split] = {"features": arrays["obs"], "settings": config, "digest": config_key(config),
-                                "profile": split_profile(arrays)}  # fmt: skip
+        self.datasets[split] = {
+            "features": arrays["obs"],
+            "settings": config,
+            "digest": config_key(config),
+            "profile": split_profile(arrays),
+        }
         return arrays
 
     def setup(self, stage: str | None = None) -> None:
@@ -248,16 +206,8 @@ class SwapDataModule(L.LightningDataModule):
             return batch
         return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
-    def train_minibatches(self) -> DataLoader:
-        """The shuffled train batches one at a time, whatever ``steps_per_batch``: what a plain loop iterates."""
-        return self._loader("train", self.batch_size, shuffle=True)
-
     def train_dataloader(self) -> DataLoader:
-        loader = self.train_minibatches()
-        if self.steps_per_batch == 1:
-            return loader
-        groups = BatchGroups(loader.sampler, self.steps_per_batch)
-        return DataLoader(GroupedBatches(loader.dataset), batch_size=None, sampler=groups)
+        return self._loader("train", self.batch_size, shuffle=True)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader("val", self.eval_batch_size, shuffle=False)

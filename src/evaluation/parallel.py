@@ -34,8 +34,12 @@ def _init_worker(env_cfg: dict, grid_size: int, recipes: dict, out_dir: str) -> 
 
     torch.set_num_threads(1)  # one process per core: the policies' NumPy steps stay on their own
     threadpool_limits(1)
-    _WORKER.update(env=hydra.utils.instantiate(env_cfg, grid_size=grid_size, _convert_="all"), recipes=recipes,
-                   policies={}, out_dir=Path(out_dir))  # fmt: skip
+    _WORKER.update(
+        env=hydra.utils.instantiate(env_cfg, grid_size=grid_size, _convert_="all"),
+        recipes=recipes,
+        policies={},
+        out_dir=Path(out_dir),
+    )
 
 
 def _episode(name: str, failures: FailureModel, max_steps: int, seed: int, i: int, filmed: bool) -> dict:
@@ -59,8 +63,12 @@ class EpisodePool:
 
     def __init__(self, workers: int, env_cfg: dict, grid_size: int, recipes: dict, out_dir: Path):
         # spawn, not fork: MuJoCo's renderer and torch's threads do not survive a fork.
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_init_worker, initargs=(env_cfg, grid_size, recipes, str(out_dir)))  # fmt: skip
+        self._pool = ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(env_cfg, grid_size, recipes, str(out_dir)),
+        )
 
     def episodes(self, name: str, failures: FailureModel, max_steps: int, seed: int, n: int, filmed: bool):
         """Episode dicts 0..n-1 of policy ``name``, in order, as they finish."""

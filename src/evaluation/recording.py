@@ -61,8 +61,16 @@ class FrameRecorder:
         frame[:band] = (0.35 * frame[:band]).astype(frame.dtype)  # a dark band keeps the text readable
         for k, line in enumerate(lines):
             y = int(26 * scale * (k + 1))
-            cv2.putText(frame, line, (10, y), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, (255, 255, 255),
-                        max(1, int(2 * scale)), cv2.LINE_AA)  # fmt: skip
+            cv2.putText(
+                frame,
+                line,
+                (10, y),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.7 * scale,
+                (255, 255, 255),
+                max(1, int(2 * scale)),
+                cv2.LINE_AA,
+            )
         return frame
 
     def close(self) -> None:
@@ -91,8 +99,14 @@ def video_watch(env, out_dir: Path):
         if i >= video["episodes"]:
             yield
             return
-        recorder = FrameRecorder(env.scene, env.camera, video["width"], video["height"], video["every"],
-                                 caption=getattr(env, "caption", None))  # fmt: skip
+        recorder = FrameRecorder(
+            env.scene,
+            env.camera,
+            video["width"],
+            video["height"],
+            video["every"],
+            caption=getattr(env, "caption", None),
+        )
         try:
             yield
         finally:

@@ -6,13 +6,32 @@ import json
 from pathlib import Path
 
 TABLE_COLUMNS = [
-    "policy", "success_rate", "success_ci_low", "success_ci_high", "steps_mean", "premature_end_rate",
-    "timeout_rate", "injected_pick_slip", "recovered_pick_slip", "injected_misplace", "recovered_misplace",
-    "disturbances", "latency_median_us", "latency_p99_us",
-]  # fmt: skip
+    "policy",
+    "success_rate",
+    "success_ci_low",
+    "success_ci_high",
+    "steps_mean",
+    "premature_end_rate",
+    "timeout_rate",
+    "injected_pick_slip",
+    "recovered_pick_slip",
+    "injected_misplace",
+    "recovered_misplace",
+    "disturbances",
+    "latency_median_us",
+    "latency_p99_us",
+]
 # The arm's extra columns, shown when its summaries have them.
-ARM_COLUMNS = ["aborted_rate", "physical_failures", "recovered_physical_failures", "primitives_per_episode",
-               "pick_wall_s_median", "place_wall_s_median", "wall_s_median", "real_time_factor"]  # fmt: skip
+ARM_COLUMNS = [
+    "aborted_rate",
+    "physical_failures",
+    "recovered_physical_failures",
+    "primitives_per_episode",
+    "pick_wall_s_median",
+    "place_wall_s_median",
+    "wall_s_median",
+    "real_time_factor",
+]
 SWEEP_COLUMNS = ["success_rate", "success_ci_low", "success_ci_high", "steps_mean"]
 NOT_POLICIES = ("condition", "sweeps", "mlflow_run_id")
 
@@ -42,9 +61,12 @@ def write_reports(results: dict, out_dir: Path) -> list[Path]:
     rows = policy_rows(results)
     c = results["condition"]
     columns = TABLE_COLUMNS + [k for k in ARM_COLUMNS if any(k in r for r in rows)]
-    md = [f"# Closed-loop evaluation ({c['env']})\n",
-          ", ".join(f"{k}={v}" for k, v in c.items() if k != "env") + "\n",
-          markdown_table(rows, columns), ""]  # fmt: skip
+    md = [
+        f"# Closed-loop evaluation ({c['env']})\n",
+        ", ".join(f"{k}={v}" for k, v in c.items() if k != "env") + "\n",
+        markdown_table(rows, columns),
+        "",
+    ]
     reasons = {r["policy"]: r["failure_reasons"] for r in rows if r.get("failure_reasons")}
     if reasons:
         md.append("Failed episodes by reason: " + json.dumps(reasons))

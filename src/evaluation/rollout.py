@@ -102,8 +102,9 @@ def rollout_episode(policy: Policy, env: Env, seed=None, max_steps: int = 100) -
     return episode
 
 
-def rollout_batch(policy: BatchPolicy, episodes: int, failures: FailureModel, grid_size: int = 10,
-                  max_steps: int = 100, seed: int = 0) -> dict[str, np.ndarray | float]:  # fmt: skip
+def rollout_batch(
+    policy: BatchPolicy, episodes: int, failures: FailureModel, grid_size: int = 10, max_steps: int = 100, seed: int = 0
+) -> dict[str, np.ndarray | float]:
     """Run ``policy`` in ``episodes`` grid episodes at once until each says End or uses ``max_steps``.
 
     The policy sees observations [N, 8]: `world.OBS_FIELDS` and the code of the executor's last report.

@@ -25,8 +25,8 @@ from src.evaluation.validation import validate_eval_config
 from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
 from src.policies.lstm import BatchPlanner, Planner
-from src.task.world import FailureModel
-from src.tracking.store import ensure_experiment, run_tags
+from src.task.world import FailureModel, failure_model
+from src.tracking.runs import log_evaluation_run
 
 log = logging.getLogger(__name__)
 
@@ -45,12 +45,13 @@ def load_planner(checkpoint, cfg: DictConfig) -> Planner:
     return planner
 
 
-def failure_model(e: DictConfig, failure_p=None, disturb_p=None) -> FailureModel:
+def eval_failures(e: DictConfig, failure_p=None, disturb_p=None) -> FailureModel:
     """``eval.*`` rates; a swept ``failure_p`` replaces both per-kind rates."""
-    p = e.failure_p if failure_p is None else failure_p
-    pick = p if e.get("pick_fail_p") is None or failure_p is not None else e.pick_fail_p
-    place = p if e.get("place_fail_p") is None or failure_p is not None else e.place_fail_p
-    return FailureModel(pick, place, e.disturb_p if disturb_p is None else disturb_p)
+    if failure_p is not None:
+        return failure_model(failure_p, disturb_p=e.disturb_p)
+    return failure_model(
+        e.failure_p, e.get("pick_fail_p"), e.get("place_fail_p"), e.disturb_p if disturb_p is None else disturb_p
+    )
 
 
 def build_baseline(name: str, grid_size: int):
@@ -124,9 +125,15 @@ def run_evaluation(cfg: DictConfig) -> dict:
     try:
         condition = {"failure_p": e.failure_p, "disturb_p": e.disturb_p}
         results: dict = {
-            "condition": {"env": env.name, **condition, "episodes": e.episodes, "max_steps": e.max_steps,
-                          "seed": e.seed, **({"robot": env.robot} if hasattr(env, "robot") else {})},
-        }  # fmt: skip
+            "condition": {
+                "env": env.name,
+                **condition,
+                "episodes": e.episodes,
+                "max_steps": e.max_steps,
+                "seed": e.seed,
+                **({"robot": env.robot} if hasattr(env, "robot") else {}),
+            },
+        }
         watch = video_watch(env, out_dir)
         filmed = getattr(env, "video", {}).get("policy", "lstm")
         pool = episode_pool(cfg, env, policies, out_dir)
@@ -134,9 +141,18 @@ def run_evaluation(cfg: DictConfig) -> dict:
             for name, policy in policies.items():
                 rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
                 try:
-                    results[name] = evaluate_condition(policy, env, e.episodes, failure_model(e), e, record=rec,
-                                                       progress=f"{env.name} {name}", name=name, pool=pool,
-                                                       watch=watch if name == filmed else None)  # fmt: skip
+                    results[name] = evaluate_condition(
+                        policy,
+                        env,
+                        e.episodes,
+                        eval_failures(e),
+                        e,
+                        record=rec,
+                        progress=f"{env.name} {name}",
+                        name=name,
+                        pool=pool,
+                        watch=watch if name == filmed else None,
+                    )
                 finally:
                     rec.close()
                 log.info("%s: success %.4f", name, results[name]["success_rate"])
@@ -165,9 +181,10 @@ def run_sweeps(e: DictConfig, policies: dict, env, pool=None) -> dict:
         for name, policy in policies.items():
             rows = []
             for v in values:
-                fm = failure_model(e, failure_p=v) if key == "failure_p" else failure_model(e, disturb_p=v)
-                s = evaluate_condition(policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name,
-                                       pool=pool)  # fmt: skip
+                fm = eval_failures(e, failure_p=v) if key == "failure_p" else eval_failures(e, disturb_p=v)
+                s = evaluate_condition(
+                    policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name, pool=pool
+                )
                 rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
             table[name] = rows
         sweeps[key] = table
@@ -179,38 +196,22 @@ def log_to_mlflow(cfg: DictConfig, planner: Planner, results: dict, out_dir: Pat
     if cfg.get("logger") is None:
         plot_sweeps(results, out_dir)
         return None
-    from mlflow.tracking import MlflowClient
-
-    exp_id = ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
-    client = MlflowClient(cfg.logger.tracking_uri)
     env_name = results["condition"]["env"]
-    tags = {**run_tags(), "run_type": "eval", "env": env_name}
-    train_run = planner.metadata.get("mlflow_run_id")
-    if train_run:
-        tags["training_run_id"] = train_run
-    run = client.create_run(exp_id, run_name=f"eval-{env_name}", tags=tags)
-    rid = run.info.run_id
-    try:
-        flat = OmegaConf.to_container(cfg, resolve=True)
-        params = {f"eval.{k}": str(v) for k, v in flat["eval"].items()}
-        params.update({f"env.{k}": str(v) for k, v in flat["env"].items() if k != "_target_"})
-        params["checkpoint"] = str(cfg.checkpoint)
-        for k, v in params.items():
-            client.log_param(rid, k, v[:6000])
-        for name, summary in results.items():
-            if name in NOT_POLICIES or not isinstance(summary, dict):
-                continue
-            for k, v in summary.items():
-                if isinstance(v, int | float) and not isinstance(v, bool):
-                    client.log_metric(rid, f"{name}/{k}", float(v))
-        for path in [*reports, out_dir / "episodes.jsonl", *sorted(out_dir.glob("episode_*"))]:
-            if path.exists():
-                client.log_artifact(rid, str(path))
-        for path in plot_sweeps(results, out_dir):
-            client.log_artifact(rid, str(path))
-        client.set_terminated(rid, "FINISHED")
-    except BaseException:
-        client.set_terminated(rid, "FAILED")
-        raise
+    tags = {"run_type": "eval", "env": env_name}
+    if planner.metadata.get("mlflow_run_id"):
+        tags["training_run_id"] = planner.metadata["mlflow_run_id"]
+    flat = OmegaConf.to_container(cfg, resolve=True)
+    params = {f"eval.{k}": str(v) for k, v in flat["eval"].items()}
+    params.update({f"env.{k}": str(v) for k, v in flat["env"].items() if k != "_target_"})
+    params["checkpoint"] = str(cfg.checkpoint)
+    metrics = {
+        f"{name}/{k}": float(v)
+        for name, summary in results.items()
+        if name not in NOT_POLICIES and isinstance(summary, dict)
+        for k, v in summary.items()
+        if isinstance(v, int | float) and not isinstance(v, bool)
+    }
+    artifacts = [*reports, out_dir / "episodes.jsonl", *sorted(out_dir.glob("episode_*"))]
+    rid = log_evaluation_run(cfg.logger, tags, params, metrics, artifacts, lambda: plot_sweeps(results, out_dir))
     results["mlflow_run_id"] = rid
     return rid

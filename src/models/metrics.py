@@ -17,9 +17,16 @@ import torch.nn.functional as F
 IGNORE = -1
 # Keys accumulated over an epoch, in the order of the counts vector `step_stats` returns.
 COUNT_KEYS = (
-    "steps", "action_correct", "places", "coord_correct", "place_correct", "seqs", "seq_correct",
-    "action_loss_sum", "arg_loss_sum",
-)  # fmt: skip
+    "steps",
+    "action_correct",
+    "places",
+    "coord_correct",
+    "place_correct",
+    "seqs",
+    "seq_correct",
+    "action_loss_sum",
+    "arg_loss_sum",
+)
 
 
 def step_stats(
@@ -59,8 +66,17 @@ def step_stats(
         n_steps, n_places = mask.sum(), place_mask.sum()
         # Integer counts stacked once, then float64 (exact however large the split) with the two loss sums:
         # four ops instead of a cast per count, a cost that shows at batch 4 (docs/performance.md).
-        ints = torch.stack((n_steps, action_ok.sum(), n_places, xy_ok.sum(), both_ok.sum(),
-                            n_steps.new_tensor(mask.shape[0]), seq_ok.sum()))  # fmt: skip
+        ints = torch.stack(
+            (
+                n_steps,
+                action_ok.sum(),
+                n_places,
+                xy_ok.sum(),
+                both_ok.sum(),
+                n_steps.new_tensor(mask.shape[0]),
+                seq_ok.sum(),
+            )
+        )
         counts = torch.cat((ints.double(), torch.stack((action_loss, arg_loss)).double()))
     return action_loss / n_steps.clamp(min=1), arg_loss / n_places.clamp(min=1), counts
 
@@ -84,45 +100,3 @@ def epoch_metrics(counts: torch.Tensor, arg_loss_weight: float = 1.0) -> dict[st
         "place_acc": c["place_correct"] / places,
         "seq_acc": c["seq_correct"] / max(c["seqs"], 1.0),
     }
-
-
-class EpochCounts:
-    """One split's counts over an epoch, in `COUNT_KEYS` order: the sum of `step_stats` vectors (added in
-    order, as a running sum), or what the fused step (src/models/fused.py) gives: its C kernel adds to the
-    running sum in place; its torch implementation leaves per-step parts, kept as they come and reduced once,
-    in `total` (per step a list append instead of a dozen small ops)."""
-
-    def __init__(self):
-        self.vector: torch.Tensor | None = None
-        self.parts: list[tuple[torch.Tensor, ...]] = []
-
-    def add_vector(self, counts: torch.Tensor) -> None:
-        self.vector = counts if self.vector is None else self.vector + counts
-
-    def running_vector(self) -> torch.Tensor:
-        """The running sum itself, float64 [len(COUNT_KEYS)], for a kernel that adds its counts in place."""
-        if self.vector is None:
-            self.vector = torch.zeros(len(COUNT_KEYS), dtype=torch.float64)
-        return self.vector
-
-    def add_parts(self, ok, seq_ok, n_valid, loss_sums) -> None:
-        """ok [N, 3]: (action, x, y) matched; seq_ok [B]; n_valid [3]: labelled steps per head;
-        loss_sums [3]: per head, unweighted (x and y: cross-entropy or squared error)."""
-        self.parts.append((ok, seq_ok, n_valid, loss_sums))
-
-    def total(self) -> torch.Tensor:
-        total = self.vector
-        if self.parts:
-            ok, seq_ok = torch.cat([p[0] for p in self.parts]), torch.cat([p[1] for p in self.parts])
-            n_valid = torch.stack([p[2] for p in self.parts]).sum(0)
-            loss_sums = torch.stack([p[3] for p in self.parts]).double().sum(0).cpu()
-            action_ok, x_ok, y_ok = ok.sum(0).tolist()
-            c = {"steps": n_valid[0].item(), "action_correct": action_ok, "places": n_valid[1].item(),
-                 "coord_correct": x_ok + y_ok, "place_correct": ok[:, 1:].all(-1).sum().item(),
-                 "seqs": seq_ok.numel(), "seq_correct": seq_ok.sum().item()}  # fmt: skip
-            ints = torch.tensor([c[k] for k in COUNT_KEYS[:7]], dtype=torch.float64)
-            parts = torch.cat((ints, torch.stack((loss_sums[0], 0.5 * (loss_sums[1] + loss_sums[2])))))
-            total = parts if total is None else total.cpu() + parts
-        if total is None:
-            raise ValueError("no step was counted")
-        return total

@@ -73,8 +73,13 @@ class RecurrentNet(nn.Module):
 
     def place_cells(self, px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
         """The place heads' outputs as integer cells [..., 2] (x, y)."""
-        return torch.stack((decode_coordinate(px, self.arg_head, self.grid_size),
-                            decode_coordinate(py, self.arg_head, self.grid_size)), dim=-1)  # fmt: skip
+        return torch.stack(
+            (
+                decode_coordinate(px, self.arg_head, self.grid_size),
+                decode_coordinate(py, self.arg_head, self.grid_size),
+            ),
+            dim=-1,
+        )
 
 
 def decode_coordinate(out: torch.Tensor, arg_head: str, grid_size: int) -> torch.Tensor:

@@ -23,8 +23,9 @@ class BatchPolicy(Protocol):
     """N grid episodes at once (`src.evaluation.rollout.rollout_batch`).
 
     `reset` starts ``n`` episodes; `act` decides for the episodes still running, from their observations
-    [N, 8] (`world.OBS_FIELDS`, then the code of the executor's last report, `src.task.observation.REPORTS`), returning action ids [N] and place cells [N, 2]; `keep` drops the rows of the
-    episodes that have ended, so the next `act` gets only the rows where ``mask`` was True.
+    [N, 8] (`world.OBS_FIELDS`, then the code of the executor's last report, `src.task.observation.REPORTS`),
+    returning action ids [N] and place cells [N, 2]; `keep` drops the rows of the episodes that have ended, so
+    the next `act` gets only the rows where ``mask`` was True.
     """
 
     def reset(self, n: int) -> None: ...

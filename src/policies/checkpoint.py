@@ -7,10 +7,8 @@ from pathlib import Path
 import torch
 
 from src.data.encoding import Encoder, encoder_from_config
-from src.models.lit_module import SPEC_KEY
 from src.models.networks import RecurrentNet
-
-LEGACY_SPEC_KEY = "planner"  # checkpoints written before the policy spec was renamed
+from src.models.spec import LEGACY_SPEC_KEY, SPEC_KEY, format_problem
 
 
 class CheckpointError(ValueError):
@@ -91,6 +89,9 @@ def load_checkpoint(path: str | Path) -> dict:
     spec = ckpt[SPEC_KEY]
     if not isinstance(spec, dict) or not {"encoder", "net"} <= set(spec):
         raise CheckpointError(f"checkpoint {str(path)!r} has an incomplete policy spec; retrain with train.py")
+    problem = format_problem(spec)
+    if problem:
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read: {problem}")
     return ckpt
 
 

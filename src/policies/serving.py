@@ -40,8 +40,12 @@ def decide_episode(planner: Planner, observations: pd.DataFrame) -> pd.DataFrame
     reports = observations[REPORT_KEY] if REPORT_KEY in observations else [None] * len(observations)
     rows_in = observations[list(OBS_FIELDS)].itertuples(index=False)
     for (ax, ay, bx, by, grip, tx, ty), report in zip(rows_in, reports, strict=True):
-        obs = {"cube_a": (int(ax), int(ay)), "cube_b": (int(bx), int(by)), "gripper_full": bool(grip),
-               "temp": (int(tx), int(ty))}  # fmt: skip
+        obs = {
+            "cube_a": (int(ax), int(ay)),
+            "cube_b": (int(bx), int(by)),
+            "gripper_full": bool(grip),
+            "temp": (int(tx), int(ty)),
+        }
         if isinstance(report, str):
             obs[REPORT_KEY] = report
         d = planner.act(obs)

@@ -48,8 +48,18 @@ class BatchState:
     def observation(self) -> np.ndarray:
         """[N, 7] int: ax, ay, bx, by, gripper_full, tx, ty (`world.OBS_FIELDS`)."""
         g = self.grid_size
-        return np.stack([self.a // g, self.a % g, self.b // g, self.b % g, (self.held != NONE).astype(np.int64),
-                         self.temp // g, self.temp % g], axis=1)  # fmt: skip
+        return np.stack(
+            [
+                self.a // g,
+                self.a % g,
+                self.b // g,
+                self.b % g,
+                (self.held != NONE).astype(np.int64),
+                self.temp // g,
+                self.temp % g,
+            ],
+            axis=1,
+        )
 
     def is_swapped(self) -> np.ndarray:
         """[N] bool: both cubes on the other's start cell and the gripper empty."""
@@ -57,8 +67,9 @@ class BatchState:
 
     def take(self, idx: np.ndarray) -> BatchState:
         """The rows ``idx`` (an index array or a mask)."""
-        return BatchState(self.grid_size, self.a[idx], self.b[idx], self.temp[idx], self.a0[idx], self.b0[idx],
-                          self.held[idx])  # fmt: skip
+        return BatchState(
+            self.grid_size, self.a[idx], self.b[idx], self.temp[idx], self.a0[idx], self.b0[idx], self.held[idx]
+        )
 
     def row(self, i: int) -> WorldState:
         g = self.grid_size
@@ -66,8 +77,9 @@ class BatchState:
         def cell(arr):
             return divmod(int(arr[i]), g)
 
-        return WorldState(g, cell(self.a), cell(self.b), cell(self.temp), cell(self.a0), cell(self.b0),
-                          int(self.held[i]))  # fmt: skip
+        return WorldState(
+            g, cell(self.a), cell(self.b), cell(self.temp), cell(self.a0), cell(self.b0), int(self.held[i])
+        )
 
     @classmethod
     def from_states(cls, states: list[WorldState]) -> BatchState:
@@ -76,8 +88,15 @@ class BatchState:
         def cells(name):
             return np.array([getattr(s, name)[0] * g + getattr(s, name)[1] for s in states], dtype=np.int64)
 
-        return cls(g, cells("a"), cells("b"), cells("temp"), cells("a0"), cells("b0"),
-                   np.array([s.held for s in states], dtype=np.int64))  # fmt: skip
+        return cls(
+            g,
+            cells("a"),
+            cells("b"),
+            cells("temp"),
+            cells("a0"),
+            cells("b0"),
+            np.array([s.held for s in states], dtype=np.int64),
+        )
 
 
 def _pick_kth(mask: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

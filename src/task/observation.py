@@ -58,8 +58,10 @@ def validate_observation(obs: Any, grid_size: int, with_report: bool = False) ->
     report = ()
     if with_report:
         if REPORT_KEY not in obs:
-            raise ValueError(f"observation is missing {REPORT_KEY!r} (one of {list(REPORT_LABELS)}): this planner was "
-                             "trained with encoding.failure_signal=true")  # fmt: skip
+            raise ValueError(
+                f"observation is missing {REPORT_KEY!r} (one of {list(REPORT_LABELS)}): this planner was "
+                "trained with encoding.failure_signal=true"
+            )
         if obs[REPORT_KEY] not in REPORT_LABELS:
             raise ValueError(
                 f"observation[{REPORT_KEY!r}]={obs[REPORT_KEY]!r} is not allowed; use one of {list(REPORT_LABELS)}"
@@ -89,5 +91,10 @@ def validate_observation(obs: Any, grid_size: int, with_report: bool = False) ->
 def observation_dict(state: WorldState, report: Event = Event.OK) -> dict:
     """The planner observation of a world state (a held cube reports its last resting cell) and the
     executor's report of the action that led to it."""
-    return {"cube_a": state.a, "cube_b": state.b, "gripper_full": state.held != NONE, "temp": state.temp,
-            REPORT_KEY: report.label}  # fmt: skip
+    return {
+        "cube_a": state.a,
+        "cube_b": state.b,
+        "gripper_full": state.held != NONE,
+        "temp": state.temp,
+        REPORT_KEY: report.label,
+    }

@@ -46,6 +46,16 @@ class FailureModel:
     disturb_p: float = 0.0
 
 
+def failure_model(
+    failure_p: float, pick_fail_p: float | None = None, place_fail_p: float | None = None, disturb_p: float = 0.0
+) -> FailureModel:
+    """The one way a config's rates become a `FailureModel` (``data.*``, ``eval.*``, the rollout callback):
+    ``failure_p`` for both kinds, unless ``pick_fail_p`` / ``place_fail_p`` override one."""
+    pick = failure_p if pick_fail_p is None else pick_fail_p
+    place = failure_p if place_fail_p is None else place_fail_p
+    return FailureModel(pick, place, disturb_p)
+
+
 @dataclass(frozen=True)
 class WorldState:
     """The full state of one episode.

@@ -11,8 +11,9 @@ class GeneratedSplit(NumpyDataset):
     """A `NumpyDataset` whose profile is the split's own summary (episodes, steps, lengths, failures)."""
 
     def __init__(self, features: np.ndarray, settings: dict, name: str, digest: str, profile: dict):
-        super().__init__(features, CodeDatasetSource(tags={k: str(v) for k, v in settings.items()}), name=name,
-                         digest=digest)  # fmt: skip
+        super().__init__(
+            features, CodeDatasetSource(tags={k: str(v) for k, v in settings.items()}), name=name, digest=digest
+        )
         self._split_profile = profile
 
     @property

@@ -15,6 +15,9 @@ from src import REPO_ROOT
 
 # The experiment tag from which MLflow 3's UI picks its landing page: the runs, not GenAI traces.
 EXPERIMENT_KIND_TAG, EXPERIMENT_KIND = "mlflow.experimentKind", "custom_model_development"
+# Where train.py, evaluate.py and figures.py read and write runs unless told otherwise (conf/logger/mlflow.yaml
+# spells the same path through ${paths.mlruns_dir}).
+DEFAULT_TRACKING_URI = f"sqlite:///{REPO_ROOT}/mlruns/mlflow.db"
 # Packages whose versions every run logs (as tags ``version.<name>``).
 VERSIONED_PACKAGES = ("torch", "lightning", "mlflow", "hydra-core", "omegaconf", "numpy", "robosuite", "mujoco")
 
@@ -38,9 +41,12 @@ def git_commit() -> tuple[str, bool]:
         dirty = bool(
             subprocess.run(
                 ["git", "status", "--porcelain", "--untracked-files=no"],
-                cwd=REPO_ROOT, capture_output=True, text=True, check=True,
+                cwd=REPO_ROOT,
+                capture_output=True,
+                text=True,
+                check=True,
             ).stdout.strip()
-        )  # fmt: skip
+        )
         return sha, dirty
     except (OSError, subprocess.CalledProcessError):
         return "unknown", False
@@ -82,21 +88,13 @@ def ensure_sqlite_store(path: Path) -> None:
             stale.unlink()
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
-            MlflowClient(tracking_uri=f"sqlite:///{tmp}").search_experiments(max_results=1)  # runs the migrations
-            _dispose_sqlite_engines(tmp)
+            # Runs the migrations. The client's cached connection to the file stays idle (no lock held) and
+            # follows it through the rename, which is atomic on POSIX.
+            MlflowClient(tracking_uri=f"sqlite:///{tmp}").search_experiments(max_results=1)
             os.replace(tmp, path)
         finally:
             if tmp.exists():
                 tmp.unlink()
-
-
-def _dispose_sqlite_engines(db: Path) -> None:
-    """Close MLflow's cached connections to ``db`` so that nothing holds the file when it is renamed."""
-    from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
-
-    engines = getattr(SqlAlchemyStore, "_engine_map", {})
-    for uri in [u for u in engines if u.endswith(str(db))]:
-        engines.pop(uri).dispose()
 
 
 def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location: str | None) -> str:
@@ -131,7 +129,8 @@ def start_system_metrics(run_id: str, tracking_uri: str, resumed: bool, interval
     """MLflow's CPU, memory and disk sampling for the run, every ``interval_s``; call ``.finish()`` at the end."""
     from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
 
-    monitor = SystemMetricsMonitor(run_id, sampling_interval=interval_s, resume_logging=resumed,
-                                   tracking_uri=tracking_uri)  # fmt: skip
+    monitor = SystemMetricsMonitor(
+        run_id, sampling_interval=interval_s, resume_logging=resumed, tracking_uri=tracking_uri
+    )
     monitor.start()
     return monitor

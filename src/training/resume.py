@@ -184,8 +184,10 @@ def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
     if info is None:
         raise ConfigError(f"ckpt_path={str(ckpt)!r}: its {RUN_FILE} is unreadable; start a new run")
     if cfg.get("logger") is not None and not _same_store(cfg, info):
-        raise ConfigError(f"ckpt_path={str(ckpt)!r} belongs to a run in the MLflow store {info['tracking_uri']}, "
-                          f"not {cfg.logger.tracking_uri}; pass that logger.tracking_uri (or paths.mlruns_dir)")  # fmt: skip
+        raise ConfigError(
+            f"ckpt_path={str(ckpt)!r} belongs to a run in the MLflow store {info['tracking_uri']}, "
+            f"not {cfg.logger.tracking_uri}; pass that logger.tracking_uri (or paths.mlruns_dir)"
+        )
     if info.get("run_key") != run_key(cfg):
         diff = config_differences(info.get("config", {}), keyed_config(cfg)) if "config" in info else []
         named = ", ".join(diff[:8]) + (f" and {len(diff) - 8} more" if len(diff) > 8 else "") if diff else "the run key"
@@ -194,8 +196,10 @@ def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
             "pass the same overrides as that run, or start a new run without ckpt_path"
         )
     if _run_status(cfg, info) == "FINISHED":
-        raise ConfigError(f"ckpt_path={str(ckpt)!r} belongs to MLflow run {info['mlflow_run_id']}, which is "
-                          "FINISHED; a finished run is never modified (start a new run instead)")  # fmt: skip
+        raise ConfigError(
+            f"ckpt_path={str(ckpt)!r} belongs to MLflow run {info['mlflow_run_id']}, which is "
+            "FINISHED; a finished run is never modified (start a new run instead)"
+        )
 
 
 def resume_target(cfg: DictConfig) -> tuple[Path | None, str | None]:

@@ -6,95 +6,28 @@ import json
 import logging
 import os
 import signal
-import traceback
 from pathlib import Path
 
 import hydra
 import lightning as L
 import torch
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, open_dict
 
+from src.callbacks.timing import FitTimer
 from src.config.errors import ConfigError
-from src.tracking.datasets import log_splits
-from src.tracking.figures import paper_figures
-from src.tracking.store import ensure_experiment, run_tags, start_system_metrics
-from src.training.callbacks import FitTimer
+from src.tracking.runs import close_failed_run, finish_training_run, log_config, open_training_logger
+from src.tracking.store import start_system_metrics
+from src.training.builder import build
 from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
 from src.training.validation import validate_train_config
 
 log = logging.getLogger(__name__)
-
-LOGGER_EXTRAS = ("register_model", "system_metrics")
-RUN_SPECIFIC_KEYS = ("paths", "hydra", "resume", "ckpt_path", "logger")
 
 
 def set_threads(threads: int | None) -> int:
     n = threads or os.cpu_count() or 1
     torch.set_num_threads(n)
     return n
-
-
-def build_logger(cfg: DictConfig, run_id: str | None, out_dir: Path):
-    """The MLflow logger, with the store and experiment created first (see `ensure_experiment`).
-
-    A resumed run keeps the tags that identify it (its overrides, command and run directory); the resuming
-    command is added as ``resumed_by``.
-    """
-    if cfg.get("logger") is None:
-        return None
-    ensure_experiment(cfg.logger.tracking_uri, cfg.logger.experiment_name, cfg.logger.artifact_location)
-    tags = run_tags()
-    tags.update(hydra_tags())
-    tags["output_dir"] = str(out_dir)
-    # register_model and system_metrics are train.py's, not the Lightning logger's.
-    logger_cfg = OmegaConf.to_container(cfg.logger, resolve=True)
-    logger_cls = hydra.utils.get_class(logger_cfg.pop("_target_"))
-    # Built directly, not through hydra.utils.instantiate: that would parse the tags (the command line)
-    # and a run name again as OmegaConf, so a literal "${seed}" in an override would fail to resolve.
-    kwargs = {k: v for k, v in logger_cfg.items() if k not in LOGGER_EXTRAS}
-    tags = {**(kwargs.pop("tags", None) or {}), **tags}  # a user's +logger.tags.<key>=<value>, then ours
-    logger = logger_cls(**kwargs, tags=tags, run_id=run_id)
-    if run_id is not None:
-        logger.experiment.update_run(run_id, status="RUNNING")
-        for k, v in tags.items():
-            if k not in ("overrides", "command", "output_dir", "sweep_id", "sweep_job"):
-                logger.experiment.set_tag(run_id, k, v)
-        logger.experiment.set_tag(run_id, "resumed_by", tags["command"])
-    return logger
-
-
-def hydra_tags() -> dict[str, str]:
-    """Overrides and, in multirun, the sweep id and job number (empty outside a Hydra app)."""
-    from hydra.core.hydra_config import HydraConfig
-
-    if not HydraConfig.initialized():
-        return {}
-    hc = HydraConfig.get()
-    tags = {"overrides": " ".join(hc.overrides.task) or "(none)"}
-    if str(hc.mode) == "RunMode.MULTIRUN":
-        tags["sweep_id"] = os.path.basename(os.path.normpath(hc.sweep.dir))
-        tags["sweep_job"] = str(hc.job.num)
-    return tags
-
-
-def run_params(resolved: dict) -> dict:
-    """The config as params, without what differs from machine to machine or run to run (paths, output and
-    cache dirs, resume flags, the tracking settings): those stay in ``config.yaml``, so that the MLflow UI's
-    "show diff only" over a sweep shows the swept keys."""
-    params = {k: v for k, v in resolved.items() if k not in RUN_SPECIFIC_KEYS}
-    params["trainer"] = {k: v for k, v in (params.get("trainer") or {}).items() if k != "default_root_dir"}
-    params["data"] = {k: v for k, v in (params.get("data") or {}).items() if k != "cache_dir"}
-    callbacks = params.get("callbacks") or {}
-    params["callbacks"] = {name: {k: v for k, v in (c or {}).items() if k != "dirpath"} if isinstance(c, dict) else c
-                           for name, c in callbacks.items()}  # fmt: skip
-    return params
-
-
-def log_config(logger, cfg: DictConfig) -> None:
-    """`run_params` as flattened params, and the whole resolved config as ``config.yaml``."""
-    resolved = OmegaConf.to_container(cfg, resolve=True)
-    logger.log_hyperparams(run_params(resolved))
-    logger.experiment.log_text(logger.run_id, OmegaConf.to_yaml(resolved), "config.yaml")
 
 
 class _SigtermOutsideFit:
@@ -115,20 +48,6 @@ class _SigtermOutsideFit:
 
     def __exit__(self, *exc):
         signal.signal(signal.SIGTERM, self._previous)
-
-
-def build_model(cfg: DictConfig, encoder):
-    """The LightningModule: the network sized to the encoder and grid, its optimizer and scheduler factories."""
-    net_config = OmegaConf.to_container(cfg.model.net, resolve=True)
-    net_config.update(input_size=encoder.input_size, grid_size=cfg.data.grid_size)
-    net = hydra.utils.instantiate(net_config)
-    # Stored in the checkpoint without _target_, so that instantiate leaves it a plain dict.
-    net_config["target"] = net_config.pop("_target_")
-    # scheduler=none is an empty node: no scheduler, a constant learning rate.
-    scheduler = hydra.utils.instantiate(cfg.scheduler) if cfg.get("scheduler") else None
-    return hydra.utils.instantiate(cfg.model, net=net, scheduler=scheduler, encoder_config=encoder.config(),
-                                   net_config=net_config, steps_per_batch=cfg.data.steps_per_batch,
-                                   _convert_="all")  # fmt: skip
 
 
 def run_training(cfg: DictConfig) -> dict[str, float]:
@@ -171,24 +90,29 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
     # One process per run directory: a second resume of the same run would log every epoch twice.
     lock = RunDirLock(out_dir)
     if not lock.acquire():
-        raise ConfigError(f"run directory {out_dir} is in use by another train.py (pid {lock.owner()}); "
-                          "wait for it to end, or start a new run")  # fmt: skip
+        raise ConfigError(
+            f"run directory {out_dir} is in use by another train.py (pid {lock.owner()}); "
+            "wait for it to end, or start a new run"
+        )
     try:
-        encoder = hydra.utils.instantiate(cfg.encoding)
-        datamodule = hydra.utils.instantiate(cfg.data, encoder=encoder)
-        model = build_model(cfg, encoder)
+        _, datamodule, model = build(cfg)
 
-        logger = build_logger(cfg, resume_run_id, out_dir)
+        logger = open_training_logger(cfg, resume_run_id, out_dir)
         fit_timer = FitTimer()
         callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
-        trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=[*callbacks, fit_timer],
-                                                     logger=logger or False)  # fmt: skip
+        trainer: L.Trainer = hydra.utils.instantiate(
+            cfg.trainer, callbacks=[*callbacks, fit_timer], logger=logger or False
+        )
         if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
             log_config(logger, cfg)
             logger.log_hyperparams({"runtime/threads": threads})
         # run.json is how resume=true and ckpt_path= find and check this run; written atomically.
-        info = {"run_key": key, "config": keyed, "mlflow_run_id": logger.run_id if logger else None,
-                "tracking_uri": cfg.logger.tracking_uri if logger else None}  # fmt: skip
+        info = {
+            "run_key": key,
+            "config": keyed,
+            "mlflow_run_id": logger.run_id if logger else None,
+            "tracking_uri": cfg.logger.tracking_uri if logger else None,
+        }
         tmp = out_dir / f".{RUN_FILE}.tmp"
         tmp.write_text(json.dumps(info, default=str))
         os.replace(tmp, out_dir / RUN_FILE)
@@ -201,7 +125,7 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
             if monitor is not None:
                 monitor.finish()
             if logger is not None:
-                _close_failed_run(logger, exc)
+                close_failed_run(logger.experiment, logger.run_id, exc, interrupted(exc))
             if isinstance(exc, SystemExit) and exc.code in (None, 0):
                 # Lightning's SIGTERMException is a SystemExit with no code: exit 128 + SIGTERM instead.
                 raise SystemExit(128 + signal.SIGTERM) from exc
@@ -210,19 +134,13 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
         lock.release()
 
 
-def _close_failed_run(logger, exc: BaseException) -> None:
-    """KILLED for interruptions; FAILED with the traceback as an artifact for crashes."""
+def interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` ends a run as KILLED (Ctrl-C, SIGTERM, a non-zero exit) rather than FAILED."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
-    client, run_id = logger.experiment, logger.run_id
-    interrupted = isinstance(exc, KeyboardInterrupt | SIGTERMException) or (
+    return isinstance(exc, KeyboardInterrupt | SIGTERMException) or (
         isinstance(exc, SystemExit) and exc.code not in (0, None)
     )
-    if interrupted:
-        client.set_terminated(run_id, "KILLED")
-        return
-    client.log_text(run_id, "".join(traceback.format_exception(exc)), "traceback.txt")
-    client.set_terminated(run_id, "FAILED")
 
 
 def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor) -> dict:
@@ -261,32 +179,18 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
     if monitor is not None:
         monitor.finish()  # its last samples land before the run is closed
     if logger is not None:
-        finish_run(cfg, logger, datamodule, best, metrics, Path(trainer.default_root_dir))
+        finish_training_run(
+            logger.experiment,
+            logger.run_id,
+            fit_seconds,
+            datamodule,
+            best,
+            Path(trainer.default_root_dir),
+            lambda path: log_model(cfg, logger.run_id, path, metrics),
+        )
         metrics["run_id"] = logger.run_id
     log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in ("val", "test", "long")})
     return metrics
-
-
-def finish_run(cfg: DictConfig, logger, datamodule, best: str, metrics: dict, out_dir: Path) -> None:
-    """Everything a finished run promises, then FINISHED: fit time, the best checkpoint, the data splits as
-    datasets, the paper's figures, and the planner as an MLflow model (registered if logger.register_model).
-    Each step is skipped when a killed earlier attempt already did it, so re-finishing adds nothing twice."""
-    client, run_id = logger.experiment, logger.run_id
-    run = client.get_run(run_id)
-    if "time/fit_seconds" not in run.data.metrics:
-        client.log_metric(run_id, "time/fit_seconds", metrics["time/fit_seconds"])
-    for split, status in datamodule.cache_status.items():
-        client.set_tag(run_id, f"data.cache.{split}", status)
-    log_splits(client, run_id, datamodule.datasets)
-    try:
-        paper_figures(client, run_id, out_dir / "figures", formats=("png",))
-    except ValueError as exc:  # no validation history (e.g. trainer.limit_val_batches=0): nothing to draw
-        log.warning("no paper figures: %s", exc)
-    if best:
-        client.log_artifact(run_id, best, "checkpoints")
-        if "planner_model" not in run.data.tags:
-            log_model(cfg, run_id, Path(best), metrics)  # ends the run FINISHED (MLflow's fluent run context)
-    client.set_terminated(run_id, "FINISHED")
 
 
 def log_model(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:

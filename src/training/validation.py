@@ -19,8 +19,14 @@ MAX_SEED = 2**32 - 1  # numpy's and Lightning's seed range
 
 def validate_train_config(cfg: DictConfig) -> None:
     """Raise `ConfigError` for the first invalid key of a training config."""
-    for key in ("data.failure_p", "data.pick_fail_p", "data.place_fail_p", "data.disturb_p",
-                "data.long_failure_p", "data.long_disturb_p"):  # fmt: skip
+    for key in (
+        "data.failure_p",
+        "data.pick_fail_p",
+        "data.place_fail_p",
+        "data.disturb_p",
+        "data.long_failure_p",
+        "data.long_disturb_p",
+    ):
         check_prob(cfg, key)
     grid = check_int(cfg, "data.grid_size", 3)
     if grid > MAX_GRID_SIZE:
@@ -28,16 +34,16 @@ def validate_train_config(cfg: DictConfig) -> None:
             f"data.grid_size={grid} is not allowed; data.grid_size must be an integer in [3, {MAX_GRID_SIZE}]"
         )
     maxlen = check_int(cfg, "data.maxlen", MIN_EPISODE_LEN, " (the shortest episode has 7 steps)")
-    for key in ("data.n_train", "data.n_val", "data.n_test", "data.n_long", "data.batch_size",
-                "data.eval_batch_size"):  # fmt: skip
+    for key in ("data.n_train", "data.n_val", "data.n_test", "data.n_long", "data.batch_size", "data.eval_batch_size"):
         check_int(cfg, key, 1)
-    if check_int(cfg, "data.steps_per_batch", 1) > 1:
-        # Lightning's manual optimization, which steps_per_batch > 1 runs on, refuses these two.
-        for key, neutral in (("trainer.gradient_clip_val", (None, 0)), ("trainer.accumulate_grad_batches", (None, 1))):
-            value = OmegaConf.select(cfg, key)
-            if value not in neutral:
-                raise ConfigError(f"{key}={value!r} is not allowed with data.steps_per_batch="
-                                  f"{get_key(cfg, 'data.steps_per_batch')}; set data.steps_per_batch=1 to use it")  # fmt: skip
+    if OmegaConf.select(cfg, "trainer.accumulate_grad_batches") is not None:
+        check_int(cfg, "trainer.accumulate_grad_batches", 1)
+    clip = OmegaConf.select(cfg, "trainer.gradient_clip_val")
+    if clip is not None and (isinstance(clip, bool) or not isinstance(clip, int | float) or clip < 0):
+        raise ConfigError(
+            f"trainer.gradient_clip_val={clip!r} is not allowed; trainer.gradient_clip_val must be "
+            "a number >= 0 (0 or null: no clipping)"
+        )
     lo = check_int(cfg, "data.long_min_len", maxlen + 1, " (data.maxlen + 1: long sequences never occur in training)")
     check_int(cfg, "data.long_max_len", lo, " (data.long_min_len)")
     if not get_key(cfg, "data.long_failure_p") and not get_key(cfg, "data.long_disturb_p"):
@@ -51,10 +57,11 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_choice(cfg, "encoding.failure_signal", [False, True])
     check_choice(cfg, "model.net.cell", sorted(CELLS))
     check_choice(cfg, "model.arg_head", list(ARG_HEADS))
-    check_choice(cfg, "model.fused_loss", [False, True])
     if get_key(cfg, "model.net.arg_head") != get_key(cfg, "model.arg_head"):
-        raise ConfigError(f"model.net.arg_head={get_key(cfg, 'model.net.arg_head')!r} is not allowed: it must equal "
-                          f"model.arg_head={get_key(cfg, 'model.arg_head')!r}; set model.arg_head only")  # fmt: skip
+        raise ConfigError(
+            f"model.net.arg_head={get_key(cfg, 'model.net.arg_head')!r} is not allowed: it must equal "
+            f"model.arg_head={get_key(cfg, 'model.arg_head')!r}; set model.arg_head only"
+        )
     check_choice(cfg, "model.net.init", list(INITS))
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
@@ -74,5 +81,7 @@ def validate_train_config(cfg: DictConfig) -> None:
     if scheduler is not None and not isinstance(scheduler, DictConfig):
         raise ConfigError(f"scheduler={scheduler!r} is not allowed; choose scheduler=none or scheduler=cosine")
     if scheduler and "_target_" not in scheduler:  # e.g. experiment=robust scheduler=none: eta_min alone
-        raise ConfigError(f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
-                          "(e.g. ~scheduler.eta_min), or choose scheduler=cosine")  # fmt: skip
+        raise ConfigError(
+            f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
+            "(e.g. ~scheduler.eta_min), or choose scheduler=cosine"
+        )

@@ -4,8 +4,7 @@ It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unch
 layout. `tests/test_golden.py` reruns it and compares with ``tests/golden/expected.json``, recorded before
 the architecture change (issue 11) at commit 4e425b5; the one value changed since is the expert's
 Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13). The training
-run takes the reference loss (``model.fused_loss=false``), as recorded: the fused loss, the default since
-issue 16, equals it to float rounding, not to the bit (tests/test_fused_loss.py).
+run takes the default path, as train.py does.
 """
 
 from __future__ import annotations
@@ -22,8 +21,14 @@ TIMING_KEYS = ("latency_median_us", "latency_p99_us", "episodes_per_s", "decisio
 
 
 def _run(script: str, tmp: Path, name: str, *overrides: str) -> None:
-    cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={tmp / name}",
-           f"paths.cache_dir={tmp / 'cache'}", f"paths.mlruns_dir={tmp / 'mlruns'}"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(REPO / script),
+        *overrides,
+        f"hydra.run.dir={tmp / name}",
+        f"paths.cache_dir={tmp / 'cache'}",
+        f"paths.mlruns_dir={tmp / 'mlruns'}",
+    ]
     subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)
 
 
@@ -49,7 +54,6 @@ def record(tmp: Path) -> dict:
         "trainer.max_epochs=6",
         "data.batch_size=16",
         "model.optimizer.lr=0.01",
-        "model.fused_loss=false",
         "logger.experiment_name=golden",
     )
     client = MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
@@ -63,8 +67,16 @@ def record(tmp: Path) -> dict:
     ckpt = tmp / "train" / "checkpoints" / "best.ckpt"
     out = {"train": train}
     for name, extra in (("eval_grid", []), ("eval_grid_batched", ["eval.batched=true"])):
-        _run("evaluate.py", tmp, name, f"checkpoint={ckpt}", "eval.episodes=300", "eval.baselines=[expert]",
-             "eval.seed=5", *extra)  # fmt: skip
+        _run(
+            "evaluate.py",
+            tmp,
+            name,
+            f"checkpoint={ckpt}",
+            "eval.episodes=300",
+            "eval.baselines=[expert]",
+            "eval.seed=5",
+            *extra,
+        )
         out[name] = _untimed(json.loads((tmp / name / "summary.json").read_text()))
     return out
 

@@ -79,15 +79,35 @@ class ArmEnv:
 
     name = "robosuite"
 
-    def __init__(self, robot: str = "Panda", grid_size: int = 10, cell_size: float = 0.04, grid_origin=None,
-                 gripper: str = "default", controller: str = "BASIC", control_freq: int = 20, horizon: int = 100_000,
-                 camera: str = "frontview", video: dict | None = None, failures: FailureModel | None = None):  # fmt: skip
+    def __init__(
+        self,
+        robot: str = "Panda",
+        grid_size: int = 10,
+        cell_size: float = 0.04,
+        grid_origin=None,
+        gripper: str = "default",
+        controller: str = "BASIC",
+        control_freq: int = 20,
+        horizon: int = 100_000,
+        camera: str = "frontview",
+        video: dict | None = None,
+        failures: FailureModel | None = None,
+    ):
         self.video = dict(video or {})
         self.camera = camera
         self.robot = robot
         self.grid_size = int(grid_size)
-        self.scene = build_scene(robot, self.grid_size, cell_size, grid_origin, gripper, controller, control_freq,
-                                 horizon, offscreen=self.video.get("episodes", 0) > 0)  # fmt: skip
+        self.scene = build_scene(
+            robot,
+            self.grid_size,
+            cell_size,
+            grid_origin,
+            gripper,
+            controller,
+            control_freq,
+            horizon,
+            offscreen=self.video.get("episodes", 0) > 0,
+        )
         self.observer = SceneObserver(self.scene)
         self.failures = failures or FailureModel()
         self.rng = np.random.default_rng()

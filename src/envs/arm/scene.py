@@ -66,8 +66,11 @@ JOINT_FRICTIONLOSS = {"Baxter": 0.02}
 # The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue), and
 # the camera that frames the board and the gripper for videos.
 BOARD_LIGHT, BOARD_DARK = [0.93, 0.91, 0.86, 1.0], [0.55, 0.52, 0.48, 1.0]
-MARKERS = {"marker_a0": [0.95, 0.25, 0.25, 0.55], "marker_b0": [0.25, 0.85, 0.3, 0.55],
-           "marker_temp": [0.25, 0.45, 0.95, 0.55]}  # fmt: skip
+MARKERS = {
+    "marker_a0": [0.95, 0.25, 0.25, 0.55],
+    "marker_b0": [0.25, 0.85, 0.3, 0.55],
+    "marker_temp": [0.25, 0.45, 0.95, 0.55],
+}
 BOARD_CAMERA = "boardview"
 
 # Tolerances used by `_check_success` and the observation encoder.
@@ -401,18 +404,38 @@ class SwapCubes(ManipulationEnv):
             for y in range(self.grid_size):
                 centre = self.cell_to_world((x, y))
                 shade = BOARD_LIGHT if (x + y) % 2 == 0 else BOARD_DARK
-                arena.worldbody.append(new_geom(name=f"board_{x}_{y}", type="box", size=[half, half, 0.0003],
-                                                pos=[centre[0], centre[1], top + 0.0003], rgba=shade, contype=0,
-                                                conaffinity=0, group=1))  # fmt: skip
+                arena.worldbody.append(
+                    new_geom(
+                        name=f"board_{x}_{y}",
+                        type="box",
+                        size=[half, half, 0.0003],
+                        pos=[centre[0], centre[1], top + 0.0003],
+                        rgba=shade,
+                        contype=0,
+                        conaffinity=0,
+                        group=1,
+                    )
+                )
         for name, rgba in MARKERS.items():
-            arena.worldbody.append(new_geom(name=name, type="box", size=[0.8 * half, 0.8 * half, 0.0004],
-                                            pos=[0, 0, top + 0.0007], rgba=rgba, contype=0, conaffinity=0, group=1))  # fmt: skip
+            arena.worldbody.append(
+                new_geom(
+                    name=name,
+                    type="box",
+                    size=[0.8 * half, 0.8 * half, 0.0004],
+                    pos=[0, 0, top + 0.0007],
+                    rgba=rgba,
+                    contype=0,
+                    conaffinity=0,
+                    group=1,
+                )
+            )
         lo, hi = self.cell_to_world((0, 0)), self.cell_to_world((self.grid_size - 1,) * 2)
         centre = 0.5 * (lo + hi)
         # From beyond the board's far side, looking back at it and the arm at ~50 degrees.
         eye = centre + np.array([0.5, 0.0, 0.55])
-        arena.set_camera(BOARD_CAMERA, eye, _look_at_quat(eye, centre + np.array([-0.08, 0.0, 0.0])),
-                         camera_attribs={"fovy": "45"})  # fmt: skip
+        arena.set_camera(
+            BOARD_CAMERA, eye, _look_at_quat(eye, centre + np.array([-0.08, 0.0, 0.0])), camera_attribs={"fovy": "45"}
+        )
 
     def _mark_key_cells(self, state: WorldState) -> None:
         for name, cell in (("marker_a0", state.a0), ("marker_b0", state.b0), ("marker_temp", state.temp)):

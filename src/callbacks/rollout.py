@@ -1,0 +1,57 @@
+"""Closed-loop grid rollouts each epoch, for checkpoint selection on closed-loop success."""
+
+from __future__ import annotations
+
+import copy
+
+import lightning as L
+
+from src.data.encoding import encoder_from_config
+from src.envs.grid import GridWorld
+from src.evaluation.evaluate import evaluate_batch, evaluate_policy
+from src.policies.lstm import BatchPlanner, Planner
+from src.task.world import failure_model
+
+
+class GridRollout(L.Callback):
+    """Every ``every_n_epochs`` epochs, run ``episodes`` seeded grid episodes with the current net.
+
+    Logs ``rollout/success_rate`` and ``rollout/mean_steps`` (before ModelCheckpoint reads them, so
+    ``callbacks.model_checkpoint.monitor=rollout/success_rate`` selects on closed-loop success).
+    The episodes are the same every time (``seed``), so epochs are compared on equal terms.
+
+    ``batched=True`` steps all episodes as one batch (`evaluate_batch`: the same distribution, other
+    episodes than one at a time for a seed), about 50x faster, so thousands of episodes cost a fraction
+    of a second per epoch (docs/benchmarks.md, "grid").
+    """
+
+    def __init__(
+        self,
+        episodes: int = 200,
+        every_n_epochs: int = 1,
+        failure_p: float = 0.2,
+        disturb_p: float = 0.0,
+        max_steps: int = 100,
+        seed: int = 12345,
+        batched: bool = False,
+    ):
+        self.episodes, self.every = episodes, every_n_epochs
+        self.failures = failure_model(failure_p, disturb_p=disturb_p)
+        self.max_steps, self.seed, self.batched = max_steps, seed, batched
+
+    def on_validation_epoch_end(self, trainer, pl_module):
+        if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every:
+            return
+        encoder = encoder_from_config(pl_module.hparams.encoder_config)
+        # A CPU copy in eval mode: the planner reads the weights as they are now, and training goes on
+        # with the original.
+        planner = Planner(copy.deepcopy(pl_module.net).cpu(), encoder)
+        if self.batched:
+            summary = evaluate_batch(
+                BatchPlanner(planner), self.episodes, self.failures, encoder.grid_size, self.max_steps, self.seed
+            )
+        else:
+            env = GridWorld(encoder.grid_size, self.failures)
+            summary = evaluate_policy(planner, env, self.episodes, self.failures, self.max_steps, self.seed)
+        pl_module.log("rollout/success_rate", summary["success_rate"])
+        pl_module.log("rollout/mean_steps", summary["steps_mean"])

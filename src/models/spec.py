@@ -1,0 +1,32 @@
+"""What a training checkpoint carries to rebuild its policy: the spec's key, its format, and its writer.
+
+Free of Lightning and torch, so that loading a policy (`src.policies.checkpoint`) imports neither the trainer
+nor the training module.
+"""
+
+from __future__ import annotations
+
+# The checkpoint entry that rebuilds the policy; "planner" in checkpoints written before it was renamed.
+SPEC_KEY = "policy_spec"
+LEGACY_SPEC_KEY = "planner"
+# Raised when the spec's layout changes; a reader refuses a checkpoint of a newer format than its own.
+CHECKPOINT_FORMAT = 1
+
+
+def make_spec(encoder_config: dict | None, net_config: dict | None, mlflow_run_id: str | None) -> dict:
+    """The spec written into every checkpoint: the encoder and network configs, and the training run
+    (which lets evaluate.py link its runs to the training run)."""
+    return {"format": CHECKPOINT_FORMAT, "encoder": encoder_config, "net": net_config, "mlflow_run_id": mlflow_run_id}
+
+
+def format_problem(spec: dict) -> str | None:
+    """Why this spec's format cannot be read here, or None when it can (specs older than the field are format 1)."""
+    fmt = spec.get("format", 1)
+    if isinstance(fmt, bool) or not isinstance(fmt, int) or fmt < 1:
+        return f"its policy spec has format {fmt!r}; formats 1..{CHECKPOINT_FORMAT} are allowed"
+    if fmt > CHECKPOINT_FORMAT:
+        return (
+            f"it was written in checkpoint format {fmt}, newer than this code reads (1..{CHECKPOINT_FORMAT}); "
+            "update this checkout to evaluate it"
+        )
+    return None
