@@ -140,8 +140,8 @@ BAD_INPUTS = [
     ("model.net.arg_head=regression", "model.net.arg_head"),
     ("model.net.init=tf", "model.net.init"),
     ("encoding.failure_signal=maybe", "encoding.failure_signal"),
-    ("+trainer.gradient_clip_val=-1", "trainer.gradient_clip_val"),
-    ("+trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
+    ("trainer.gradient_clip_val=-1", "trainer.gradient_clip_val"),
+    ("trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
 ]
 
 

@@ -8,6 +8,9 @@ num_sanity_val_steps: 0
 check_val_every_n_epoch: 1
 log_every_n_steps: 50
 deterministic: true
+# Lightning's defaults, spelled out so that trainer.gradient_clip_val=1.0 or trainer.accumulate_grad_batches=2 set them.
+gradient_clip_val: null
+accumulate_grad_batches: 1
 enable_model_summary: false
 plugins:
   - _target_: src.training.checkpoint_io.AtomicCheckpointIO

@@ -2,7 +2,8 @@
 
 The action head is always a softmax classifier. The place heads are either classifiers over the
 ``grid_size`` cells (``arg_head="classification"``, the paper's discrete domain) or regressors of
-each coordinate scaled to [0, 1] (``arg_head="regression"``, the paper's continuous domain, Fig. 3).
+each coordinate scaled to [0, 1] (``arg_head="regression"``, with ``encoding=continuous`` a reconstruction of the
+paper's continuous model, Fig. 3: squared error, where Table I says cross-entropy).
 """
 
 from __future__ import annotations

@@ -1,34 +1,85 @@
-"""Fixed-seed results that a refactor must keep bit for bit: ``python -m tests.golden.record [out.json]``.
+"""Fixed-seed results: ``python -m tests.golden.record [--save]``.
 
-It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of
-layout. `tests/test_golden.py` reruns it and compares with ``tests/golden/expected.json``, recorded before
-the architecture change (issue 11) at commit 4e425b5; the one value changed since is the expert's
-Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13). The training
-run takes the default path, as train.py does.
+What holds where (docs/reproducibility.md):
+
+- **On one machine, bit for bit.** A fixed-seed tiny ``train.py`` run and two ``evaluate.py`` runs of its checkpoint
+  give the same numbers before and after a change. PyTorch picks its CPU kernels (ATen's vectorised paths, oneDNN's
+  LSTM) by the instruction set it finds, and their float rounding differs, so each processor kind has its own record,
+  ``expected/<machine_key()>.json``. ``--save`` writes the record of the machine it runs on.
+- **On any machine, exactly.** The checkpoint stored in ``golden/checkpoint.ckpt``, evaluated with fixed seeds, gives
+  the same episode outcomes everywhere (``stored_checkpoint.json``): decisions are argmaxes, which the last bits of a
+  logit do not change here.
+- **On any machine, to a tolerance.** The fixed-seed run's final validation accuracies stay within
+  `TRAINING_TOLERANCE` of every record (measured across instruction sets: docs/reproducibility.md).
+
+It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of layout. The
+AVX-512 record was made at commit 4e425b5 (before the architecture change of issue 11); its one value changed since
+is the expert's Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import platform
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
+GOLDEN = Path(__file__).resolve().parent
+REPO = GOLDEN.parents[1]
+EXPECTED = GOLDEN / "expected"
+STORED_CHECKPOINT = GOLDEN / "checkpoint.ckpt"
+STORED_OUTCOMES = GOLDEN / "stored_checkpoint.json"
 # Wall-clock figures differ on every run; everything else must not.
 TIMING_KEYS = ("latency_median_us", "latency_p99_us", "episodes_per_s", "decisions_per_s")
+# Metric prefixes that measure the machine, not the run.
+MACHINE_METRICS = ("time/", "system/")
+TRAIN_OVERRIDES = ("debug=tiny", "seed=3", "data.n_train=3000", "data.n_val=200", "trainer.max_epochs=6",
+                   "data.batch_size=16", "model.optimizer.lr=0.01", "logger.experiment_name=golden")  # fmt: skip
+EVALUATIONS = {"eval_grid": [], "eval_grid_batched": ["eval.batched=true"]}
+EVAL_OVERRIDES = ("eval.episodes=300", "eval.baselines=[expert]", "eval.seed=5")
+# How far the fixed-seed run's final validation accuracies may move across instruction sets: about twice the
+# widest spread of any epoch over five records (0.035 and 0.051: docs/reproducibility.md). Its losses and
+# sequence accuracy spread wider (0.15 for val/seq_acc), so they are checked on one machine only.
+TRAINING_TOLERANCE = {"val/action_acc": 0.08, "val/arg_acc": 0.08}
+
+
+def cpu_level() -> str:
+    """The widest vector instruction set of this processor that PyTorch's CPU kernels use (x86), or the machine."""
+    flags = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                flags = line.split(":", 1)[1]
+                break
+    except OSError:
+        pass
+    flags = set(flags.split())
+    if {"avx512f", "avx512bw", "avx512vl", "avx512dq"} <= flags:
+        return "avx512"
+    if "avx2" in flags:
+        return "avx2"
+    if "sse4_1" in flags:
+        return "sse41"
+    return "base"
+
+
+def machine_key() -> str:
+    """What decides the float rounding of a CPU run: the architecture, the processor's vector level, the ATen
+    kernels PyTorch took (``ATEN_CPU_CAPABILITY`` caps them) and the cap on oneDNN's (``ONEDNN_MAX_CPU_ISA``)."""
+    import torch
+
+    aten = torch.backends.cpu.get_cpu_capability().lower()
+    onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "max").lower()
+    return f"{platform.machine()}-{cpu_level()}-aten_{aten}-onednn_{onednn}"
 
 
 def _run(script: str, tmp: Path, name: str, *overrides: str) -> None:
-    cmd = [
-        sys.executable,
-        str(REPO / script),
-        *overrides,
-        f"hydra.run.dir={tmp / name}",
-        f"paths.cache_dir={tmp / 'cache'}",
-        f"paths.mlruns_dir={tmp / 'mlruns'}",
-    ]
+    cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={tmp / name}",
+           f"paths.cache_dir={tmp / 'cache'}", f"paths.mlruns_dir={tmp / 'mlruns'}"]  # fmt: skip
     subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)
 
 
@@ -40,52 +91,63 @@ def _untimed(summary: dict) -> dict:
     }
 
 
+def evaluations(tmp: Path, checkpoint: Path) -> dict:
+    """The two grid evaluations of ``checkpoint`` (one episode at a time, and batched), timings left out."""
+    out = {}
+    for name, extra in EVALUATIONS.items():
+        _run("evaluate.py", tmp, name, f"checkpoint={checkpoint}", *EVAL_OVERRIDES, *extra)
+        out[name] = json.loads(json.dumps(_untimed(json.loads((tmp / name / "summary.json").read_text()))))
+    return out
+
+
 def record(tmp: Path) -> dict:
+    """The fixed-seed training run's metric histories and the evaluations of its best checkpoint."""
     from mlflow.tracking import MlflowClient
 
-    _run(
-        "train.py",
-        tmp,
-        "train",
-        "debug=tiny",
-        "seed=3",
-        "data.n_train=3000",
-        "data.n_val=200",
-        "trainer.max_epochs=6",
-        "data.batch_size=16",
-        "model.optimizer.lr=0.01",
-        "logger.experiment_name=golden",
-    )
+    _run("train.py", tmp, "train", *TRAIN_OVERRIDES)
     client = MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
     exp = client.get_experiment_by_name("golden")
     (run,) = client.search_runs([exp.experiment_id])
     train = {
         k: [m.value for m in client.get_metric_history(run.info.run_id, k)]
         for k in sorted(run.data.metrics)
-        if not k.startswith("time/")
+        if not k.startswith(MACHINE_METRICS)
     }
-    ckpt = tmp / "train" / "checkpoints" / "best.ckpt"
-    out = {"train": train}
-    for name, extra in (("eval_grid", []), ("eval_grid_batched", ["eval.batched=true"])):
-        _run(
-            "evaluate.py",
-            tmp,
-            name,
-            f"checkpoint={ckpt}",
-            "eval.episodes=300",
-            "eval.baselines=[expert]",
-            "eval.seed=5",
-            *extra,
-        )
-        out[name] = _untimed(json.loads((tmp / name / "summary.json").read_text()))
-    return out
+    out = {"train": train, **evaluations(tmp, tmp / "train" / "checkpoints" / "best.ckpt")}
+    return json.loads(json.dumps(out))  # the same JSON round trip as a recorded file
+
+
+def slim_checkpoint(src: Path, dst: Path) -> None:
+    """What a planner needs of a train.py checkpoint (weights and policy spec), without the optimizer state."""
+    import torch
+
+    from src.models.spec import SPEC_KEY
+
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    torch.save({"state_dict": ckpt["state_dict"], SPEC_KEY: {**ckpt[SPEC_KEY], "mlflow_run_id": None}}, dst)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description="Record the fixed-seed results of this machine.")
+    p.add_argument("--save", action="store_true", help=f"write {EXPECTED}/<machine key>.json")
+    p.add_argument("--store-checkpoint", action="store_true",
+                   help="also replace the stored checkpoint and its outcomes (changes every machine's check)")  # fmt: skip
+    args = p.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        result = record(Path(d))
+        if args.store_checkpoint:
+            slim_checkpoint(Path(d) / "train" / "checkpoints" / "best.ckpt", STORED_CHECKPOINT)
+            outcomes = evaluations(Path(d) / "stored", STORED_CHECKPOINT)
+            STORED_OUTCOMES.write_text(json.dumps(outcomes, indent=1, sort_keys=True) + "\n")
+    text = json.dumps(result, indent=1, sort_keys=True)
+    if args.save:
+        EXPECTED.mkdir(exist_ok=True)
+        (EXPECTED / f"{machine_key()}.json").write_text(text + "\n")
+        print(f"wrote {EXPECTED / (machine_key() + '.json')}")
+    else:
+        print(text)
 
 
 if __name__ == "__main__":
-    with tempfile.TemporaryDirectory() as d:
-        result = record(Path(d))
-    text = json.dumps(result, indent=1, sort_keys=True)
-    if len(sys.argv) > 1:
-        Path(sys.argv[1]).write_text(text + "\n")
-    else:
-        print(text)
+    sys.path.insert(0, str(REPO))
+    main()
