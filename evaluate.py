@@ -19,7 +19,10 @@ register_resolvers()
 
 def evaluate(cfg: DictConfig) -> dict:
     """Run the evaluation the config describes (grid or arm); return {policy: summary} (and sweeps)."""
-    from src.evaluation.run import run_evaluation  # torch loads here, after argument checks
+    from src.evaluation.validation import validate_eval_config
+
+    validate_eval_config(cfg)  # before torch, MLflow and robosuite load (seconds): a bad value fails at once
+    from src.evaluation.run import run_evaluation
 
     return run_evaluation(cfg)
 

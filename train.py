@@ -23,7 +23,10 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     Raises `ConfigError` before anything is generated or tracked if a value is invalid.
     """
-    from src.training.run import run_training  # torch and Lightning load here, after argument checks
+    from src.training.validation import validate_train_config
+
+    validate_train_config(cfg)  # before Lightning and MLflow load (seconds): a bad value fails at once
+    from src.training.run import run_training
 
     return run_training(cfg)
 

@@ -33,9 +33,9 @@ def _wait_http(url: str, proc, timeout: float = 90) -> None:
     while time.time() < deadline:
         assert proc.poll() is None, "the server exited"
         try:
-            if requests.get(url, timeout=2).status_code == 200:
+            if requests.get(url, timeout=5).status_code == 200:
                 return
-        except requests.ConnectionError:
+        except requests.RequestException:  # refused, or accepted but not answering yet on a loaded machine
             pass
         time.sleep(0.3)
     raise AssertionError(f"{url} did not answer")

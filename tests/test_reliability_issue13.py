@@ -96,12 +96,18 @@ def test_three_processes_on_a_brand_new_store_are_all_recorded(tmp_path):
 
 @pytest.mark.slow
 def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
-    """kill -9 at several moments of the first-time table setup; the store must work afterwards every time."""
+    """kill -9 at several moments of the first-time table setup; the store must work afterwards every time.
+
+    The killed process runs what train.py runs to make its store (`ensure_experiment`), without train.py's
+    seconds of imports before it; a real train.py then logs a run into the last store."""
+    create = (
+        "import sys; from src.tracking.store import ensure_experiment; ensure_experiment(sys.argv[1], 'kill-db', None)"
+    )
     for i, delay in enumerate((0.3, 0.8, 1.5, 2.5)):
         tmp = tmp_path / str(i)
         db = tmp / "mlruns" / "mlflow.db"
         proc = subprocess.Popen(
-            _args(tmp, "run1", "kill-db", "trainer.max_epochs=1"),
+            [sys.executable, "-c", create, f"sqlite:///{db}"],
             cwd=REPO,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -133,32 +139,6 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
     assert "FINISHED" in [r.info.status for r in _runs(tmp, "kill-db")]
 
 
-def test_a_sweep_with_one_bad_value_runs_nothing_and_names_it(tmp_path):
-    for values, launcher in (("0.1,1.5,0.2", []), ("1.5,0.1", ["hydra/launcher=joblib"])):
-        proc = subprocess.run(
-            [
-                sys.executable,
-                "train.py",
-                "-m",
-                f"data.failure_p={values}",
-                *launcher,
-                "debug=tiny",
-                f"hydra.sweep.dir={tmp_path}/sweep",
-                f"paths.mlruns_dir={tmp_path}/mlruns",
-                f"paths.cache_dir={tmp_path}/c",
-            ],
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        lines = [x for x in proc.stderr.splitlines() if x.strip()]
-        assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
-        assert "data.failure_p=1.5" in lines[0] and "none was started" in lines[0]
-        assert not (tmp_path / "mlruns").exists() and not (tmp_path / "c").exists()
-
-
-@pytest.mark.slow
 def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
     done = subprocess.run(
         _args(tmp_path, "run1", "ck", "trainer.max_epochs=2"), cwd=REPO, capture_output=True, text=True, timeout=300

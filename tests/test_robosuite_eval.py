@@ -52,6 +52,7 @@ def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(t
         "env.video.every=5",
         "env.video.width=160",
         "env.video.height=120",
+        "eval.workers=1",  # the episodes in this process (workers: the test below)
     )
 
     assert set(arm) == set(grid) == {"condition", "lstm", "expert", "sweeps"}

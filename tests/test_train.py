@@ -84,6 +84,45 @@ def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path
     assert torch.equal(first.splits["train"].obs, third.splits["train"].obs)
 
 
+@pytest.mark.parametrize("label,value", [("action", 4), ("action", 7), ("place", 10)])
+def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_with_no_run(tmp_path, label, value):
+    """Labels edited in the cache, its SHA-256 recomputed: train.py says which file and what, exits 2, logs no run."""
+    import hashlib
+    import json
+
+    import numpy as np
+
+    args = [sys.executable, "train.py", "debug=tiny", "data.n_train=8", "data.n_val=4", "data.n_test=4", "data.n_long=2",
+            f"paths.cache_dir={tmp_path}/cache", f"paths.mlruns_dir={tmp_path}/mlruns", f"hydra.run.dir={tmp_path}/o"]  # fmt: skip
+    from src.data.cache import config_key
+    from src.training.builder import build
+
+    _, dm, _ = build(compose_train(["debug=tiny", "data.n_train=8", "data.n_val=4", "data.n_test=4", "data.n_long=2"],
+                                   tmp_path))  # fmt: skip
+    dm.setup()  # builds the cache train.py will read
+
+    npz = tmp_path / "cache" / f"{config_key(dm.split_config('train'))}.npz"
+    with np.load(npz) as f:
+        arrays = {k: f[k].copy() for k in f.files}
+    if label == "action":
+        arrays["action"][0, 1] = value
+    else:
+        row, step = np.argwhere(arrays["action"] == 3)[0]
+        arrays["place"][row, step, 0] = value
+    with npz.open("wb") as f:
+        np.savez(f, **arrays)
+    meta_path = npz.with_suffix(".json")
+    meta = json.loads(meta_path.read_text())
+    meta["sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
+    meta_path.write_text(json.dumps(meta))
+
+    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and str(npz) in lines[0] and f"include {value}" in lines[0] and "must be in" in lines[0]
+    assert not (tmp_path / "mlruns").exists(), "no MLflow store or run is created"
+
+
 def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_key(tmp_path):
     """data.generator=batched: the same short recipe learns as well as on the reference data (its
     episodes differ, its distribution does not), and its splits never collide with the reference
@@ -145,29 +184,55 @@ BAD_INPUTS = [
 ]
 
 
-@pytest.mark.parametrize("override,key", BAD_INPUTS)
+# The real command line for a few of them (one line on stderr, exit 2, nothing written); the rest in-process.
+CLI_BAD_INPUTS = [BAD_INPUTS[0], BAD_INPUTS[2], BAD_INPUTS[-1]]
+
+
+@pytest.mark.parametrize("override,key", CLI_BAD_INPUTS)
 def test_bad_input_fails_fast_with_one_line(override, key, tmp_path):
     mlruns = tmp_path / "mlruns"
     proc = subprocess.run(
-        [
-            sys.executable,
-            "train.py",
-            override,
-            f"paths.mlruns_dir={mlruns}",
-            f"paths.cache_dir={tmp_path}/c",
-            f"hydra.run.dir={tmp_path}/out",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+        [sys.executable, "train.py", override, f"paths.mlruns_dir={mlruns}", f"paths.cache_dir={tmp_path}/c",
+         f"hydra.run.dir={tmp_path}/out"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and key in lines[0], proc.stderr
     assert "allowed" in lines[0] or "must be" in lines[0]
     assert not mlruns.exists(), "no MLflow store or run is created"
     assert not (tmp_path / "c").exists(), "no data is generated"
+
+
+@pytest.mark.parametrize("override,key", BAD_INPUTS)
+def test_every_bad_input_is_refused_before_anything_exists(override, key, tmp_path, monkeypatch):
+    """What train.py runs for each, in-process: the group check, then composition and `train.train`'s checks."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    import src.training.run
+    import train as entry
+    from src.config.checks import check_group_overrides
+    from src.config.errors import ConfigError
+
+    def must_not_run(cfg):
+        raise AssertionError(f"{override} passed the checks and would train")
+
+    monkeypatch.setattr(src.training.run, "run_training", must_not_run)
+    paths = [
+        f"paths.mlruns_dir={tmp_path}/mlruns",
+        f"paths.cache_dir={tmp_path}/cache",
+        f"paths.output_dir={tmp_path}/o",
+    ]
+    with pytest.raises(ConfigError) as info:
+        check_group_overrides([override], REPO / "conf")
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+            cfg = compose(config_name="train", overrides=[override, *paths])
+        entry.train(cfg)
+    message = str(info.value)
+    assert key in message and ("allowed" in message or "must be" in message) and "\n" not in message, message
+    assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()
 
 
 @pytest.mark.parametrize("batched", [True, False])

@@ -14,7 +14,9 @@ import numpy as np
 import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, SequentialSampler
 
+from src.config.errors import ConfigError
 from src.data.cache import config_key, load_or_build
+from src.data.checks import split_problem
 from src.data.encoding import Encoder, with_reports
 from src.data.generator import GENERATORS
 from src.task.events import INJECTED_FAILURES
@@ -176,6 +178,12 @@ class SwapDataModule(L.LightningDataModule):
     def arrays(self, split: str) -> dict[str, np.ndarray]:
         config = self.split_config(split)
         arrays, status = load_or_build(self.cache_dir, config, lambda: self.build_split(split))
+        problem = split_problem(arrays, self.grid_size) if status == "hit" or __debug__ else None
+        if problem and status == "hit":
+            path = f"{self.cache_dir}/{config_key(config)}.npz"
+            raise ConfigError(f"dataset cache {path} ({split} split) is not allowed: {problem}; delete it to rebuild")
+        if problem:  # the generator's own output: a bug, not the user's input
+            raise RuntimeError(f"the {self.generator} generator produced a bad {split} split: {problem}")
         self.cache_status[split] = status
         self.datasets[split] = {
             "features": arrays["obs"],

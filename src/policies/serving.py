@@ -61,7 +61,9 @@ class PlannerModel(mlflow.pyfunc.PythonModel):
         # The scoring server runs requests in threads; the planner's recurrent state is one per episode.
         self._lock = threading.Lock()
 
-    def predict(self, context, model_input, params=None):
+    # The type hint tells MLflow the input is a DataFrame, checked against the logged signature (a DataFrame hint
+    # infers no schema of its own); without one MLflow warns on every load.
+    def predict(self, context, model_input: pd.DataFrame, params: dict | None = None) -> pd.DataFrame:
         with self._lock:
             return decide_episode(self.planner, pd.DataFrame(model_input))
 

@@ -96,6 +96,7 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
         )
     try:
         _, datamodule, model = build(cfg)
+        datamodule.setup()  # data generated or read, and checked, before any MLflow run exists
 
         logger = open_training_logger(cfg, resume_run_id, out_dir)
         fit_timer = FitTimer()
