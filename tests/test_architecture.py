@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import REPO
 
 PROJECT_CODE = [
@@ -49,6 +51,7 @@ def test_private_import_check_sees_one():
     ]
 
 
+@pytest.mark.slow
 def test_importing_the_package_has_no_side_effects():
     """Importing every module registers no resolver and touches no logger; the entry points do that."""
     code = """

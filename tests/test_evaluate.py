@@ -16,6 +16,9 @@ from omegaconf import open_dict
 from src.evaluation.run import run_evaluation
 from tests.conftest import REPO
 
+# Every test here runs evaluate.py or trains a checkpoint: the quick loop (make test-fast) leaves them out.
+pytestmark = pytest.mark.slow
+
 
 def compose_eval(overrides, tmp_path):
     GlobalHydra.instance().clear()

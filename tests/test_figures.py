@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import pytest
 from mlflow.tracking import MlflowClient
 
 import figures  # the repo-root script
 from src.training.run import run_training
 from tests.conftest import compose_train
+
+# Each test trains real runs to draw from.
+pytestmark = pytest.mark.slow
 
 
 def test_paper_figures_and_results_table_from_a_real_run(tmp_path, tiny_overrides):

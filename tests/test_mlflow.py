@@ -17,6 +17,9 @@ import requests
 
 from tests.conftest import REPO
 
+# A real mlflow server and real training runs.
+pytestmark = pytest.mark.slow
+
 BIN = Path(sys.executable).parent
 MODEL = "swap-planner-test"
 RUN_SPECIFIC = ("dirpath", "default_root_dir", "cache_dir", "output_dir", "paths/", "logger/", "resume", "ckpt_path")

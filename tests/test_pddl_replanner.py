@@ -193,6 +193,7 @@ with PDDLReplanner() as planner:
 """
 
 
+@pytest.mark.slow
 def test_same_plans_in_every_process():
     """pyperplan grounds through sets of names; the replanner must not inherit PYTHONHASHSEED's order."""
     import os

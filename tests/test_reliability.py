@@ -15,6 +15,9 @@ from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO
 
+# Real processes, real signals.
+pytestmark = pytest.mark.slow
+
 EPOCHS = 5
 
 

@@ -18,6 +18,9 @@ from tests.conftest import REPO, compose_train
 from tests.helpers import EPOCH_SLEEP, STALL_TEST
 from tests.test_reliability import _args, _wait_for_checkpoint
 
+# Real processes, real signals.
+pytestmark = pytest.mark.slow
+
 FAULT = "+callbacks.fault._target_=tests.helpers.FaultInjection"
 
 

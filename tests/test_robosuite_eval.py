@@ -13,6 +13,9 @@ from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO
 
+# evaluate.py on the arm.
+pytestmark = pytest.mark.slow
+
 
 def _evaluate(tmp_path, name: str, *overrides: str) -> dict:
     out = tmp_path / name

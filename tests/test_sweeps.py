@@ -12,6 +12,9 @@ from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO
 
+# Real sweeps of train.py.
+pytestmark = pytest.mark.slow
+
 TINY = [
     "debug=tiny",
     "data.n_train=16",

@@ -28,6 +28,7 @@ def test_fast_dev_run_through_compose(tmp_path):
     assert not (tmp_path / "mlruns").exists(), "debug=fdr logs nothing"
 
 
+@pytest.mark.slow
 def test_short_run_logs_metrics_config_and_checkpoint(tmp_path, tiny_overrides):
     cfg = compose_train([*tiny_overrides, "logger.experiment_name=t"], tmp_path)
     metrics = run_training(cfg)
@@ -54,6 +55,7 @@ def test_short_run_logs_metrics_config_and_checkpoint(tmp_path, tiny_overrides):
     assert ckpt["policy_spec"]["net"]["num_layers"] == 3
 
 
+@pytest.mark.slow
 def test_seed_fixes_metrics(tmp_path, tiny_overrides):
     runs = [run_training(compose_train([*tiny_overrides, "~logger"], tmp_path / str(i))) for i in range(2)]
     keys = [k for k in runs[0] if k.startswith(("val/", "test/", "long/"))]
@@ -84,6 +86,7 @@ def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path
     assert torch.equal(first.splits["train"].obs, third.splits["train"].obs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("label,value", [("action", 4), ("action", 7), ("place", 10)])
 def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_with_no_run(tmp_path, label, value):
     """Labels edited in the cache, its SHA-256 recomputed: train.py says which file and what, exits 2, logs no run."""
@@ -107,7 +110,9 @@ def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_w
     if label == "action":
         arrays["action"][0, 1] = value
     else:
-        row, step = np.argwhere(arrays["action"] == 3)[0]
+        from src.task.world import PLACE
+
+        row, step = np.argwhere(arrays["action"] == PLACE)[0]
         arrays["place"][row, step, 0] = value
     with npz.open("wb") as f:
         np.savez(f, **arrays)
@@ -123,6 +128,7 @@ def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_w
     assert not (tmp_path / "mlruns").exists(), "no MLflow store or run is created"
 
 
+@pytest.mark.slow
 def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_key(tmp_path):
     """data.generator=batched: the same short recipe learns as well as on the reference data (its
     episodes differ, its distribution does not), and its splits never collide with the reference
@@ -157,6 +163,7 @@ def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_ke
 EXPERIMENTS = sorted(p.stem for p in (REPO / "conf" / "experiment").glob("*.yaml"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_every_experiment_config_runs(experiment, tmp_path):
     cfg = compose_train([f"experiment={experiment}", "debug=fdr"], tmp_path)
@@ -235,6 +242,7 @@ def test_every_bad_input_is_refused_before_anything_exists(override, key, tmp_pa
     assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batched", [True, False])
 def test_rollout_callback_logs_success_and_drives_checkpoint_selection(tmp_path, tiny_overrides, batched):
     cfg = compose_train(

@@ -63,7 +63,15 @@ def _fit(module, dm, **trainer_kwargs) -> L.Trainer:
     return trainer
 
 
-@pytest.mark.parametrize("model,arg_head", [(m, h) for m in MODELS for h in HEADS])
+# The paper's lstm3 with classification heads in the quick loop; every other config in the full suite.
+@pytest.mark.parametrize(
+    "model,arg_head",
+    [
+        pytest.param(m, h, marks=() if (m, h) == ("lstm3", "classification") else pytest.mark.slow)
+        for m in MODELS
+        for h in HEADS
+    ],
+)
 def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_head):
     """With a cosine schedule, 3 minibatches per epoch, 2 epochs."""
     cfg, module, dm = _module_and_data(tmp_path, model, arg_head, "cosine")
@@ -79,6 +87,7 @@ def test_lightning_step_equals_the_plain_reference_step(tmp_path, model, arg_hea
     assert not all(torch.equal(g, p) for g, p in zip(got, untrained, strict=True))
 
 
+@pytest.mark.slow
 def test_gradient_clipping_and_accumulation_act_on_the_default_step(tmp_path):
     """trainer.gradient_clip_val and trainer.accumulate_grad_batches are Lightning's, on the default recipe's step:
     accumulating 2 halves the optimizer steps; clipping to a small norm changes the weights."""

@@ -75,7 +75,8 @@ def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
     key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
     threads = set_threads(cfg.get("threads"))
     # Seeds data order, weights and dropout: a seed fixes every metric (tests/test_golden.py).
-    L.seed_everything(cfg.seed, workers=True)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)  # its INFO line would precede a data error's one line
+    log.info("seed %d", cfg.seed)
 
     out_dir = Path(cfg.paths.output_dir)
     if resume_ckpt is not None:

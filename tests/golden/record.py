@@ -67,6 +67,10 @@ def cpu_level() -> str:
     return "base"
 
 
+# ONEDNN_MAX_CPU_ISA values that name exactly one of `cpu_level`'s levels.
+ONEDNN_LEVELS = {"sse41": "sse41", "avx2": "avx2", "avx512_core": "avx512"}
+
+
 def machine_key() -> str:
     """What decides the float rounding of a CPU run: the architecture, the processor's vector level, the ATen
     kernels PyTorch took (``ATEN_CPU_CAPABILITY`` caps them) and the cap on oneDNN's (``ONEDNN_MAX_CPU_ISA``)."""
@@ -74,6 +78,9 @@ def machine_key() -> str:
 
     aten = torch.backends.cpu.get_cpu_capability().lower()
     onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "max").lower()
+    # A cap at the processor's own level caps nothing: oneDNN takes the same kernels as with no cap.
+    if ONEDNN_LEVELS.get(onednn) == cpu_level():
+        onednn = "max"
     return f"{platform.machine()}-{cpu_level()}-aten_{aten}-onednn_{onednn}"
 
 
