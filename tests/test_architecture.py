@@ -74,6 +74,8 @@ print(len(names))
 # Libraries whose private names (a leading underscore anywhere in the dotted path) the project must not use:
 # such names change without notice between releases.
 GUARDED = ("torch", "lightning", "pytorch_lightning", "mlflow")
+# Lightning's loop internals: public-looking names whose meaning is the trainer's implementation.
+LOOP_INTERNALS = {"fit_loop", "epoch_loop", "optim_step_progress", "manual_optimization"}
 
 
 def _private_library_uses(source: str) -> list[str]:
@@ -106,6 +108,12 @@ def _private_library_uses(source: str) -> list[str]:
                         found.append(f"from {node.module} import {a.name}")
                     aliases[a.asname or a.name] = f"{node.module}.{a.name}"
     for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr in LOOP_INTERNALS:
+            found.append(f"Lightning loop internals: .{node.attr}")
+        if (isinstance(node, ast.Compare) and isinstance(node.left, ast.Call) and isinstance(node.left.func, ast.Name)
+                and node.left.func.id == "type" and any(isinstance(op, ast.Is | ast.IsNot) for op in node.ops)
+                and any(_root_name(c) in aliases for c in node.comparators)):  # fmt: skip
+            found.append(f"exact-type check against {ast.unparse(node.comparators[0])}")
         if isinstance(node, ast.Attribute):
             chain, inner = [node.attr], node.value
             while isinstance(inner, ast.Attribute):
@@ -152,9 +160,16 @@ x = L.pytorch.trainer.fit_loop._results
 y = torch.optim.Adam.step.__wrapped__
 getattr(SqlAlchemyStore, "_engine_map", {})
 getattr(my_function, "_marker", False)
+from lightning.pytorch.strategies import SingleDeviceStrategy
+ok = type(trainer.strategy) is not SingleDeviceStrategy
+progress = trainer.fit_loop.epoch_loop
 torch.nn.LSTM(1, 2)
+type(x) is int
 """
     assert _private_library_uses(source) == [
+        "Lightning loop internals: .epoch_loop",
+        "Lightning loop internals: .fit_loop",
+        "exact-type check against SingleDeviceStrategy",
         "from torch import _foreach_add_",
         "getattr(..., '_engine_map')",
         "import ctypes",

@@ -19,6 +19,7 @@ from src.task.decision import Decision
 from src.task.events import Event
 from src.task.observation import REPORT_LABELS, observation_dict
 from src.task.world import FailureModel
+from tests.conftest import REPO
 
 
 def _obs_dicts(ep):
@@ -110,6 +111,34 @@ def test_checkpoint_errors_are_clear(tiny_checkpoint, tmp_path):
         Planner.from_checkpoint(tiny_checkpoint, encoding="continuous")
     with pytest.raises(CheckpointError, match="does not exist"):
         Planner.from_checkpoint(tmp_path / "nope.ckpt")
+
+
+@pytest.mark.slow
+def test_a_checkpoint_of_a_newer_format_is_refused_with_one_line(tiny_checkpoint, tmp_path):
+    """evaluate.py names the file and the formats it reads, exit 2; loading the spec needs no Lightning."""
+    import subprocess
+    import sys
+
+    from src.models.spec import CHECKPOINT_FORMAT, SPEC_KEY
+
+    ckpt = torch.load(tiny_checkpoint, map_location="cpu", weights_only=True)
+    assert ckpt[SPEC_KEY]["format"] == CHECKPOINT_FORMAT
+    ckpt[SPEC_KEY]["format"] = CHECKPOINT_FORMAT + 1
+    newer = tmp_path / "newer.ckpt"
+    torch.save(ckpt, newer)
+    with pytest.raises(CheckpointError, match=f"checkpoint format {CHECKPOINT_FORMAT + 1}, newer"):
+        Planner.from_checkpoint(newer)
+    proc = subprocess.run(
+        [sys.executable, "evaluate.py", f"checkpoint={newer}", "eval.episodes=2", f"hydra.run.dir={tmp_path}/o",
+         f"paths.mlruns_dir={tmp_path}/mlruns"],
+        cwd=REPO, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "newer than this code reads" in lines[0], proc.stderr[-2000:]
+    # The policy's spec module loads without Lightning (a served or evaluated policy never needs the trainer).
+    code = "import sys, src.policies.checkpoint; print('lightning' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "False", out.stderr[-2000:]
 
 
 @pytest.mark.parametrize("disturb_p", [0.0, 0.15])
