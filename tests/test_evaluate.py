@@ -13,6 +13,7 @@ from hydra.core.global_hydra import GlobalHydra
 from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
+from src.config.errors import ConfigError
 from src.evaluation.run import run_evaluation
 from tests.conftest import REPO
 
@@ -106,6 +107,10 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
         cfg.checkpoint = f"runs:/{metrics['run_id']}"
     again = run_evaluation(cfg)
     assert again["lstm"]["success_rate"] == results["lstm"]["success_rate"]
+    # A deleted training run is refused, not evaluated and linked to.
+    MlflowClient(cfg.logger.tracking_uri).delete_run(metrics["run_id"])
+    with pytest.raises(ConfigError, match="that run is deleted"):
+        run_evaluation(cfg)
 
 
 @pytest.mark.parametrize(

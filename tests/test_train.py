@@ -187,6 +187,7 @@ BAD_INPUTS = [
     ("model.net.init=tf", "model.net.init"),
     ("encoding.failure_signal=maybe", "encoding.failure_signal"),
     ("trainer.gradient_clip_val=-1", "trainer.gradient_clip_val"),
+    ("logger.experiment_name=", "logger.experiment_name"),
     ("trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
 ]
 

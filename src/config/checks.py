@@ -87,6 +87,14 @@ def check_writable_dir(key: str, path) -> None:
 TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "databricks")
 
 
+def check_logger(cfg) -> None:
+    """``logger.*`` as both entry points use it: a tracking URI MLflow serves and a non-empty experiment name."""
+    check_tracking_uri(str(cfg.logger.tracking_uri))
+    name = cfg.logger.get("experiment_name")
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"logger.experiment_name={name!r} is not allowed; it must be a non-empty name")
+
+
 def check_tracking_uri(uri: str, key: str = "logger.tracking_uri") -> None:
     """A scheme MLflow serves, and for sqlite a database whose directory this process can write."""
     scheme = uri.split(":", 1)[0].split("+", 1)[0] if ":" in uri else ""

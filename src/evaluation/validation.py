@@ -6,7 +6,7 @@ from numbers import Integral, Real
 
 from omegaconf import DictConfig, ListConfig
 
-from src.config.checks import check_int, check_prob, check_tracking_uri
+from src.config.checks import check_int, check_logger, check_prob
 from src.config.errors import ConfigError
 
 BASELINES = ("expert", "pddl")
@@ -24,7 +24,7 @@ def validate_eval_config(cfg: DictConfig) -> None:
     if cfg.get("threads") is not None:
         check_int(cfg, "threads", 1, " (or null: all cores)")
     if cfg.get("logger") is not None:
-        check_tracking_uri(str(cfg.logger.tracking_uri))
+        check_logger(cfg)
     if e.get("workers") is not None:
         check_int(cfg, "eval.workers", 1, " (or null: every core on the arm, one on the grid)")
     baselines = e.baselines or []

@@ -29,6 +29,14 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
 
         run_id = ref.removeprefix("runs:/").strip("/").split("/")[0]
         try:
+            stage = mlflow.MlflowClient(tracking_uri).get_run(run_id).info.lifecycle_stage
+        except Exception as exc:  # MLflow raises several types for an unknown run or store
+            raise CheckpointError(f"{ref!r}: no such run in the store ({exc})") from exc
+        if stage == "deleted":
+            raise CheckpointError(
+                f"{ref!r}: that run is deleted; restore it (`mlflow runs restore`) or pass another run"
+            )
+        try:
             path = mlflow.artifacts.download_artifacts(
                 run_id=run_id, artifact_path="checkpoints", tracking_uri=tracking_uri
             )

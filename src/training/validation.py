@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
-from src.config.checks import check_choice, check_int, check_prob, check_tracking_uri, check_writable_dir, get_key
+from src.config.checks import check_choice, check_int, check_logger, check_prob, check_writable_dir, get_key
 from src.config.errors import ConfigError
 from src.data.encoding import ENCODERS
 from src.data.generator import GENERATORS
@@ -76,7 +76,7 @@ def validate_train_config(cfg: DictConfig) -> None:
         raise ConfigError(f"model.optimizer.lr={lr!r} is not allowed; model.optimizer.lr must be a number > 0")
     check_writable_dir("paths.cache_dir", get_key(cfg, "paths.cache_dir"))
     if cfg.get("logger") is not None:
-        check_tracking_uri(str(cfg.logger.tracking_uri))
+        check_logger(cfg)
     scheduler = get_key(cfg, "scheduler") if "scheduler" in cfg else None
     if scheduler is not None and not isinstance(scheduler, DictConfig):
         raise ConfigError(f"scheduler={scheduler!r} is not allowed; choose scheduler=none or scheduler=cosine")
