@@ -23,9 +23,13 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     Raises `ConfigError` before anything is generated or tracked if a value is invalid.
     """
+    from src.training.resume import resume_target
     from src.training.validation import validate_train_config
 
-    validate_train_config(cfg)  # before Lightning and MLflow load (seconds): a bad value fails at once
+    # Before Lightning loads (seconds): a bad value, or a ckpt_path / resume=true that cannot be continued, fails
+    # at once. run_training repeats both (read-only) checks.
+    validate_train_config(cfg)
+    resume_target(cfg)
     from src.training.run import run_training
 
     return run_training(cfg)

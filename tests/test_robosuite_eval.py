@@ -39,7 +39,7 @@ def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(t
         "eval.failure_p=0.3",
         "eval.seed=3",
         "eval.baselines=[expert]",
-        "eval.max_steps=15",
+        "eval.max_steps=12",
         "eval.sweep.failure_p=[0.0,0.5]",
         "eval.sweep.episodes=1",
     ]
