@@ -13,6 +13,8 @@ from src.models.spec import SPEC_KEY, make_spec
 
 # The test stage runs two dataloaders, in this order (see `SwapDataModule.test_dataloader`).
 TEST_PREFIXES = ("test", "long")
+# The checkpoint entry holding a finished training epoch's metrics that had not reached the logger yet.
+UNLOGGED_KEY = "unlogged_train_epoch"
 
 
 class TeacherForcingModule(L.LightningModule):
@@ -48,6 +50,8 @@ class TeacherForcingModule(L.LightningModule):
         if net.arg_head != arg_head:
             raise ValueError(f"model.arg_head={arg_head!r} but the network was built with {net.arg_head!r}")
         self._counts: dict[str, torch.Tensor] = {}  # per split: the summed counts vector of `step_stats`
+        self._unlogged: dict | None = None  # from the checkpoint a run resumes from
+        self._train_logged: dict | None = None  # the last training epoch's metrics, as logged
 
     def forward(self, x, state=None):
         return self.net(x, state)
@@ -65,8 +69,11 @@ class TeacherForcingModule(L.LightningModule):
         counts = self._counts.pop(prefix, None)
         if counts is None:
             return
-        metrics = epoch_metrics(counts, self.arg_loss_weight)
-        self.log_dict({f"{prefix}/{k}": v for k, v in metrics.items()}, prog_bar=False)
+        metrics = {f"{prefix}/{k}": v for k, v in epoch_metrics(counts, self.arg_loss_weight).items()}
+        self.log_dict(metrics, prog_bar=False)
+        if prefix == "train":  # as float32, the values Lightning's log passes on
+            as_logged = {k: torch.tensor(v, dtype=torch.float32).item() for k, v in metrics.items()}
+            self._train_logged = {"epoch": self.current_epoch, "metrics": as_logged}
 
     def training_step(self, batch, batch_idx):
         return self._step(batch, "train")
@@ -99,3 +106,19 @@ class TeacherForcingModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         run_id = getattr(self.logger, "run_id", None)
         checkpoint[SPEC_KEY] = make_spec(self.hparams.encoder_config, self.hparams.net_config, run_id)
+        # Lightning's checkpoint callbacks save after on_train_epoch_end has logged the epoch but before the logger
+        # has received it: a run killed in between would resume after an epoch whose train/* metrics it lacks. They
+        # ride in the checkpoint and are logged on resume.
+        if self._train_logged is not None and self._train_logged["epoch"] == self.current_epoch:
+            checkpoint[UNLOGGED_KEY] = self._train_logged
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self._unlogged = checkpoint.get(UNLOGGED_KEY)
+
+    def on_train_start(self):
+        # The resumed epoch's train/* metrics, if the interrupted process saved them but did not log them; the epoch
+        # logger skips what the run already has, so a run killed after logging them gains nothing twice.
+        if self._unlogged is not None and self.logger is not None:
+            epoch = self._unlogged["epoch"]
+            self.logger.log_metrics({**self._unlogged["metrics"], "epoch": epoch}, step=epoch)
+        self._unlogged = None
