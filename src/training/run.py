@@ -210,7 +210,9 @@ def log_model(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:
     # The fluent run context is how MLflow 3 links a logged model to its run; leaving it marks the run
     # FINISHED, so everything else happens inside it.
     with mlflow.start_run(run_id=run_id):
-        info = log_planner_model(best, REPO_ROOT / "src", registered_model_name=name)
+        info = log_planner_model(
+            best, REPO_ROOT / "src", registered_model_name=name, max_steps=int(cfg.data.long_max_len)
+        )
         if name and info.registered_model_version is not None:
             for key, value in metrics.items():
                 if key.startswith(("val/", "rollout/", "test/", "long/")):
