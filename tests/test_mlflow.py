@@ -219,11 +219,14 @@ def test_mlflow_models_serve_answers_an_episode(trained):
         cwd=tmp,
         env=_env(MLFLOW_TRACKING_URI=uri),
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stderr=(tmp / "serve.log").open("w"),
         start_new_session=True,
     )
     try:
-        _wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
+        try:
+            _wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
+        except AssertionError as e:
+            raise AssertionError(f"{e}: {(tmp / 'serve.log').read_text()[-3000:]}") from None
         frame = _episode_observations(seed=5)
         r = requests.post(
             f"http://127.0.0.1:{port}/invocations",
@@ -234,9 +237,36 @@ def test_mlflow_models_serve_answers_an_episode(trained):
         served = [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]]
         want = _planner_decisions(Planner.from_checkpoint(tmp / "run" / "checkpoints" / "best.ckpt"), frame)
         assert served == want and len(served) == len(frame)
+
+        # What Planner.act refuses, the served model refuses: 400, the one-line reason as the message, no trace.
+        good = frame.values.tolist()
+        bad_requests = {
+            "gripper_full": [[*good[0][:4], 5, *good[0][5:]]],
+            "must be an integer": [[3.5, *good[0][1:]]],
+            "off the grid": [[-1, *good[0][1:]]],
+            "one cell": [[*good[0][:2], *good[0][:2], *good[0][4:]]],
+            "at most": [good[0]] * 10_000,
+        }
+        for words, rows in bad_requests.items():
+            r = requests.post(
+                f"http://127.0.0.1:{port}/invocations",
+                timeout=60,
+                json={"dataframe_split": {"columns": list(frame.columns), "data": rows}},
+            )
+            body = r.json()
+            assert r.status_code == 400 and words in body["message"], (words, r.status_code, r.text[:2000])
+            assert "\n" not in body["message"] and "stack_trace" not in body, (words, r.text[:2000])
+            assert len(body["message"]) < 300, (words, body["message"])
+        r = requests.post(
+            f"http://127.0.0.1:{port}/invocations",
+            timeout=30,
+            json={"dataframe_split": {"columns": list(frame.columns), "data": good}},
+        )
+        assert r.status_code == 200 and [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]] == want
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=30)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=30)
 
 
 _RACE = """
