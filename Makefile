@@ -18,9 +18,10 @@ train: $(STAMP)
 	$(BIN)/python train.py experiment=paper $(ARGS)
 
 # The whole suite on two worker processes (faster than one on 2 cores: docs/testing.md); TEST_WORKERS=0 runs it in one.
+# loadgroup: the tests that share one fixed-seed run (xdist_group) go to one worker.
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) $(ARGS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS)
 
 # The quick loop: the unit-level tests, everything not marked slow (about a minute).
 test-fast: $(STAMP)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,27 @@ def small_training_setup(tmp_path: Path, overrides: list[str]):
     return cfg, module, dm
 
 
+@pytest.fixture(scope="session")
+def store_template(tmp_path_factory) -> Path:
+    """An empty MLflow sqlite store, made once per test worker as train.py makes one (`ensure_sqlite_store`)."""
+    from src.tracking.store import ensure_sqlite_store
+
+    path = tmp_path_factory.mktemp("store_template") / "mlflow.db"
+    ensure_sqlite_store(path)
+    return path
+
+
+@pytest.fixture
+def seeded_store(store_template, tmp_path) -> Path:
+    """``tmp_path/mlruns/mlflow.db``, a copy of `store_template`, for tests whose subject is not a brand-new store:
+    creating MLflow's tables takes seconds in every process that finds no store (docs/testing.md). The tests of a
+    brand-new store do not use it."""
+    path = tmp_path / "mlruns" / "mlflow.db"
+    path.parent.mkdir(parents=True)
+    shutil.copyfile(store_template, path)
+    return path
+
+
 @pytest.fixture
 def tiny_overrides() -> list[str]:
     return ["debug=tiny", "data.n_train=24", "data.n_val=12", "data.n_test=12", "data.n_long=6"]
@@ -60,3 +82,9 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     cfg = compose_train(["debug=tiny", "~logger", "test=false"], tmp)
     run_training(cfg)
     return tmp / "out" / "checkpoints" / "best.ckpt"
+
+
+def pytest_collection_modifyitems(config, items):
+    """The slow tests first, in collection order, and the quick ones after them: two test workers then end
+    together instead of one finishing a long test alone (docs/testing.md)."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

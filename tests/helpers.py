@@ -11,6 +11,7 @@ import lightning as L
 
 STALL_TEST = "SWAP_TEST_STALL_IN_TEST"  # a marker path: written when the test phase starts, then it sleeps
 EPOCH_SLEEP = "SWAP_TEST_EPOCH_SLEEP"  # seconds to sleep at the end of every training epoch
+FAULT = "+callbacks.fault._target_=tests.helpers.FaultInjection"  # the override that installs it
 
 
 class FaultInjection(L.Callback):

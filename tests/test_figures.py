@@ -13,6 +13,7 @@ from tests.conftest import compose_train
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.usefixtures("seeded_store")
 def test_paper_figures_and_results_table_from_a_real_run(tmp_path, tiny_overrides):
     cfg = compose_train([*tiny_overrides, "logger.run_name=paper-seed0"], tmp_path)
     metrics = run_training(cfg)
@@ -29,6 +30,7 @@ def test_paper_figures_and_results_table_from_a_real_run(tmp_path, tiny_override
     assert figures.main(["--tracking-uri", uri, "--run", "nope"]) == 2
 
 
+@pytest.mark.usefixtures("seeded_store")
 def test_seed_group_figures_from_tagged_runs(tmp_path, tiny_overrides):
     ids = []
     for seed in (0, 1):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import pytest
 
@@ -57,17 +58,33 @@ def test_final_val_departures_sees_a_drift():
     assert final_val_departures(rec, {"train": {"val/loss": [2.0, float("nan")]}}, tol) == ["val/loss: 1.0 vs nan"]
 
 
+def _kernel_settings() -> list:
+    """This machine's own kernels, and with SWAP_GOLDEN_PORTABLE=1 (CI) also ATen's portable ones, which round as
+    another processor does (docs/reproducibility.md). One test worker takes all of a setting's tests, so that its
+    fixed-seed run is made once."""
+    settings = [("native", {})]
+    if os.environ.get("SWAP_GOLDEN_PORTABLE"):
+        settings.append(("aten_default", {"ATEN_CPU_CAPABILITY": "default"}))
+    return [pytest.param(env, id=name, marks=pytest.mark.xdist_group(f"golden-{name}")) for name, env in settings]
+
+
+@pytest.fixture(scope="module", params=_kernel_settings())
+def kernels(request) -> dict[str, str]:
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def fixed_seed_run(tmp_path_factory) -> dict:
-    return record(tmp_path_factory.mktemp("golden"))
+def fixed_seed_run(tmp_path_factory, kernels) -> dict:
+    return record(tmp_path_factory.mktemp("golden"), kernels)
 
 
 @pytest.mark.slow
-def test_fixed_seed_results_are_bit_identical_to_this_machines_record(fixed_seed_run):
-    path = EXPECTED / f"{machine_key()}.json"
+def test_fixed_seed_results_are_bit_identical_to_this_machines_record(fixed_seed_run, kernels):
+    key = machine_key(kernels)
+    path = EXPECTED / f"{key}.json"
     if not path.exists():
         known = sorted(p.stem for p in EXPECTED.glob("*.json"))
-        pytest.skip(f"no record for this machine ({machine_key()}; recorded: {known}); "
+        pytest.skip(f"no record for this machine ({key}; recorded: {known}); "
                     "`python -m tests.golden.record --save` on the commit before a change makes one")  # fmt: skip
     assert differences(json.loads(path.read_text()), fixed_seed_run) == []
 
@@ -81,5 +98,6 @@ def test_fixed_seed_training_stays_within_the_measured_tolerance_of_every_record
 
 
 @pytest.mark.slow
-def test_the_stored_checkpoint_gives_identical_episode_outcomes_on_any_machine(tmp_path):
-    assert differences(json.loads(STORED_OUTCOMES.read_text()), evaluations(tmp_path, STORED_CHECKPOINT)) == []
+def test_the_stored_checkpoint_gives_identical_episode_outcomes_on_any_machine(tmp_path, kernels):
+    outcomes = evaluations(tmp_path, STORED_CHECKPOINT, kernels)
+    assert differences(json.loads(STORED_OUTCOMES.read_text()), outcomes) == []

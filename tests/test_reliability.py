@@ -14,6 +14,7 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO
+from tests.helpers import EPOCH_SLEEP, FAULT
 
 # Real processes, real signals.
 pytestmark = pytest.mark.slow
@@ -63,15 +64,20 @@ def _histories(client, run_id):
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_kill_9_then_resume_continues_the_same_run_exactly(tmp_path):
+    """The resumed run's metrics equal a straight run's, and its fit time counts the part before the kill."""
+    slow = {**os.environ, EPOCH_SLEEP: "1.0"}  # three epochs of at least a second each before the kill
     proc = subprocess.Popen(
-        _args(tmp_path, "run1", "k"), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        _args(tmp_path, "run1", "k", FAULT), cwd=REPO, env=slow, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
-    _wait_for_checkpoint(proc, tmp_path / "run1" / "checkpoints" / "last.ckpt", min_epoch=1)
+    _wait_for_checkpoint(proc, tmp_path / "run1" / "checkpoints" / "last.ckpt", min_epoch=2)
     os.kill(proc.pid, signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
 
-    resumed = subprocess.run(_args(tmp_path, "run2", "k", "resume=true"), cwd=REPO, capture_output=True, text=True)
+    resumed = subprocess.run(
+        _args(tmp_path, "run2", "k", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True
+    )
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     straight = subprocess.run(_args(tmp_path, "run3", "k_ref"), cwd=REPO, capture_output=True, text=True)
     assert straight.returncode == 0, straight.stderr[-2000:]
@@ -86,9 +92,11 @@ def test_kill_9_then_resume_continues_the_same_run_exactly(tmp_path):
         assert got[key] == want[key], key
     for key in ("test/action_acc", "long/action_acc", "test/seq_acc"):
         assert got[key][-1][1] == want[key][-1][1]
+    assert run.data.metrics["time/fit_seconds"] >= 3.0, "the three slept epochs before the kill count"
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
     from src.policies.lstm import Planner
 
@@ -110,6 +118,7 @@ def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
     Planner.from_checkpoint(last).act({"cube_a": (0, 0), "cube_b": (1, 1), "gripper_full": False, "temp": (2, 2)})
 
 
+@pytest.mark.usefixtures("seeded_store")
 def test_crash_is_failed_with_traceback_and_nonzero_exit(tmp_path):
     proc = subprocess.run(
         _args(tmp_path, "run", "c", "+model.optimizer.betas=[2.0,0.9]", "trainer.max_epochs=1"),

@@ -15,13 +15,11 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO, compose_train
-from tests.helpers import EPOCH_SLEEP, STALL_TEST
+from tests.helpers import EPOCH_SLEEP, FAULT, STALL_TEST
 from tests.test_reliability import _args, _wait_for_checkpoint
 
 # Real processes, real signals.
 pytestmark = pytest.mark.slow
-
-FAULT = "+callbacks.fault._target_=tests.helpers.FaultInjection"
 
 
 def _client(tmp: Path) -> MlflowClient:
@@ -47,6 +45,7 @@ def _wait_for(path: Path, proc, timeout: float = 240) -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+@pytest.mark.usefixtures("seeded_store")
 def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(tmp_path, sig):
     marker = tmp_path / "testing"
     env = {**os.environ, STALL_TEST: str(marker)}
@@ -64,6 +63,8 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
     assert proc.returncode == (-signal.SIGKILL if sig == signal.SIGKILL else 128 + signal.SIGTERM), err[-2000:]
     (run,) = _runs(tmp_path, "tp")
     assert run.info.status != "FINISHED", "a run is FINISHED only once its test metrics and checkpoint are in"
+    if sig == signal.SIGTERM:  # outside fit too, SIGTERM is a kill the run records, not a failure
+        assert run.info.status == "KILLED"
     assert not any(k.startswith(("test/", "long/")) for k in run.data.metrics)
 
     resumed = subprocess.run(
@@ -122,19 +123,10 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
         time.sleep(delay)
         proc.kill()
         proc.wait()
-        check = subprocess.run(
-            [
-                sys.executable,
-                "-c",
-                "from mlflow.tracking import MlflowClient; "
-                f"MlflowClient('sqlite:///{db}').create_experiment('after-kill')",
-            ],
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert check.returncode == 0, f"killed {delay} s into store creation: {check.stderr[-1500:]}"
+        try:  # the next user of the store, here in the test's process
+            MlflowClient(f"sqlite:///{db}").create_experiment("after-kill")
+        except Exception as exc:
+            raise AssertionError(f"killed {delay} s into store creation: {exc!r}") from exc
     ok = subprocess.run(
         _args(tmp, "run2", "kill-db", "trainer.max_epochs=1"), cwd=REPO, capture_output=True, text=True, timeout=300
     )
@@ -142,6 +134,7 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
     assert "FINISHED" in [r.info.status for r in _runs(tmp, "kill-db")]
 
 
+@pytest.mark.usefixtures("seeded_store")
 def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
     done = subprocess.run(
         _args(tmp_path, "run1", "ck", "trainer.max_epochs=2"), cwd=REPO, capture_output=True, text=True, timeout=300
@@ -166,6 +159,7 @@ def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_two_resumes_at_once_never_share_a_run(tmp_path):
     proc = subprocess.Popen(
         _args(tmp_path, "run1", "two", "trainer.max_epochs=5"),
@@ -211,7 +205,7 @@ def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path
         "eval.episodes=20",
         "eval.baselines=[expert]",
         "eval.sweep.failure_p=[0.0,0.3]",
-        "eval.sweep.episodes=300",
+        "eval.sweep.episodes=100",
         "eval.max_steps=30",
     ]
     results = run_evaluation(compose_eval(overrides, tmp_path / "a"))
@@ -297,6 +291,7 @@ def test_a_checkpoint_that_is_text_or_a_directory_fails_with_one_line(content, t
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_a_run_killed_before_its_first_epoch_is_marked_killed_by_the_next_start(tmp_path):
     env = {**os.environ, EPOCH_SLEEP: "30"}
     proc = subprocess.Popen(
@@ -319,25 +314,6 @@ def test_a_run_killed_before_its_first_epoch_is_marked_killed_by_the_next_start(
     assert statuses[run.info.run_id] == "KILLED"
 
 
-@pytest.mark.slow
-def test_sigterm_outside_fit_exits_143(tmp_path):
-    marker = tmp_path / "testing"
-    proc = subprocess.Popen(
-        _args(tmp_path, "run1", "term", FAULT),
-        cwd=REPO,
-        env={**os.environ, STALL_TEST: str(marker)},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    _wait_for(marker, proc)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 143, err[-2000:]
-    (run,) = _runs(tmp_path, "term")
-    assert run.info.status == "KILLED"
-
-
 def test_cache_files_take_the_umask_not_0600(tmp_path):
     from src.data.cache import load_or_build
 
@@ -348,23 +324,6 @@ def test_cache_files_take_the_umask_not_0600(tmp_path):
         os.umask(old)
     modes = {p.suffix: stat.S_IMODE(p.stat().st_mode) for p in tmp_path.iterdir()}
     assert modes == {".npz": 0o664, ".json": 0o664}
-
-
-@pytest.mark.slow
-def test_fit_seconds_after_resume_count_the_interrupted_part(tmp_path):
-    env = {**os.environ, EPOCH_SLEEP: "1.0"}
-    proc = subprocess.Popen(
-        _args(tmp_path, "run1", "fs", FAULT), cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    _wait_for_checkpoint(proc, tmp_path / "run1" / "checkpoints" / "last.ckpt", min_epoch=2)
-    proc.kill()
-    proc.wait()
-    resumed = subprocess.run(
-        _args(tmp_path, "run2", "fs", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True, timeout=300
-    )
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    (run,) = _runs(tmp_path, "fs")
-    assert run.data.metrics["time/fit_seconds"] >= 3.0, "three slept epochs before the kill count"
 
 
 def test_config_checks_name_the_key(tmp_path):

@@ -185,9 +185,12 @@ def test_pick_and_place_reach_corners_and_edges(env):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("SWAP_FULL_GRID"), reason="all 100 cells take ~3 min; set SWAP_FULL_GRID=1")
-def test_pick_and_place_reach_full_grid(env):
-    rng = np.random.default_rng(11)
-    for x in range(env.grid_size):
+@pytest.mark.parametrize("rows", [(0, 1), (2, 3), (4, 5), (6, 7), (8, 9)], ids=lambda r: f"x{r[0]}-{r[-1]}")
+def test_pick_and_place_reach_full_grid(env, rows):
+    # Two rows of the board per test, so that test workers share the 3 minutes.
+    assert env.grid_size == 10
+    rng = np.random.default_rng(11 + rows[0])
+    for x in rows:
         for y in range(env.grid_size):
             _pick_with_neighbour_then_place(env, (x, y), rng, (x, y))
 

@@ -32,22 +32,34 @@ def _evaluate(tmp_path, name: str, *overrides: str) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
+
+
+def _episode_rows(out) -> list[dict]:
+    """episodes.jsonl without the wall-clock fields, which differ on every run."""
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    return [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in lines]
+
+
 @pytest.mark.slow
-def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(tiny_checkpoint, tmp_path):
+def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episodes(tiny_checkpoint, tmp_path):
+    """The arm writes the grid's summary plus its own fields, with baselines, sweeps and a video; and each
+    worker builds its own env with episode i seeded by (eval.seed, i), so two workers give the episodes that one
+    worker gives (video and sweeps on or off)."""
     common = [
         f"checkpoint={tiny_checkpoint}",
         "eval.failure_p=0.3",
         "eval.seed=3",
         "eval.baselines=[expert]",
         "eval.max_steps=12",
-        "eval.sweep.failure_p=[0.0,0.5]",
-        "eval.sweep.episodes=1",
     ]
-    grid = _evaluate(tmp_path, "grid", *common, "eval.episodes=20")
+    sweep = ["eval.sweep.failure_p=[0.0,0.5]", "eval.sweep.episodes=1"]
+    grid = _evaluate(tmp_path, "grid", *common, *sweep, "eval.episodes=20")
     arm = _evaluate(
         tmp_path,
         "arm",
         *common,
+        *sweep,
         "env=robosuite",
         "eval.episodes=2",
         "env.video.episodes=1",
@@ -55,8 +67,9 @@ def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(t
         "env.video.every=5",
         "env.video.width=160",
         "env.video.height=120",
-        "eval.workers=1",  # the episodes in this process (workers: the test below)
+        "eval.workers=2",
     )
+    _evaluate(tmp_path, "w1", *common, "env=robosuite", "eval.episodes=2", "eval.workers=1")
 
     assert set(arm) == set(grid) == {"condition", "lstm", "expert", "sweeps"}
     for policy in ("lstm", "expert"):
@@ -70,41 +83,17 @@ def test_arm_and_grid_write_the_same_summary_with_baselines_sweeps_and_a_video(t
     assert [r["failure_p"] for r in arm["sweeps"]["failure_p"]["expert"]] == [0.0, 0.5]
 
     out = tmp_path / "arm"
-    rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
-    assert {r["policy"] for r in rows} == {"lstm", "expert"}
-    assert set(rows[0]) == set(json.loads((tmp_path / "grid" / "episodes.jsonl").read_text().splitlines()[0])) | {
-        "primitive_wall_s",
-        "sim_s",
-    }
+    rows = _episode_rows(out)
+    assert len(rows) == 4 and {r["policy"] for r in rows} == {"lstm", "expert"}
+    assert rows == _episode_rows(tmp_path / "w1"), "two workers ran other episodes than one"
+    assert any(r["injected"]["pick_slip"] + r["injected"]["misplace"] for r in rows)
+    assert set(json.loads((out / "episodes.jsonl").read_text().splitlines()[0])) == set(
+        json.loads((tmp_path / "grid" / "episodes.jsonl").read_text().splitlines()[0])
+    ) | {"primitive_wall_s", "sim_s"}
     frames = imageio.mimread(out / "episode_000.mp4", memtest=False)
     assert len(frames) > 20 and frames[0].shape == (120, 160, 3)
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     runs = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id], "tags.env = 'robosuite'")
-    arts = {a.path for a in client.list_artifacts(runs[0].info.run_id)}
+    with_video = [r for r in runs if r.data.params.get("eval.workers") == "2"]
+    arts = {a.path for a in client.list_artifacts(with_video[0].info.run_id)}
     assert {"episode_000.mp4", "episode_000_final.png", "summary.json", "sweep_failure_p.png"} <= arts
-
-
-TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
-
-
-@pytest.mark.slow
-def test_one_and_two_workers_give_identical_episodes(tiny_checkpoint, tmp_path):
-    """Each worker builds its own env; episode i is seeded by (eval.seed, i), so outcomes do not depend on how
-    many processes ran them."""
-    rows = {}
-    for w in (1, 2):
-        _evaluate(
-            tmp_path,
-            f"w{w}",
-            "env=robosuite",
-            f"checkpoint={tiny_checkpoint}",
-            "eval.episodes=3",
-            "eval.failure_p=0.3",
-            "eval.baselines=[expert]",
-            "eval.max_steps=12",
-            f"eval.workers={w}",
-        )
-        lines = (tmp_path / f"w{w}" / "episodes.jsonl").read_text().splitlines()
-        rows[w] = [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in lines]
-    assert len(rows[1]) == 6 and rows[1] == rows[2]
-    assert any(r["injected"]["pick_slip"] + r["injected"]["misplace"] for r in rows[1])

@@ -48,29 +48,33 @@ def _runs(tmp: Path, experiment: str):
 
 
 @pytest.mark.slow
-def test_failure_sweep_on_joblib_records_one_run_per_job(tmp_path):
-    proc = _multirun(tmp_path, "fs", "experiment=failure_sweep", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    runs = _runs(tmp_path, "fs")
-    assert sorted(float(r.data.params["data/failure_p"]) for r in runs) == [0.0, 0.1, 0.2, 0.3, 0.5]
-    assert {r.info.status for r in runs} == {"FINISHED"}
-    assert len({r.data.tags["sweep_id"] for r in runs}) == 1
-    assert sorted(r.data.tags["sweep_job"] for r in runs) == ["0", "1", "2", "3", "4"]
-
-
-@pytest.mark.slow
-def test_four_parallel_jobs_one_failing_give_four_runs_and_a_nonzero_exit(tmp_path):
-    # eps=-1 passes the config checks and fails at run time, in torch.optim.Adam.
+@pytest.mark.usefixtures("seeded_store")
+def test_failure_sweep_on_joblib_records_one_run_per_job_and_a_failing_job_fails_alone(tmp_path):
+    """The failure_sweep preset's five values, crossed with an eps that fails at run time (eps=-1 passes the
+    config checks and fails in torch.optim.Adam): ten jobs on two joblib workers, one run each, the five failing
+    jobs FAILED, the others FINISHED, and a nonzero exit."""
     proc = _multirun(
-        tmp_path, "pj", "model.optimizer.eps=1e-8,1e-7,-1.0,1e-6", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"
+        tmp_path,
+        "fs",
+        "experiment=failure_sweep",
+        "model.optimizer.eps=1e-8,-1.0",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
     )
     assert proc.returncode != 0, "a failed job is reported, not swallowed"
-    runs = _runs(tmp_path, "pj")
-    status = {float(r.data.params["model/optimizer/eps"]): r.info.status for r in runs}
-    assert len(runs) == 4 and status == {1e-8: "FINISHED", 1e-7: "FINISHED", -1.0: "FAILED", 1e-6: "FINISHED"}
+    runs = _runs(tmp_path, "fs")
+    status = {
+        (float(r.data.params["data/failure_p"]), float(r.data.params["model/optimizer/eps"])): r.info.status
+        for r in runs
+    }
+    want = {(p, eps): "FINISHED" if eps > 0 else "FAILED" for p in (0.0, 0.1, 0.2, 0.3, 0.5) for eps in (1e-8, -1.0)}
+    assert len(runs) == 10 and status == want
+    assert len({r.data.tags["sweep_id"] for r in runs}) == 1
+    assert sorted(int(r.data.tags["sweep_job"]) for r in runs) == list(range(10))
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_submitit_local_runs_two_jobs(tmp_path):
     proc = _multirun(
         tmp_path, "sl", "data.failure_p=0.1,0.2", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"
@@ -82,6 +86,7 @@ def test_submitit_local_runs_two_jobs(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_optuna_search_completes_and_reports_the_best_trial(tmp_path):
     proc = _multirun(tmp_path, "op", "hparams_search=optuna", "hydra.sweeper.n_trials=4")
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -87,9 +87,14 @@ def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("label,value", [("action", 4), ("action", 7), ("place", 10)])
-def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_with_no_run(tmp_path, label, value):
-    """Labels edited in the cache, its SHA-256 recomputed: train.py says which file and what, exits 2, logs no run."""
+@pytest.mark.parametrize("label,value,through", [("action", 4, "train.py"), ("action", 7, "run_training"),
+                                                 ("place", 10, "run_training")])  # fmt: skip
+def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_with_no_run(
+    tmp_path, label, value, through
+):
+    """Labels edited in the cache, its SHA-256 recomputed: train.py says which file and what, exits 2, logs no run.
+    One case goes through the command line; the others through what it runs (`run_training`), which raises the
+    `ConfigError` that train.py prints as that line."""
     import hashlib
     import json
 
@@ -121,10 +126,23 @@ def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_w
     meta["sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
     meta_path.write_text(json.dumps(meta))
 
-    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and str(npz) in lines[0] and f"include {value}" in lines[0] and "must be in" in lines[0]
+    if through == "train.py":
+        proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        lines = [line for line in proc.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1, proc.stderr[-2000:]
+        message = lines[0]
+    else:
+        from src.config.errors import ConfigError
+        from src.training.run import run_training
+
+        cfg = compose_train(["debug=tiny", "data.n_train=8", "data.n_val=4", "data.n_test=4", "data.n_long=2"],
+                            tmp_path)  # fmt: skip
+        with pytest.raises(ConfigError) as refused:
+            run_training(cfg)
+        message = str(refused.value)
+        assert "\n" not in message
+    assert str(npz) in message and f"include {value}" in message and "must be in" in message, message
     assert not (tmp_path / "mlruns").exists(), "no MLflow store or run is created"
 
 

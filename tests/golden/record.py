@@ -71,23 +71,33 @@ def cpu_level() -> str:
 ONEDNN_LEVELS = {"sse41": "sse41", "avx2": "avx2", "avx512_core": "avx512"}
 
 
-def machine_key() -> str:
+def machine_key(kernels: dict[str, str] | None = None) -> str:
     """What decides the float rounding of a CPU run: the architecture, the processor's vector level, the ATen
-    kernels PyTorch took (``ATEN_CPU_CAPABILITY`` caps them) and the cap on oneDNN's (``ONEDNN_MAX_CPU_ISA``)."""
-    import torch
+    kernels PyTorch took (``ATEN_CPU_CAPABILITY`` caps them) and the cap on oneDNN's (``ONEDNN_MAX_CPU_ISA``).
 
-    aten = torch.backends.cpu.get_cpu_capability().lower()
-    onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "max").lower()
+    ``kernels``: environment variables the runs get on top of this process's (see `record`); their ATen level is
+    read from a process started with them, since this one's torch has already chosen its own."""
+    if kernels:
+        env = {**os.environ, **kernels}
+        ask = "import torch; print(torch.backends.cpu.get_cpu_capability())"
+        aten = subprocess.run([sys.executable, "-c", ask], env=env, check=True, capture_output=True, text=True)
+        aten = aten.stdout.strip().lower()
+    else:
+        import torch
+
+        env = os.environ
+        aten = torch.backends.cpu.get_cpu_capability().lower()
+    onednn = env.get("ONEDNN_MAX_CPU_ISA", "max").lower()
     # A cap at the processor's own level caps nothing: oneDNN takes the same kernels as with no cap.
     if ONEDNN_LEVELS.get(onednn) == cpu_level():
         onednn = "max"
     return f"{platform.machine()}-{cpu_level()}-aten_{aten}-onednn_{onednn}"
 
 
-def _run(script: str, tmp: Path, name: str, *overrides: str) -> None:
+def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
     cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={tmp / name}",
            f"paths.cache_dir={tmp / 'cache'}", f"paths.mlruns_dir={tmp / 'mlruns'}"]  # fmt: skip
-    subprocess.run(cmd, cwd=REPO, check=True, capture_output=True, text=True)
+    subprocess.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True)
 
 
 def _untimed(summary: dict) -> dict:
@@ -98,20 +108,21 @@ def _untimed(summary: dict) -> dict:
     }
 
 
-def evaluations(tmp: Path, checkpoint: Path) -> dict:
+def evaluations(tmp: Path, checkpoint: Path, kernels: dict[str, str] | None = None) -> dict:
     """The two grid evaluations of ``checkpoint`` (one episode at a time, and batched), timings left out."""
     out = {}
     for name, extra in EVALUATIONS.items():
-        _run("evaluate.py", tmp, name, f"checkpoint={checkpoint}", *EVAL_OVERRIDES, *extra)
+        _run("evaluate.py", tmp, name, f"checkpoint={checkpoint}", *EVAL_OVERRIDES, *extra, kernels=kernels)
         out[name] = json.loads(json.dumps(_untimed(json.loads((tmp / name / "summary.json").read_text()))))
     return out
 
 
-def record(tmp: Path) -> dict:
-    """The fixed-seed training run's metric histories and the evaluations of its best checkpoint."""
+def record(tmp: Path, kernels: dict[str, str] | None = None) -> dict:
+    """The fixed-seed training run's metric histories and the evaluations of its best checkpoint; ``kernels``:
+    environment variables for its processes, such as ``{"ATEN_CPU_CAPABILITY": "default"}``."""
     from mlflow.tracking import MlflowClient
 
-    _run("train.py", tmp, "train", *TRAIN_OVERRIDES)
+    _run("train.py", tmp, "train", *TRAIN_OVERRIDES, kernels=kernels)
     client = MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
     exp = client.get_experiment_by_name("golden")
     (run,) = client.search_runs([exp.experiment_id])
@@ -120,7 +131,7 @@ def record(tmp: Path) -> dict:
         for k in sorted(run.data.metrics)
         if not k.startswith(MACHINE_METRICS)
     }
-    out = {"train": train, **evaluations(tmp, tmp / "train" / "checkpoints" / "best.ckpt")}
+    out = {"train": train, **evaluations(tmp, tmp / "train" / "checkpoints" / "best.ckpt", kernels)}
     return json.loads(json.dumps(out))  # the same JSON round trip as a recorded file
 
 
