@@ -17,8 +17,9 @@ import requests
 
 from tests.conftest import REPO
 
-# A real mlflow server and real training runs.
-pytestmark = pytest.mark.slow
+# A real mlflow server and real training runs; one test worker takes them all, so that the server and the run
+# trained against it (module fixtures) are made once.
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mlflow-server")]
 
 BIN = Path(sys.executable).parent
 MODEL = "swap-planner-test"
