@@ -68,7 +68,9 @@ def server(tmp_path_factory):
             "--workers",
             "1",
         ],
-        env=_env(),
+        # No job runner: MLflow 3 starts huey consumer processes for its GenAI jobs, 16 of them over this module
+        # at ~3 s of CPU each, which nothing here uses.
+        env=_env(MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false"),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,

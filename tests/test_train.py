@@ -54,6 +54,19 @@ def test_short_run_logs_metrics_config_and_checkpoint(tmp_path, tiny_overrides):
     assert ckpt["policy_spec"]["encoder"] == {"name": "discrete", "grid_size": 10}
     assert ckpt["policy_spec"]["net"]["num_layers"] == 3
 
+    # A second run in the same output directory: Lightning writes best-v1.ckpt beside the first run's best.ckpt;
+    # the second run gets its own, as checkpoints/best.ckpt, and nothing of the first.
+    again = run_training(compose_train([*tiny_overrides, "logger.experiment_name=t", "seed=1"], tmp_path))
+    assert again["run_id"] != metrics["run_id"]
+    arts = [a.path for a in client.list_artifacts(again["run_id"], "checkpoints")]
+    assert arts == ["checkpoints/best.ckpt"], arts
+    got = Path(client.download_artifacts(again["run_id"], "checkpoints/best.ckpt", str(tmp_path / "dl2")))
+    own = torch.load(tmp_path / "out" / "checkpoints" / "best-v1.ckpt", map_location="cpu", weights_only=False)
+    theirs = torch.load(got, map_location="cpu", weights_only=False)
+    assert theirs["policy_spec"]["mlflow_run_id"] == again["run_id"]
+    assert all(torch.equal(theirs["state_dict"][k], v) for k, v in own["state_dict"].items())
+    assert not all(torch.equal(ckpt["state_dict"][k], v) for k, v in own["state_dict"].items())
+
 
 @pytest.mark.slow
 def test_seed_fixes_metrics(tmp_path, tiny_overrides):

@@ -8,6 +8,8 @@ model, how to draw the sweep plots) comes in as a callable.
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 import traceback
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -25,6 +27,8 @@ LOGGER_EXTRAS = ("register_model", "system_metrics")
 RUN_SPECIFIC_KEYS = ("paths", "hydra", "resume", "ckpt_path", "logger")
 # Tags that identify a run and stay those of the command that started it when the run is resumed.
 IDENTITY_TAGS = ("overrides", "command", "output_dir", "sweep_id", "sweep_job")
+# The one name a run's best checkpoint has among its artifacts (``checkpoints/best.ckpt``).
+BEST_CHECKPOINT = "best.ckpt"
 
 
 def open_training_logger(cfg: DictConfig, run_id: str | None, out_dir: Path):
@@ -127,10 +131,22 @@ def finish_training_run(
     except ValueError as exc:  # no validation history (e.g. trainer.limit_val_batches=0): nothing to draw
         logging.getLogger(__name__).warning("no paper figures: %s", exc)
     if best:
-        client.log_artifact(run_id, best, "checkpoints")
+        log_file_as(client, run_id, Path(best), "checkpoints", BEST_CHECKPOINT)
         if "planner_model" not in run.data.tags:
             log_model(Path(best))
     client.set_terminated(run_id, "FINISHED")
+
+
+def log_file_as(client, run_id: str, path: Path, artifact_dir: str, name: str) -> None:
+    """Log ``path`` as ``artifact_dir/name``. In a reused ``hydra.run.dir`` Lightning versions a new run's file
+    (``best-v1.ckpt``) beside the earlier run's; each run still gets its own file, under the one name."""
+    with tempfile.TemporaryDirectory() as d:
+        named = Path(d) / name
+        try:
+            os.link(path, named)
+        except OSError:  # another file system, or no hard links there
+            shutil.copyfile(path, named)
+        client.log_artifact(run_id, str(named), artifact_dir)
 
 
 def log_evaluation_run(
