@@ -138,3 +138,52 @@ def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):
     lines = [x for x in proc.stderr.splitlines() if x.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and key in lines[0], proc.stderr
     assert not (tmp_path / "mlruns").exists()
+
+
+TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
+
+
+def _untimed_rows(path: Path) -> list[dict]:
+    return [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in path.read_text().splitlines()]
+
+
+def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny_checkpoint, tmp_path):
+    """kill -9 of one of evaluate.py's episode workers: a new pool runs the episodes not yet returned, with the
+    same seeds, so the run ends as one without the kill (exit 0, the same episodes.jsonl and summary)."""
+    import time
+
+    import psutil
+
+    common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=3000", "eval.baselines=[expert]", "eval.max_steps=30"]
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "evaluate.py",
+            *common,
+            "eval.workers=2",
+            f"hydra.run.dir={tmp_path}/killed",
+            f"paths.mlruns_dir={tmp_path}/mlruns",
+        ],  # fmt: skip
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    jsonl = tmp_path / "killed" / "episodes.jsonl"
+    deadline = time.time() + 240
+    while not (jsonl.exists() and len(jsonl.read_text().splitlines()) >= 100):
+        assert proc.poll() is None and time.time() < deadline, "evaluate.py ended before a worker could be killed"
+        time.sleep(0.02)
+    workers = [c for c in psutil.Process(proc.pid).children() if "spawn_main" in " ".join(c.cmdline())]
+    assert len(workers) == 2, workers
+    workers[0].kill()
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out[-3000:]
+    assert "an episode worker died" in out, out[-3000:]
+
+    reference = run_evaluation(compose_eval([*common, "eval.workers=1"], tmp_path / "ref"))
+    assert _untimed_rows(jsonl) == _untimed_rows(tmp_path / "ref" / "out" / "episodes.jsonl")
+    killed = json.loads((tmp_path / "killed" / "summary.json").read_text())
+    for policy in ("lstm", "expert"):
+        assert killed[policy]["success_rate"] == reference[policy]["success_rate"]
+        assert killed[policy]["episodes"] == reference[policy]["episodes"] == 3000

@@ -1,13 +1,22 @@
 """Episodes across processes (``eval.workers``): each worker builds its own env and policies once, and every
-episode ``i`` is still ``env.reset(seed=[seed, i])``, so the results do not depend on the number of workers."""
+episode ``i`` is still ``env.reset(seed=[seed, i])``, so the results do not depend on the number of workers, nor on
+a worker that died and whose episodes a new pool ran again."""
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from src.task.world import FailureModel
+
+log = logging.getLogger(__name__)
+
+# How many times one policy's episodes get a new pool after a worker died, before the error propagates: a
+# worker killed from outside is replaced, one that crashes on every try (a broken env) is not retried forever.
+MAX_POOL_RESTARTS = 3
 
 _WORKER: dict = {}  # this worker process's env, policies and settings (set by `_init_worker`)
 
@@ -62,19 +71,42 @@ class EpisodePool:
     (name -> ("checkpoint", local path) | ("expert", grid size) | ("pddl",)), built on first use."""
 
     def __init__(self, workers: int, env_cfg: dict, grid_size: int, recipes: dict, out_dir: Path):
+        self.workers, self.initargs = workers, (env_cfg, grid_size, recipes, str(out_dir))
+        self.restarts = 0  # pools started again after a worker died, over this pool's life
+        self._pool = self._start()
+
+    def _start(self) -> ProcessPoolExecutor:
         # spawn, not fork: MuJoCo's renderer and torch's threads do not survive a fork.
-        self._pool = ProcessPoolExecutor(
-            workers,
+        return ProcessPoolExecutor(
+            self.workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(env_cfg, grid_size, recipes, str(out_dir)),
+            initargs=self.initargs,
         )
 
     def episodes(self, name: str, failures: FailureModel, max_steps: int, seed: int, n: int, filmed: bool):
-        """Episode dicts 0..n-1 of policy ``name``, in order, as they finish."""
-        futures = [self._pool.submit(_episode, name, failures, max_steps, seed, i, filmed) for i in range(n)]
-        for f in futures:
-            yield f.result()
+        """Episode dicts 0..n-1 of policy ``name``, in order, as they finish.
+
+        A worker that dies (killed, out of memory) breaks the whole pool; a new pool then runs the episodes not yet
+        returned, with the same seeds, up to `MAX_POOL_RESTARTS` times."""
+        done, restarts = 0, 0
+        while done < n:
+            try:
+                futures = [
+                    self._pool.submit(_episode, name, failures, max_steps, seed, i, filmed) for i in range(done, n)
+                ]
+                for f in futures:
+                    episode = f.result()
+                    done += 1
+                    yield episode
+            except BrokenProcessPool:
+                if restarts == MAX_POOL_RESTARTS:
+                    raise
+                restarts += 1
+                self.restarts += 1
+                log.warning("an episode worker died: a new pool runs episodes %d..%d of %s again", done, n - 1, name)
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = self._start()
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
