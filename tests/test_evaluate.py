@@ -187,3 +187,55 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
     for policy in ("lstm", "expert"):
         assert killed[policy]["success_rate"] == reference[policy]["success_rate"]
         assert killed[policy]["episodes"] == reference[policy]["episodes"] == 3000
+
+
+def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_checkpoint, tmp_path):
+    """SIGTERM while the sweep runs: exit 143; the summary holds both policies and the sweep points that finished;
+    the MLflow run, which had each policy's metrics as it finished, is KILLED with the summary attached."""
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "evaluate.py",
+            f"checkpoint={tiny_checkpoint}",
+            "eval.episodes=50",
+            "eval.baselines=[expert]",
+            "eval.sweep.failure_p=[0.0,0.2,0.4]",
+            "eval.sweep.episodes=3000",
+            f"hydra.run.dir={out}",
+            f"paths.mlruns_dir={tmp_path}/mlruns",
+        ],  # fmt: skip
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    summary = out / "summary.json"
+    deadline = time.time() + 240
+    while True:
+        assert proc.poll() is None and time.time() < deadline, "evaluate.py ended before the sweep could be stopped"
+        try:
+            done = json.loads(summary.read_text())
+        except (OSError, ValueError):  # not there yet, or caught mid-write
+            done = {}
+        if done.get("sweeps", {}).get("failure_p", {}).get("lstm"):
+            break
+        time.sleep(0.02)
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
+    assert run.info.status == "RUNNING" and "expert/success_rate" in run.data.metrics, "logged as each finished"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-3000:]
+
+    kept = json.loads(summary.read_text())
+    assert kept["lstm"]["episodes"] == kept["expert"]["episodes"] == 50
+    table = kept["sweeps"]["failure_p"]
+    assert len(table["lstm"]) >= 1 and sum(len(rows) for rows in table.values()) < 6, "stopped mid-sweep"
+    run = client.get_run(run.info.run_id)
+    assert run.info.status == "KILLED"
+    assert run.data.metrics["lstm/success_rate"] == kept["lstm"]["success_rate"]
+    assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}

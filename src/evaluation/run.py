@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 from pathlib import Path
 
 import hydra
@@ -20,13 +21,13 @@ from src.envs.base import EnvConfigError
 from src.evaluation.evaluate import evaluate_batch, evaluate_policy
 from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
-from src.evaluation.report import NOT_POLICIES, SWEEP_COLUMNS, plot_sweeps, write_reports
+from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
 from src.evaluation.validation import validate_eval_config
 from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
 from src.policies.lstm import BatchPlanner, Planner
 from src.task.world import FailureModel, failure_model
-from src.tracking.runs import log_evaluation_run
+from src.tracking.runs import EvaluationRun, SigtermInterrupts
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +104,9 @@ def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> Episode
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
+    """Every policy on the same seeded episodes, then the sweeps; the summary is rewritten, and the MLflow run
+    gets the metrics, as each policy and sweep point finishes. SIGTERM or Ctrl-C keeps what is done (summary,
+    MLflow run KILLED; SIGTERM exits 143); a crash keeps it too (FAILED)."""
     validate_eval_config(cfg)
     planner = load_planner(cfg.checkpoint, cfg)
     extra = {label: load_planner(path, cfg) for label, path in (cfg.eval.compare_checkpoints or {}).items()}
@@ -122,81 +126,113 @@ def run_evaluation(cfg: DictConfig) -> dict:
     if e.batched and env.name != "grid":
         env.close()
         raise ConfigError(f"eval.batched=true steps grid episodes as arrays; it does not run on env={env.name}")
+    condition = {"failure_p": e.failure_p, "disturb_p": e.disturb_p}
+    results: dict = {
+        "condition": {
+            "env": env.name,
+            **condition,
+            "episodes": e.episodes,
+            "max_steps": e.max_steps,
+            "seed": e.seed,
+            **({"robot": env.robot} if hasattr(env, "robot") else {}),
+        },
+    }
     try:
-        condition = {"failure_p": e.failure_p, "disturb_p": e.disturb_p}
-        results: dict = {
-            "condition": {
-                "env": env.name,
-                **condition,
-                "episodes": e.episodes,
-                "max_steps": e.max_steps,
-                "seed": e.seed,
-                **({"robot": env.robot} if hasattr(env, "robot") else {}),
-            },
-        }
-        watch = video_watch(env, out_dir)
-        filmed = getattr(env, "video", {}).get("policy", "lstm")
-        pool = episode_pool(cfg, env, policies, out_dir)
-        try:
-            for name, policy in policies.items():
-                rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
-                try:
-                    results[name] = evaluate_condition(
-                        policy,
-                        env,
-                        e.episodes,
-                        eval_failures(e),
-                        e,
-                        record=rec,
-                        progress=f"{env.name} {name}",
-                        name=name,
-                        pool=pool,
-                        watch=watch if name == filmed else None,
-                    )
-                finally:
-                    rec.close()
-                log.info("%s: success %.4f", name, results[name]["success_rate"])
-            sweeps = run_sweeps(e, policies, env, pool)
-        finally:
-            if pool is not None:
-                pool.close()
-    finally:
+        run = open_evaluation_run(cfg, planner, env.name)
+    except BaseException:
         env.close()
-    if sweeps:
-        results["sweeps"] = sweeps
+        raise
+    with SigtermInterrupts() as sigterm:
+        try:
+            try:
+                _evaluate_all(cfg, env, policies, results, condition, out_dir, run)
+            finally:
+                env.close()
+        except BaseException as exc:
+            # What finished is kept: the summary of the finished policies and sweep points, and the MLflow run.
+            reports = write_reports(results, out_dir)
+            if run is not None:
+                interrupted = isinstance(exc, KeyboardInterrupt)
+                run.finish(_artifacts(out_dir, reports), None, "KILLED" if interrupted else "FAILED")
+            if sigterm.received:
+                raise SystemExit(128 + signal.SIGTERM) from exc
+            raise
     # The numbers first: written and logged before any figure is drawn, so a plot can never lose them.
     reports = write_reports(results, out_dir)
-    log_to_mlflow(cfg, planner, results, out_dir, reports)
+    if run is None:
+        plot_sweeps(results, out_dir)
+    else:
+        run.finish(_artifacts(out_dir, reports), lambda: plot_sweeps(results, out_dir))
+        results["mlflow_run_id"] = run.run_id
     return results
 
 
-def run_sweeps(e: DictConfig, policies: dict, env, pool=None) -> dict:
-    """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included)."""
-    sweeps = {}
+def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_dir: Path, run) -> None:
+    """The policies, then the sweeps, into ``results``; the summary rewritten after each."""
+    e = cfg.eval
+    watch = video_watch(env, out_dir)
+    filmed = getattr(env, "video", {}).get("policy", "lstm")
+    pool = episode_pool(cfg, env, policies, out_dir)
+    try:
+        for name, policy in policies.items():
+            rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
+            try:
+                results[name] = evaluate_condition(
+                    policy,
+                    env,
+                    e.episodes,
+                    eval_failures(e),
+                    e,
+                    record=rec,
+                    progress=f"{env.name} {name}",
+                    name=name,
+                    pool=pool,
+                    watch=watch if name == filmed else None,
+                )
+            finally:
+                rec.close()
+            log.info("%s: success %.4f", name, results[name]["success_rate"])
+            write_reports(results, out_dir)
+            if run is not None:
+                run.log_metrics(policy_metrics(name, results[name]))
+        run_sweeps(e, policies, env, pool, results, out_dir, run)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir: Path, run=None) -> None:
+    """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included), into
+    ``results["sweeps"]``: each point is in the summary (and the MLflow run, stepped by its index) as it finishes."""
     for key in ("failure_p", "disturb_p"):
         values = e.sweep.get(key)
         if not values:
             continue
-        table = {}
+        table = results.setdefault("sweeps", {}).setdefault(key, {})
         for name, policy in policies.items():
-            rows = []
-            for v in values:
+            rows = table.setdefault(name, [])
+            for index, v in enumerate(values):
                 fm = eval_failures(e, failure_p=v) if key == "failure_p" else eval_failures(e, disturb_p=v)
                 s = evaluate_condition(
                     policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name, pool=pool
                 )
                 rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
-            table[name] = rows
-        sweeps[key] = table
-    return sweeps
+                write_reports(results, out_dir)
+                if run is not None:
+                    run.log_metrics({f"{name}/sweep_{key}/{k}": float(s[k]) for k in SWEEP_COLUMNS}, step=index)
 
 
-def log_to_mlflow(cfg: DictConfig, planner: Planner, results: dict, out_dir: Path, reports: list[Path]) -> str | None:
-    """An evaluation run, tagged with the training run it evaluates: metrics and reports first, then plots."""
+def policy_metrics(name: str, summary: dict) -> dict[str, float]:
+    """A policy's summary as MLflow metrics, ``<policy>/<key>``: its numbers, not its flags or tables."""
+    return {
+        f"{name}/{k}": float(v) for k, v in summary.items() if isinstance(v, int | float) and not isinstance(v, bool)
+    }
+
+
+def open_evaluation_run(cfg: DictConfig, planner: Planner, env_name: str) -> EvaluationRun | None:
+    """The evaluation's MLflow run (None with ``logger`` off), tagged with the training run it evaluates."""
     if cfg.get("logger") is None:
-        plot_sweeps(results, out_dir)
         return None
-    env_name = results["condition"]["env"]
     tags = {"run_type": "eval", "env": env_name}
     if planner.metadata.get("mlflow_run_id"):
         tags["training_run_id"] = planner.metadata["mlflow_run_id"]
@@ -204,14 +240,8 @@ def log_to_mlflow(cfg: DictConfig, planner: Planner, results: dict, out_dir: Pat
     params = {f"eval.{k}": str(v) for k, v in flat["eval"].items()}
     params.update({f"env.{k}": str(v) for k, v in flat["env"].items() if k != "_target_"})
     params["checkpoint"] = str(cfg.checkpoint)
-    metrics = {
-        f"{name}/{k}": float(v)
-        for name, summary in results.items()
-        if name not in NOT_POLICIES and isinstance(summary, dict)
-        for k, v in summary.items()
-        if isinstance(v, int | float) and not isinstance(v, bool)
-    }
-    artifacts = [*reports, out_dir / "episodes.jsonl", *sorted(out_dir.glob("episode_*"))]
-    rid = log_evaluation_run(cfg.logger, tags, params, metrics, artifacts, lambda: plot_sweeps(results, out_dir))
-    results["mlflow_run_id"] = rid
-    return rid
+    return EvaluationRun(cfg.logger, tags, params)
+
+
+def _artifacts(out_dir: Path, reports: list[Path]) -> list[Path]:
+    return [*reports, out_dir / "episodes.jsonl", *sorted(out_dir.glob("episode_*"))]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import tempfile
 import traceback
 from collections.abc import Callable, Iterable
@@ -149,34 +150,60 @@ def log_file_as(client, run_id: str, path: Path, artifact_dir: str, name: str) -
         client.log_artifact(run_id, str(named), artifact_dir)
 
 
-def log_evaluation_run(
-    logger_cfg: DictConfig,
-    tags: dict[str, str],
-    params: dict[str, str],
-    metrics: dict[str, float],
-    artifacts: Iterable[Path],
-    plots: Callable[[], list[Path]],
-) -> str:
-    """One evaluation run: params, metrics and artifacts first, then the plots ``plots()`` draws, so that a
-    figure that fails can never lose the numbers; FINISHED, or FAILED on any error. Returns the run id."""
-    from mlflow.tracking import MlflowClient
+class SigtermInterrupts:
+    """While active, SIGTERM raises KeyboardInterrupt in the main thread, so that a run is closed as KILLED as on
+    Ctrl-C, unless ``deferred`` (inside ``trainer.fit``, whose own handler stops at the next batch). ``received``
+    says whether one came; a process then exits 128 + 15."""
 
-    exp_id = ensure_experiment(logger_cfg.tracking_uri, logger_cfg.experiment_name, logger_cfg.artifact_location)
-    client = MlflowClient(logger_cfg.tracking_uri)
-    run = client.create_run(exp_id, run_name=f"eval-{tags.get('env', 'run')}", tags={**run_tags(), **tags})
-    rid = run.info.run_id
-    try:
-        for k, v in params.items():
-            client.log_param(rid, k, v[:6000])
+    deferred = False
+    received = False
+
+    def __enter__(self):
+        self._previous = signal.signal(signal.SIGTERM, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.received = True
+        if not self.deferred:
+            raise KeyboardInterrupt("SIGTERM")
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGTERM, self._previous)
+
+
+class EvaluationRun:
+    """One evaluation's MLflow run, opened before its episodes: metrics are logged as each policy and sweep point
+    finishes, so a run that dies keeps what it finished; the reports, then the plots, at the end (a figure that
+    fails can never lose the numbers). Closed FINISHED, KILLED (SIGTERM, Ctrl-C) or FAILED."""
+
+    def __init__(self, logger_cfg: DictConfig, tags: dict[str, str], params: dict[str, str]):
+        from mlflow.tracking import MlflowClient
+
+        exp_id = ensure_experiment(logger_cfg.tracking_uri, logger_cfg.experiment_name, logger_cfg.artifact_location)
+        self.client = MlflowClient(logger_cfg.tracking_uri)
+        run = self.client.create_run(exp_id, run_name=f"eval-{tags.get('env', 'run')}", tags={**run_tags(), **tags})
+        self.run_id = run.info.run_id
+        try:
+            for k, v in params.items():
+                self.client.log_param(self.run_id, k, v[:6000])
+        except BaseException:
+            self.client.set_terminated(self.run_id, "FAILED")
+            raise
+
+    def log_metrics(self, metrics: dict[str, float], step: int = 0) -> None:
         for k, v in metrics.items():
-            client.log_metric(rid, k, v)
-        for path in artifacts:
-            if path.exists():
-                client.log_artifact(rid, str(path))
-        for path in plots():
-            client.log_artifact(rid, str(path))
-        client.set_terminated(rid, "FINISHED")
-    except BaseException:
-        client.set_terminated(rid, "FAILED")
-        raise
-    return rid
+            self.client.log_metric(self.run_id, k, v, step=step)
+
+    def finish(self, artifacts: Iterable[Path], plots: Callable[[], list[Path]] | None, status: str = "FINISHED"):
+        """The artifacts, then the plots ``plots()`` draws (none when interrupted), then ``status``; FAILED if
+        any of it fails."""
+        try:
+            for path in artifacts:
+                if path.exists():
+                    self.client.log_artifact(self.run_id, str(path))
+            for path in plots() if plots is not None else []:
+                self.client.log_artifact(self.run_id, str(path))
+            self.client.set_terminated(self.run_id, status)
+        except BaseException:
+            self.client.set_terminated(self.run_id, "FAILED")
+            raise

@@ -15,7 +15,13 @@ from omegaconf import DictConfig, open_dict
 
 from src.callbacks.timing import FitTimer
 from src.config.errors import ConfigError
-from src.tracking.runs import close_failed_run, finish_training_run, log_config, open_training_logger
+from src.tracking.runs import (
+    SigtermInterrupts,
+    close_failed_run,
+    finish_training_run,
+    log_config,
+    open_training_logger,
+)
 from src.tracking.store import start_system_metrics
 from src.training.builder import build
 from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
@@ -30,26 +36,6 @@ def set_threads(threads: int | None) -> int:
     return n
 
 
-class _SigtermOutsideFit:
-    """SIGTERM outside ``trainer.fit`` (data generation, testing) raises KeyboardInterrupt, so the run
-    is closed as KILLED. Inside fit, Lightning's own handler stops cleanly at the next batch."""
-
-    in_fit = False
-    received = False
-
-    def __enter__(self):
-        self._previous = signal.signal(signal.SIGTERM, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        self.received = True
-        if not self.in_fit:
-            raise KeyboardInterrupt("SIGTERM")
-
-    def __exit__(self, *exc):
-        signal.signal(signal.SIGTERM, self._previous)
-
-
 def run_training(cfg: DictConfig) -> dict[str, float]:
     """Validate, then data -> model -> Trainer -> fit -> test -> MLflow; return the final metrics.
 
@@ -59,7 +45,7 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
     the best checkpoint are in it; a kill before that leaves it resumable.
     """
     validate_train_config(cfg)
-    with _SigtermOutsideFit() as sigterm:
+    with SigtermInterrupts() as sigterm:
         try:
             return _run(cfg, sigterm)
         except (KeyboardInterrupt, SystemExit) as exc:
@@ -69,7 +55,7 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
             raise
 
 
-def _run(cfg: DictConfig, sigterm: _SigtermOutsideFit) -> dict[str, float]:
+def _run(cfg: DictConfig, sigterm: SigtermInterrupts) -> dict[str, float]:
     resume_ckpt, resume_run_id = resume_target(cfg)
     mark_orphans_killed(cfg)
     key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
@@ -150,11 +136,11 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
 
     A resumed run whose epochs were all done (killed while testing) fits nothing and goes straight to the test.
     """
-    sigterm.in_fit = True
+    sigterm.deferred = True  # inside fit, Lightning's own handler stops cleanly at the next batch
     try:
         trainer.fit(model, datamodule=datamodule, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
     finally:
-        sigterm.in_fit = False
+        sigterm.deferred = False
     fit_seconds = fit_timer.seconds  # this process's share plus what the interrupted ones spent
     if trainer.interrupted:
         raise KeyboardInterrupt("training was interrupted")
