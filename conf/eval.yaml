@@ -37,3 +37,6 @@ eval:
     episodes: 1000
   # Further checkpoints evaluated beside `checkpoint`, as {label: path}.
   compare_checkpoints: {}
+  # Go on with the interrupted evaluation in hydra.run.dir (its episodes.jsonl, summary.json and MLflow run)
+  # instead of starting again; it must be the same evaluation (checkpoint, eval.*, env.*).
+  resume: false

@@ -154,7 +154,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
 
     import psutil
 
-    common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=3000", "eval.baselines=[expert]", "eval.max_steps=30"]
+    common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -186,7 +186,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
     killed = json.loads((tmp_path / "killed" / "summary.json").read_text())
     for policy in ("lstm", "expert"):
         assert killed[policy]["success_rate"] == reference[policy]["success_rate"]
-        assert killed[policy]["episodes"] == reference[policy]["episodes"] == 3000
+        assert killed[policy]["episodes"] == reference[policy]["episodes"] == 1000
 
 
 def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_checkpoint, tmp_path):
@@ -202,9 +202,10 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
             "evaluate.py",
             f"checkpoint={tiny_checkpoint}",
             "eval.episodes=50",
+            "eval.max_steps=30",
             "eval.baselines=[expert]",
             "eval.sweep.failure_p=[0.0,0.2,0.4]",
-            "eval.sweep.episodes=3000",
+            "eval.sweep.episodes=500",
             f"hydra.run.dir={out}",
             f"paths.mlruns_dir={tmp_path}/mlruns",
         ],  # fmt: skip
@@ -239,3 +240,62 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
     assert run.info.status == "KILLED"
     assert run.data.metrics["lstm/success_rate"] == kept["lstm"]["success_rate"]
     assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
+
+    # eval.resume=true keeps the finished policies and sweep points and runs the rest, into the same run.
+    resumed = subprocess.run([*proc.args, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    final = json.loads(summary.read_text())
+    assert final["lstm"] == kept["lstm"] and final["expert"] == kept["expert"]
+    for name, rows in table.items():
+        assert final["sweeps"]["failure_p"][name][: len(rows)] == rows
+    assert {name: len(rows) for name, rows in final["sweeps"]["failure_p"].items()} == {"lstm": 3, "expert": 3}
+    (again,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
+    assert again.info.run_id == run.info.run_id and again.info.status == "FINISHED"
+    assert len(client.get_metric_history(run.info.run_id, "expert/sweep_failure_p/success_rate")) == 3
+
+
+def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_uninterrupted_result(
+    tiny_checkpoint, tmp_path
+):
+    """SIGTERM while the LSTM's episodes run, then the same command with eval.resume=true: it goes on from the
+    episodes in episodes.jsonl, in the same MLflow run, and ends with the episodes and summary of a run never
+    stopped. A resume into a directory of another evaluation, or of none, is refused with one line."""
+    import signal
+    import time
+
+    common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
+    out = tmp_path / "o"
+    command = [sys.executable, "evaluate.py", *common, f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"]
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    jsonl = out / "episodes.jsonl"
+    deadline = time.time() + 240
+    while not (jsonl.exists() and len(jsonl.read_text().splitlines()) >= 100):
+        assert proc.poll() is None and time.time() < deadline, "evaluate.py ended before it could be stopped"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-3000:]
+    kept = len(jsonl.read_text().splitlines())
+    assert 100 <= kept < 1000, kept
+
+    resumed = subprocess.run([*command, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    reference = run_evaluation(compose_eval([*common, "eval.workers=1"], tmp_path / "ref"))
+    assert _untimed_rows(jsonl) == _untimed_rows(tmp_path / "ref" / "out" / "episodes.jsonl")
+    got = json.loads((out / "summary.json").read_text())
+    for policy in ("lstm", "expert"):
+        untimed = {k: v for k, v in got[policy].items() if not k.startswith("latency")}
+        assert untimed == {k: v for k, v in reference[policy].items() if not k.startswith("latency")}, policy
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
+    assert run.info.status == "FINISHED" and run.data.metrics["lstm/success_rate"] == got["lstm"]["success_rate"]
+
+    for extra, words in ((["eval.seed=9"], "eval.seed differs"), ([], "holds no interrupted evaluation")):
+        cfg = compose_eval([*common, *extra, "eval.resume=true"], tmp_path / ("other" if extra else "none"))
+        if extra:
+            with open_dict(cfg):
+                cfg.paths.output_dir = str(out)
+        before = jsonl.read_text()
+        with pytest.raises(ConfigError, match=words) as refused:
+            run_evaluation(cfg)
+        assert "\n" not in str(refused.value) and jsonl.read_text() == before

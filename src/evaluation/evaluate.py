@@ -28,22 +28,26 @@ def evaluate_policy(
     watch: Callable[[int], contextlib.AbstractContextManager] | None = None,
     pool: EpisodePool | None = None,
     name: str = "lstm",
+    done: list[dict] | None = None,
 ) -> dict:
     """The summary of ``episodes`` closed-loop episodes in ``env``.
 
     Episode ``i`` is ``env.reset(seed=[seed, i])``, so every policy, and every env, meets the same episodes.
     ``record`` gets each episode's dict; ``watch(i)``, if given, wraps episode ``i`` (a video recorder). With a
     ``pool``, the episodes of policy ``name`` run in its worker processes, each with its own env; the results
-    come back in episode order, the same as in one process.
+    come back in episode order, the same as in one process. ``done``: episodes 0..k-1 as an interrupted
+    evaluation recorded them; the others run from k (their latencies stand in as their recorded medians).
     """
     env.failures = failures
+    results = list(done or [])[:episodes]
+    latencies = [np.array([e["latency_ns_median"]]) for e in results]
+    first = len(results)
     if pool is not None:
-        stream = pool.episodes(name, failures, max_steps, seed, episodes, filmed=watch is not None)
+        stream = pool.episodes(name, failures, max_steps, seed, episodes, filmed=watch is not None, first=first)
     else:
-        stream = (_one_episode(policy, env, i, max_steps, seed, watch) for i in range(episodes))
-    results, latencies = [], []
-    bar = tqdm(stream, total=episodes, desc=progress, disable=progress is None, mininterval=1.0)
-    for i, ep in enumerate(bar):
+        stream = (_one_episode(policy, env, i, max_steps, seed, watch) for i in range(first, episodes))
+    bar = tqdm(stream, total=episodes, initial=first, desc=progress, disable=progress is None, mininterval=1.0)
+    for i, ep in enumerate(bar, start=first):
         ep["episode"] = i
         episode_latencies = ep.pop("latencies_ns")
         ep["latency_ns_median"] = float(np.median(episode_latencies))

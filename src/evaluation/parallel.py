@@ -84,12 +84,12 @@ class EpisodePool:
             initargs=self.initargs,
         )
 
-    def episodes(self, name: str, failures: FailureModel, max_steps: int, seed: int, n: int, filmed: bool):
-        """Episode dicts 0..n-1 of policy ``name``, in order, as they finish.
+    def episodes(self, name: str, failures: FailureModel, max_steps: int, seed: int, n: int, filmed: bool, first=0):
+        """Episode dicts first..n-1 of policy ``name``, in order, as they finish.
 
         A worker that dies (killed, out of memory) breaks the whole pool; a new pool then runs the episodes not yet
         returned, with the same seeds, up to `MAX_POOL_RESTARTS` times."""
-        done, restarts = 0, 0
+        done, restarts = first, 0
         while done < n:
             try:
                 futures = [

@@ -22,6 +22,7 @@ from src.evaluation.evaluate import evaluate_batch, evaluate_policy
 from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
+from src.evaluation.resume import Resumed, load_resumable, start_output
 from src.evaluation.validation import validate_eval_config
 from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
@@ -118,6 +119,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     threadpool_limits(threads)
     e = cfg.eval
     out_dir = Path(cfg.paths.output_dir)
+    resumed = load_resumable(cfg, out_dir)  # before anything is written: a wrong resume is refused
     out_dir.mkdir(parents=True, exist_ok=True)
     policies = {"lstm": planner, **extra}
     policies.update({name: build_baseline(name, planner.grid_size) for name in e.baselines or []})
@@ -138,14 +140,15 @@ def run_evaluation(cfg: DictConfig) -> dict:
         },
     }
     try:
-        run = open_evaluation_run(cfg, planner, env.name)
+        run = open_evaluation_run(cfg, planner, env.name, resumed.mlflow_run_id if resumed else None)
+        start_output(cfg, out_dir, resumed, run.run_id if run else None)
     except BaseException:
         env.close()
         raise
     with SigtermInterrupts() as sigterm:
         try:
             try:
-                _evaluate_all(cfg, env, policies, results, condition, out_dir, run)
+                _evaluate_all(cfg, env, policies, results, condition, out_dir, run, resumed or Resumed())
             finally:
                 env.close()
         except BaseException as exc:
@@ -167,14 +170,20 @@ def run_evaluation(cfg: DictConfig) -> dict:
     return results
 
 
-def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_dir: Path, run) -> None:
-    """The policies, then the sweeps, into ``results``; the summary rewritten after each."""
+def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_dir: Path, run, resumed: Resumed):
+    """The policies, then the sweeps, into ``results``; the summary rewritten after each. What ``resumed`` had
+    finished is taken as it was: whole policies and sweep points, and each policy's first episodes."""
     e = cfg.eval
     watch = video_watch(env, out_dir)
     filmed = getattr(env, "video", {}).get("policy", "lstm")
     pool = episode_pool(cfg, env, policies, out_dir)
+    if resumed.sweeps:
+        results["sweeps"] = resumed.sweeps
     try:
         for name, policy in policies.items():
+            if name in resumed.summaries:
+                results[name] = resumed.summaries[name]
+                continue
             rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
             try:
                 results[name] = evaluate_condition(
@@ -188,6 +197,7 @@ def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_
                     name=name,
                     pool=pool,
                     watch=watch if name == filmed else None,
+                    done=resumed.episodes.get(name),
                 )
             finally:
                 rec.close()
@@ -212,6 +222,8 @@ def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir:
         for name, policy in policies.items():
             rows = table.setdefault(name, [])
             for index, v in enumerate(values):
+                if index < len(rows):  # finished before an interruption (eval.resume=true)
+                    continue
                 fm = eval_failures(e, failure_p=v) if key == "failure_p" else eval_failures(e, disturb_p=v)
                 s = evaluate_condition(
                     policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name, pool=pool
@@ -229,8 +241,11 @@ def policy_metrics(name: str, summary: dict) -> dict[str, float]:
     }
 
 
-def open_evaluation_run(cfg: DictConfig, planner: Planner, env_name: str) -> EvaluationRun | None:
-    """The evaluation's MLflow run (None with ``logger`` off), tagged with the training run it evaluates."""
+def open_evaluation_run(
+    cfg: DictConfig, planner: Planner, env_name: str, resume_run_id: str | None = None
+) -> EvaluationRun | None:
+    """The evaluation's MLflow run (None with ``logger`` off), tagged with the training run it evaluates; with
+    ``resume_run_id``, the interrupted evaluation's run."""
     if cfg.get("logger") is None:
         return None
     tags = {"run_type": "eval", "env": env_name}
@@ -240,7 +255,7 @@ def open_evaluation_run(cfg: DictConfig, planner: Planner, env_name: str) -> Eva
     params = {f"eval.{k}": str(v) for k, v in flat["eval"].items()}
     params.update({f"env.{k}": str(v) for k, v in flat["env"].items() if k != "_target_"})
     params["checkpoint"] = str(cfg.checkpoint)
-    return EvaluationRun(cfg.logger, tags, params)
+    return EvaluationRun(cfg.logger, tags, params, resume_run_id)
 
 
 def _artifacts(out_dir: Path, reports: list[Path]) -> list[Path]:

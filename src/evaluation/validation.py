@@ -33,8 +33,9 @@ def validate_eval_config(cfg: DictConfig) -> None:
     unknown = [b for b in baselines if b not in BASELINES]
     if unknown:
         raise ConfigError(f"eval.baselines={list(baselines)} is not allowed; choose from {list(BASELINES)}")
-    if not isinstance(e.get("batched", False), bool):
-        raise ConfigError(f"eval.batched={e.batched!r} is not allowed; eval.batched must be true or false")
+    for key in ("batched", "resume"):
+        if not isinstance(e.get(key, False), bool):
+            raise ConfigError(f"eval.{key}={e[key]!r} is not allowed; eval.{key} must be true or false")
     for key in ("failure_p", "disturb_p"):
         values = e.sweep.get(key)
         if values is None:

@@ -176,11 +176,18 @@ class EvaluationRun:
     finishes, so a run that dies keeps what it finished; the reports, then the plots, at the end (a figure that
     fails can never lose the numbers). Closed FINISHED, KILLED (SIGTERM, Ctrl-C) or FAILED."""
 
-    def __init__(self, logger_cfg: DictConfig, tags: dict[str, str], params: dict[str, str]):
+    def __init__(
+        self, logger_cfg: DictConfig, tags: dict[str, str], params: dict[str, str], resume_run_id: str | None = None
+    ):
+        """A new run, or with ``resume_run_id`` that interrupted evaluation's run, RUNNING again."""
         from mlflow.tracking import MlflowClient
 
         exp_id = ensure_experiment(logger_cfg.tracking_uri, logger_cfg.experiment_name, logger_cfg.artifact_location)
         self.client = MlflowClient(logger_cfg.tracking_uri)
+        if resume_run_id is not None:
+            self.run_id = resume_run_id
+            self.client.update_run(resume_run_id, status="RUNNING")
+            return
         run = self.client.create_run(exp_id, run_name=f"eval-{tags.get('env', 'run')}", tags={**run_tags(), **tags})
         self.run_id = run.info.run_id
         try:

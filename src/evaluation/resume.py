@@ -1,0 +1,116 @@
+"""Going on with an interrupted evaluation (``eval.resume=true``, the same ``hydra.run.dir``): the episodes in its
+``episodes.jsonl``, the policies and sweep points in its ``summary.json``, and its MLflow run, all checked against
+what the evaluation is (``evaluation.json``), so that a resumed evaluation ends as an uninterrupted one would."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from src.config.errors import ConfigError
+
+IDENTITY_FILE = "evaluation.json"
+EPISODES_FILE = "episodes.jsonl"
+SUMMARY_FILE = "summary.json"
+# eval.* keys that change how the episodes run, not which: left out of the identity.
+NOT_IDENTITY = ("workers", "resume")
+
+
+@dataclass
+class Resumed:
+    """What an interrupted evaluation had finished: per policy, its episode rows in order (``episodes``) or its
+    whole summary (``summaries``), the sweep tables, and its MLflow run."""
+
+    episodes: dict[str, list[dict]] = field(default_factory=dict)
+    summaries: dict[str, dict] = field(default_factory=dict)
+    sweeps: dict = field(default_factory=dict)
+    mlflow_run_id: str | None = None
+
+
+def identity(cfg: DictConfig) -> dict:
+    """What decides an evaluation's episodes and results: the checkpoints, eval.* (but workers) and env.*."""
+    flat = OmegaConf.to_container(cfg, resolve=True)
+    return {
+        "checkpoint": str(cfg.checkpoint),
+        "eval": {k: v for k, v in flat["eval"].items() if k not in NOT_IDENTITY},
+        "env": {k: v for k, v in flat["env"].items() if k != "video"},
+    }
+
+
+def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
+    """With ``eval.resume=true``, what ``out_dir`` holds of this same evaluation; a `ConfigError` (one line) when it
+    holds none or another one's. Reads only: nothing is written or removed here."""
+    if not cfg.eval.get("resume"):
+        return None
+    path = out_dir / IDENTITY_FILE
+    if not path.is_file():
+        raise ConfigError(
+            f"eval.resume=true: {out_dir} holds no interrupted evaluation ({IDENTITY_FILE} is missing); "
+            "set hydra.run.dir to the directory of the evaluation to resume, or leave eval.resume out"
+        )
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"eval.resume=true: {path} cannot be read ({exc}); leave eval.resume out") from exc
+    want = identity(cfg)
+    if stored.get("identity") != want:
+        diff = _first_difference(stored.get("identity", {}), want)
+        raise ConfigError(
+            f"eval.resume=true: {out_dir} holds another evaluation ({diff} differs); resume it with the same "
+            "checkpoint, eval.* and env.* values, or use another hydra.run.dir"
+        )
+    resumed = Resumed(mlflow_run_id=stored.get("mlflow_run_id"))
+    summary_path = out_dir / SUMMARY_FILE
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        resumed.summaries = {k: v for k, v in summary.items() if k not in ("condition", "sweeps", "mlflow_run_id")}
+        resumed.sweeps = summary.get("sweeps", {})
+    condition = ("failure_p", "disturb_p")
+    for row in _rows(out_dir / EPISODES_FILE):
+        episode = {k: v for k, v in row.items() if k not in ("policy", *condition)}
+        resumed.episodes.setdefault(row["policy"], []).append(episode)
+    for name, rows in resumed.episodes.items():
+        if [r["episode"] for r in rows] != list(range(len(rows))):
+            raise ConfigError(f"eval.resume=true: {out_dir / EPISODES_FILE} has {name}'s episodes out of order")
+    return resumed
+
+
+def start_output(cfg: DictConfig, out_dir: Path, resumed: Resumed | None, mlflow_run_id: str | None) -> None:
+    """``out_dir`` ready for this evaluation: a new one starts with no episodes of an earlier one in the same
+    directory; a resumed one keeps its rows, less a line torn by the kill. Records its identity and run."""
+    episodes = out_dir / EPISODES_FILE
+    if resumed is None:
+        episodes.unlink(missing_ok=True)
+    elif episodes.exists():
+        rows = _rows(episodes)
+        episodes.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    record = {"identity": identity(cfg), "mlflow_run_id": mlflow_run_id}
+    (out_dir / IDENTITY_FILE).write_text(json.dumps(record, indent=1) + "\n")
+
+
+def _rows(path: Path) -> list[dict]:
+    """The complete JSON lines of ``path`` (a kill can leave the last one half-written)."""
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            break
+    return rows
+
+
+def _first_difference(stored: dict, want: dict, prefix: str = "") -> str:
+    for key in sorted(set(stored) | set(want)):
+        a, b = stored.get(key), want.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            found = _first_difference(a, b, f"{prefix}{key}.")
+            if found:
+                return found
+        elif a != b:
+            return f"{prefix}{key}"
+    return ""
