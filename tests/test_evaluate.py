@@ -191,7 +191,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
 
 def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_checkpoint, tmp_path):
     """SIGTERM while the sweep runs: exit 143; the summary holds both policies and the sweep points that finished;
-    the MLflow run, which had each policy's metrics as it finished, is KILLED with the summary attached."""
+    the MLflow run, which got their metrics as each finished, is KILLED with the summary attached."""
     import signal
     import time
 
@@ -225,21 +225,22 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
         if done.get("sweeps", {}).get("failure_p", {}).get("lstm"):
             break
         time.sleep(0.02)
-    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
-    (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
-    assert run.info.status == "RUNNING" and "expert/success_rate" in run.data.metrics, "logged as each finished"
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err[-3000:]
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
 
     kept = json.loads(summary.read_text())
     assert kept["lstm"]["episodes"] == kept["expert"]["episodes"] == 50
     table = kept["sweeps"]["failure_p"]
     assert len(table["lstm"]) >= 1 and sum(len(rows) for rows in table.values()) < 6, "stopped mid-sweep"
-    run = client.get_run(run.info.run_id)
     assert run.info.status == "KILLED"
     assert run.data.metrics["lstm/success_rate"] == kept["lstm"]["success_rate"]
     assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
+    # An interrupted run gets its artifacts and status only, so these metrics were logged as each point finished.
+    history = client.get_metric_history(run.info.run_id, "lstm/sweep_failure_p/success_rate")
+    assert [m.value for m in sorted(history, key=lambda m: m.step)] == [r["success_rate"] for r in table["lstm"]]
 
     # eval.resume=true keeps the finished policies and sweep points and runs the rest, into the same run.
     resumed = subprocess.run([*proc.args, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)

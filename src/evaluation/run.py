@@ -148,7 +148,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     with SigtermInterrupts() as sigterm:
         try:
             try:
-                _evaluate_all(cfg, env, policies, results, condition, out_dir, run, resumed or Resumed())
+                _evaluate_all(cfg, env, policies, results, condition, out_dir, run, resumed or Resumed(), sigterm)
             finally:
                 env.close()
         except BaseException as exc:
@@ -170,9 +170,12 @@ def run_evaluation(cfg: DictConfig) -> dict:
     return results
 
 
-def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_dir: Path, run, resumed: Resumed):
-    """The policies, then the sweeps, into ``results``; the summary rewritten after each. What ``resumed`` had
-    finished is taken as it was: whole policies and sweep points, and each policy's first episodes."""
+def _evaluate_all(
+    cfg, env, policies: dict, results: dict, condition: dict, out_dir: Path, run, resumed: Resumed, sigterm
+):
+    """The policies, then the sweeps, into ``results``; the summary rewritten after each, with a SIGTERM held
+    until a result, its summary and its metrics are all in. What ``resumed`` had finished is taken as it was:
+    whole policies and sweep points, and each policy's first episodes."""
     e = cfg.eval
     watch = video_watch(env, out_dir)
     filmed = getattr(env, "video", {}).get("policy", "lstm")
@@ -186,7 +189,7 @@ def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_
                 continue
             rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
             try:
-                results[name] = evaluate_condition(
+                summary = evaluate_condition(
                     policy,
                     env,
                     e.episodes,
@@ -201,17 +204,19 @@ def _evaluate_all(cfg, env, policies: dict, results: dict, condition: dict, out_
                 )
             finally:
                 rec.close()
-            log.info("%s: success %.4f", name, results[name]["success_rate"])
-            write_reports(results, out_dir)
-            if run is not None:
-                run.log_metrics(policy_metrics(name, results[name]))
-        run_sweeps(e, policies, env, pool, results, out_dir, run)
+            with sigterm.held():
+                results[name] = summary
+                write_reports(results, out_dir)
+                if run is not None:
+                    run.log_metrics(policy_metrics(name, summary))
+            log.info("%s: success %.4f", name, summary["success_rate"])
+        run_sweeps(e, policies, env, pool, results, out_dir, run, sigterm)
     finally:
         if pool is not None:
             pool.close()
 
 
-def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir: Path, run=None) -> None:
+def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir: Path, run, sigterm) -> None:
     """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included), into
     ``results["sweeps"]``: each point is in the summary (and the MLflow run, stepped by its index) as it finishes."""
     for key in ("failure_p", "disturb_p"):
@@ -228,10 +233,11 @@ def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir:
                 s = evaluate_condition(
                     policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name, pool=pool
                 )
-                rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
-                write_reports(results, out_dir)
-                if run is not None:
-                    run.log_metrics({f"{name}/sweep_{key}/{k}": float(s[k]) for k in SWEEP_COLUMNS}, step=index)
+                with sigterm.held():
+                    rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
+                    write_reports(results, out_dir)
+                    if run is not None:
+                        run.log_metrics({f"{name}/sweep_{key}/{k}": float(s[k]) for k in SWEEP_COLUMNS}, step=index)
 
 
 def policy_metrics(name: str, summary: dict) -> dict[str, float]:

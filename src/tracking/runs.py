@@ -7,6 +7,7 @@ model, how to draw the sweep plots) comes in as a callable.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -169,6 +170,18 @@ class SigtermInterrupts:
 
     def __exit__(self, *exc):
         signal.signal(signal.SIGTERM, self._previous)
+
+    @contextlib.contextmanager
+    def held(self):
+        """A SIGTERM in the block interrupts at its end, so that what the block records stays together (a
+        summary and its metrics)."""
+        self.deferred = True
+        try:
+            yield
+        finally:
+            self.deferred = False
+        if self.received:
+            raise KeyboardInterrupt("SIGTERM")
 
 
 class EvaluationRun:
