@@ -143,6 +143,10 @@ def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):
 TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
 
 
+def _evaluate_args(out: Path, mlruns: Path, *overrides: str) -> list[str]:
+    return [sys.executable, "evaluate.py", *overrides, f"hydra.run.dir={out}", f"paths.mlruns_dir={mlruns}"]
+
+
 def _untimed_rows(path: Path) -> list[dict]:
     return [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in path.read_text().splitlines()]
 
@@ -156,14 +160,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
 
     common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "evaluate.py",
-            *common,
-            "eval.workers=2",
-            f"hydra.run.dir={tmp_path}/killed",
-            f"paths.mlruns_dir={tmp_path}/mlruns",
-        ],  # fmt: skip
+        _evaluate_args(tmp_path / "killed", tmp_path / "mlruns", *common, "eval.workers=2"),
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -197,18 +194,16 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
 
     out = tmp_path / "o"
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "evaluate.py",
+        _evaluate_args(
+            out,
+            tmp_path / "mlruns",
             f"checkpoint={tiny_checkpoint}",
             "eval.episodes=50",
             "eval.max_steps=30",
             "eval.baselines=[expert]",
             "eval.sweep.failure_p=[0.0,0.2,0.4]",
             "eval.sweep.episodes=500",
-            f"hydra.run.dir={out}",
-            f"paths.mlruns_dir={tmp_path}/mlruns",
-        ],  # fmt: skip
+        ),  # fmt: skip
         cwd=REPO,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -266,7 +261,7 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
 
     common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
     out = tmp_path / "o"
-    command = [sys.executable, "evaluate.py", *common, f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"]
+    command = _evaluate_args(out, tmp_path / "mlruns", *common)
     proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     jsonl = out / "episodes.jsonl"
     deadline = time.time() + 240
