@@ -11,6 +11,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from src.config.errors import ConfigError
+from src.evaluation.report import NOT_POLICIES
 
 IDENTITY_FILE = "evaluation.json"
 EPISODES_FILE = "episodes.jsonl"
@@ -66,7 +67,7 @@ def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
     summary_path = out_dir / SUMMARY_FILE
     if summary_path.is_file():
         summary = json.loads(summary_path.read_text())
-        resumed.summaries = {k: v for k, v in summary.items() if k not in ("condition", "sweeps", "mlflow_run_id")}
+        resumed.summaries = {k: v for k, v in summary.items() if k not in NOT_POLICIES}
         resumed.sweeps = summary.get("sweeps", {})
     condition = ("failure_p", "disturb_p")
     for row in _rows(out_dir / EPISODES_FILE):

@@ -22,7 +22,7 @@ from src.evaluation.evaluate import evaluate_batch, evaluate_policy
 from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
-from src.evaluation.resume import Resumed, load_resumable, start_output
+from src.evaluation.resume import EPISODES_FILE, Resumed, load_resumable, start_output
 from src.evaluation.validation import validate_eval_config
 from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
@@ -187,7 +187,7 @@ def _evaluate_all(
             if name in resumed.summaries:
                 results[name] = resumed.summaries[name]
                 continue
-            rec = JsonlRecorder(out_dir / "episodes.jsonl", name, condition)
+            rec = JsonlRecorder(out_dir / EPISODES_FILE, name, condition)
             try:
                 summary = evaluate_condition(
                     policy,
@@ -265,4 +265,4 @@ def open_evaluation_run(
 
 
 def _artifacts(out_dir: Path, reports: list[Path]) -> list[Path]:
-    return [*reports, out_dir / "episodes.jsonl", *sorted(out_dir.glob("episode_*"))]
+    return [*reports, out_dir / EPISODES_FILE, *sorted(out_dir.glob("episode_*"))]
