@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 import yaml
 from mlflow.tracking import MlflowClient
 
+from src.config.sweeps import sweep_jobs
 from tests.conftest import REPO
-
-# Real sweeps of train.py.
-pytestmark = pytest.mark.slow
+from tests.helpers import EPOCH_SLEEP, FAULT
 
 TINY = [
     "debug=tiny",
@@ -27,19 +29,51 @@ TINY = [
 ]
 
 
-def _multirun(tmp: Path, experiment: str, *overrides: str, timeout=900) -> subprocess.CompletedProcess:
-    args = [
+def _multirun_args(tmp: Path, experiment: str, *overrides: str, tiny=TINY) -> list[str]:
+    return [
         sys.executable,
         "train.py",
         "-m",
         *overrides,
-        *TINY,
+        *tiny,
         f"logger.experiment_name={experiment}",
         f"paths.mlruns_dir={tmp / 'mlruns'}",
         f"paths.cache_dir={tmp / 'cache'}",
         f"hydra.sweep.dir={tmp / 'sweep'}",
     ]
+
+
+def _multirun(tmp: Path, experiment: str, *overrides: str, timeout=900) -> subprocess.CompletedProcess:
+    args = _multirun_args(tmp, experiment, *overrides)
     return subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+def test_the_failure_sweep_preset_expands_to_its_five_jobs():
+    """What the basic sweeper launches for ``-m experiment=failure_sweep``, from the preset's sweeper params."""
+    jobs = sweep_jobs(["experiment=failure_sweep", "seed=3"], REPO / "conf", "train")
+    assert jobs == [
+        ["experiment=failure_sweep", "seed=3", f"data.failure_p={p}"] for p in ("0.0", "0.1", "0.2", "0.3", "0.5")
+    ]
+
+
+@pytest.mark.parametrize(
+    "bad,named",
+    [("data.failure_p=0.1,1.5", "[data.failure_p=1.5] data.failure_p"), ("hydra.launcher.n_jobs=0", "n_jobs=0")],
+)
+def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp_path):
+    proc = subprocess.run(
+        _multirun_args(tmp_path, "bad", bad, "hydra/launcher=processes"),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr[-3000:]
+    assert named in lines[0] and ("allowed" in lines[0] or "must be" in lines[0]), lines[0]
+    assert (
+        not (tmp_path / "mlruns").exists() and not (tmp_path / "sweep").exists() and not (tmp_path / "cache").exists()
+    )
 
 
 def _runs(tmp: Path, experiment: str):
@@ -49,28 +83,76 @@ def _runs(tmp: Path, experiment: str):
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_failure_sweep_on_joblib_records_one_run_per_job_and_a_failing_job_fails_alone(tmp_path):
-    """The failure_sweep preset's five values, crossed with an eps that fails at run time (eps=-1 passes the
-    config checks and fails in torch.optim.Adam): ten jobs on two joblib workers, one run each, the five failing
-    jobs FAILED, the others FINISHED, and a nonzero exit."""
+def test_a_failing_joblib_job_fails_alone(tmp_path):
+    """eps=-1 passes the config checks and fails in torch.optim.Adam: on two joblib workers that job's run is
+    FAILED, the other FINISHED, and the sweep exits nonzero."""
     proc = _multirun(
-        tmp_path,
-        "fs",
-        "experiment=failure_sweep",
-        "model.optimizer.eps=1e-8,-1.0",
-        "hydra/launcher=joblib",
-        "hydra.launcher.n_jobs=2",
+        tmp_path, "fs", "model.optimizer.eps=1e-8,-1.0", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"
     )
     assert proc.returncode != 0, "a failed job is reported, not swallowed"
-    runs = _runs(tmp_path, "fs")
-    status = {
-        (float(r.data.params["data/failure_p"]), float(r.data.params["model/optimizer/eps"])): r.info.status
-        for r in runs
-    }
-    want = {(p, eps): "FINISHED" if eps > 0 else "FAILED" for p in (0.0, 0.1, 0.2, 0.3, 0.5) for eps in (1e-8, -1.0)}
-    assert len(runs) == 10 and status == want
-    assert len({r.data.tags["sweep_id"] for r in runs}) == 1
-    assert sorted(int(r.data.tags["sweep_job"]) for r in runs) == list(range(10))
+    status = {float(r.data.params["model/optimizer/eps"]): r.info.status for r in _runs(tmp_path, "fs")}
+    assert status == {1e-8: "FINISHED", -1.0: "FAILED"}
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
+def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resumes(tmp_path):
+    """Three jobs on hydra/launcher=processes, two at a time. A kill -9 of job #1 in its second epoch: #0 finishes
+    with every metric, #2 starts, and the sweep marks #1's run KILLED itself. Then a SIGTERM to the sweep stops #2,
+    whose run closes as KILLED. The summary line names both and the sweep exits 143; resume=true then finishes #1
+    in that same MLflow run. (On joblib the same kill ends every running job: README, Sweeps.)"""
+    tiny = [o for o in TINY if not o.startswith("trainer.max_epochs")] + ["trainer.max_epochs=2", FAULT]
+    args = _multirun_args(tmp_path, "pk", "data.failure_p=0.0,0.1,0.2", "hydra/launcher=processes", tiny=tiny)
+    log = tmp_path / "sweep.log"
+
+    def wait_for(what, done):
+        deadline = time.monotonic() + 300
+        while not done():
+            assert proc.poll() is None and time.monotonic() < deadline, f"{what}: {log.read_text()[-3000:]}"
+            time.sleep(0.05)
+
+    def status(job: str):
+        run = {r.data.tags.get("sweep_job"): r for r in _runs(tmp_path, "pk")}.get(job)
+        return run and run.info.status
+
+    with log.open("w") as out:
+        proc = subprocess.Popen(
+            args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"}
+        )
+        sweep = tmp_path / "sweep"
+        wait_for("job 1's first epoch", (sweep / "1" / "checkpoints" / "last.ckpt").exists)
+        os.kill(int((sweep / "1" / ".lock").read_text()), signal.SIGKILL)
+        wait_for("job 1 marked KILLED", lambda: status("1") == "KILLED")
+        wait_for("job 0 finished", lambda: status("0") == "FINISHED")
+        wait_for("job 2's first epoch", (sweep / "2" / "checkpoints" / "last.ckpt").exists)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=300) == 128 + signal.SIGTERM
+    text = log.read_text()
+    assert (
+        "sweep: 2 of 3 jobs failed: #1 (data.failure_p=0.1) was killed by signal SIGKILL; "
+        "#2 (data.failure_p=0.2) was stopped by SIGTERM (exit status 143)"
+    ) in text, text[-3000:]
+    runs = {r.data.tags["sweep_job"]: r for r in _runs(tmp_path, "pk")}
+    assert {k: r.info.status for k, r in runs.items()} == {"0": "FINISHED", "1": "KILLED", "2": "KILLED"}
+    assert [float(runs[k].data.params["data/failure_p"]) for k in "012"] == [0.0, 0.1, 0.2]
+    assert len({r.data.tags["sweep_id"] for r in runs.values()}) == 1
+    finished = set(runs["0"].data.metrics)
+    assert set(runs["1"].data.metrics) < finished
+
+    resumed = subprocess.run(
+        [a for a in args if a not in ("-m", "hydra/launcher=processes", "data.failure_p=0.0,0.1,0.2")]
+        + ["data.failure_p=0.1"]
+        + ["resume=true", f"paths.resume_search_dirs=[{tmp_path / 'sweep'}]"]
+        + [f"hydra.run.dir={tmp_path / 'resumed'}"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    again = {r.data.tags["sweep_job"]: r for r in _runs(tmp_path, "pk")}
+    assert again["1"].info.run_id == runs["1"].info.run_id and again["1"].info.status == "FINISHED"
+    assert set(again["1"].data.metrics) == finished
 
 
 @pytest.mark.slow

@@ -8,3 +8,5 @@ job:
 callbacks:
   prepare_mlflow_store:
     _target_: src.callbacks.mlflow_store.PrepareMlflowStore
+  mark_lost_job_killed:
+    _target_: src.training.lost_jobs.MarkLostJobKilled

@@ -39,6 +39,7 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
     with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
         base = compose(config_name, overrides=fixed, return_hydra_config=True)
     GlobalHydra.instance().clear()
+    _check_launcher(base.hydra.launcher)
     sweeps = {o.get_key_element(): o for o in parsed if o.is_sweep_override()}
     for key, value in (base.hydra.sweeper.get("params") or {}).items():
         if key not in sweeps:
@@ -50,6 +51,15 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
         if values is not None:
             axes.append([f"{key}={v}" for v in values])
     return [fixed + list(combo) for combo in itertools.product(*axes)]
+
+
+def _check_launcher(launcher) -> None:
+    """A launcher's job count (joblib's and the processes launcher's ``n_jobs``) before it is built."""
+    n_jobs = launcher.get("n_jobs")
+    if isinstance(n_jobs, int) and not (n_jobs == -1 or n_jobs >= 1):
+        raise ConfigError(
+            f"hydra.launcher.n_jobs={n_jobs} is not allowed; it must be a number of jobs >= 1, or -1 (one per CPU)"
+        )
 
 
 def validate_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:

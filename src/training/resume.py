@@ -143,18 +143,19 @@ def mark_orphans_killed(cfg: DictConfig) -> list[str]:
     uri = str(cfg.logger.tracking_uri)
     if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
         return []  # no store yet, so no run in it (and no store is created here, outside the safe path)
+    return [run_id for run_file in _run_files(cfg) if (run_id := mark_killed_if_orphaned(cfg, run_file.parent))]
+
+
+def mark_killed_if_orphaned(cfg: DictConfig, run_dir: Path) -> str | None:
+    """The run of ``run_dir`` marked KILLED if it is RUNNING and no process holds its lock; its id, or None."""
     from mlflow.tracking import MlflowClient
 
-    marked = []
-    for run_file in _run_files(cfg):
-        info = _read_run_file(run_file)
-        if info is None:
-            continue
-        if _run_status(cfg, info) == "RUNNING" and not RunDirLock(run_file.parent).is_held_elsewhere():
-            MlflowClient(cfg.logger.tracking_uri).set_terminated(info["mlflow_run_id"], "KILLED")
-            marked.append(info["mlflow_run_id"])
-            log.warning("MLflow run %s was left RUNNING by a dead process; marked KILLED", info["mlflow_run_id"])
-    return marked
+    info = _read_run_file(run_dir / RUN_FILE) if (run_dir / RUN_FILE).is_file() else None
+    if info is None or _run_status(cfg, info) != "RUNNING" or RunDirLock(run_dir).is_held_elsewhere():
+        return None
+    MlflowClient(cfg.logger.tracking_uri).set_terminated(info["mlflow_run_id"], "KILLED")
+    log.warning("MLflow run %s was left RUNNING by a dead process; marked KILLED", info["mlflow_run_id"])
+    return info["mlflow_run_id"]
 
 
 def find_resumable(cfg: DictConfig, key: str) -> Path:

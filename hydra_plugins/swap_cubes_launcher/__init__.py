@@ -1,0 +1,1 @@
+"""The project's Hydra launcher plugin: ``hydra/launcher=processes`` (processes_launcher.py)."""
