@@ -37,6 +37,7 @@ eval:
     episodes: 1000
   # Further checkpoints evaluated beside `checkpoint`, as {label: path}.
   compare_checkpoints: {}
-  # Go on with the interrupted evaluation in hydra.run.dir (its episodes.jsonl, summary.json and MLflow run)
-  # instead of starting again; it must be the same evaluation (checkpoint, eval.*, env.*).
+  # Go on with an interrupted evaluation (its episodes.jsonl, summary.json and MLflow run) instead of starting
+  # again: the one in hydra.run.dir, else the newest unfinished one of the same checkpoint, eval.* and env.*
+  # under paths.resume_search_dirs.
   resume: false

@@ -253,9 +253,11 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
 def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_uninterrupted_result(
     tiny_checkpoint, tmp_path
 ):
-    """SIGTERM while the LSTM's episodes run, then the same command with eval.resume=true: it goes on from the
-    episodes in episodes.jsonl, in the same MLflow run, and ends with the episodes and summary of a run never
-    stopped. A resume into a directory of another evaluation, or of none, is refused with one line."""
+    """SIGTERM while the LSTM's episodes run, then the same command with eval.resume=true and a new run directory:
+    it finds the interrupted evaluation under paths.resume_search_dirs, goes on from the episodes in its
+    episodes.jsonl, in the same MLflow run, and ends with the episodes and summary of a run never stopped. A resume
+    into a directory of another evaluation or of a finished one, or with no unfinished one to find, is refused with
+    one line."""
     import signal
     import time
 
@@ -274,8 +276,11 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
     kept = len(jsonl.read_text().splitlines())
     assert 100 <= kept < 1000, kept
 
-    resumed = subprocess.run([*command, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    again = _evaluate_args(tmp_path / "again", tmp_path / "mlruns", *common, "eval.resume=true")
+    search = f"paths.resume_search_dirs=[{tmp_path}]"
+    resumed = subprocess.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert not (tmp_path / "again" / "episodes.jsonl").exists(), "the episodes went on in the interrupted directory"
     reference = run_evaluation(compose_eval([*common, "eval.workers=1"], tmp_path / "ref"))
     assert _untimed_rows(jsonl) == _untimed_rows(tmp_path / "ref" / "out" / "episodes.jsonl")
     got = json.loads((out / "summary.json").read_text())
@@ -286,9 +291,14 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
     (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
     assert run.info.status == "FINISHED" and run.data.metrics["lstm/success_rate"] == got["lstm"]["success_rate"]
 
-    for extra, words in ((["eval.seed=9"], "eval.seed differs"), ([], "holds no interrupted evaluation")):
-        cfg = compose_eval([*common, *extra, "eval.resume=true"], tmp_path / ("other" if extra else "none"))
-        if extra:
+    refusals = (
+        (["eval.seed=9"], "other", "eval.seed differs"),
+        ([], "finished", "has finished"),
+        ([search], "none", "no unfinished"),
+    )
+    for extra, name, words in refusals:
+        cfg = compose_eval([*common, *extra, "eval.resume=true"], tmp_path / name)
+        if name in ("other", "finished"):
             with open_dict(cfg):
                 cfg.paths.output_dir = str(out)
         before = jsonl.read_text()

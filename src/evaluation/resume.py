@@ -1,6 +1,8 @@
-"""Going on with an interrupted evaluation (``eval.resume=true``, the same ``hydra.run.dir``): the episodes in its
-``episodes.jsonl``, the policies and sweep points in its ``summary.json``, and its MLflow run, all checked against
-what the evaluation is (``evaluation.json``), so that a resumed evaluation ends as an uninterrupted one would."""
+"""Going on with an interrupted evaluation (``eval.resume=true``): the episodes in its ``episodes.jsonl``, the
+policies and sweep points in its ``summary.json``, and its MLflow run, all checked against what the evaluation is
+(``evaluation.json``), so that a resumed evaluation ends as an uninterrupted one would. It is found in
+``hydra.run.dir`` or, as train.py's ``resume=true`` finds a run, as the newest unfinished evaluation of this same
+identity under ``paths.resume_search_dirs``."""
 
 from __future__ import annotations
 
@@ -41,6 +43,28 @@ def identity(cfg: DictConfig) -> dict:
     }
 
 
+def resume_dir(cfg: DictConfig, out_dir: Path) -> Path:
+    """Where this evaluation writes: ``out_dir``, or with ``eval.resume=true`` and no evaluation in ``out_dir``, the
+    newest unfinished evaluation with this identity under ``paths.resume_search_dirs`` (``out_dir`` if none)."""
+    if not cfg.eval.get("resume") or (out_dir / IDENTITY_FILE).is_file():
+        return out_dir
+    want = identity(cfg)
+    found = [
+        p
+        for root in cfg.paths.resume_search_dirs
+        if Path(root).is_dir()
+        for p in Path(root).glob(f"**/{IDENTITY_FILE}")
+    ]
+    for path in sorted(found, key=lambda p: p.stat().st_mtime, reverse=True):
+        try:
+            stored = json.loads(path.read_text())
+        except (OSError, ValueError):  # a damaged record: not an evaluation this one can go on with
+            continue
+        if stored.get("identity") == want and not stored.get("finished"):
+            return path.parent
+    return out_dir
+
+
 def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
     """With ``eval.resume=true``, what ``out_dir`` holds of this same evaluation; a `ConfigError` (one line) when it
     holds none or another one's. Reads only: nothing is written or removed here."""
@@ -49,8 +73,9 @@ def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
     path = out_dir / IDENTITY_FILE
     if not path.is_file():
         raise ConfigError(
-            f"eval.resume=true: {out_dir} holds no interrupted evaluation ({IDENTITY_FILE} is missing); "
-            "set hydra.run.dir to the directory of the evaluation to resume, or leave eval.resume out"
+            f"eval.resume=true: no unfinished evaluation with this checkpoint, eval.* and env.* is in {out_dir} or "
+            f"under {list(cfg.paths.resume_search_dirs)}; set hydra.run.dir to the directory of the evaluation to "
+            "resume, or leave eval.resume out"
         )
     try:
         stored = json.loads(path.read_text())
@@ -62,6 +87,11 @@ def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
         raise ConfigError(
             f"eval.resume=true: {out_dir} holds another evaluation ({diff} differs); resume it with the same "
             "checkpoint, eval.* and env.* values, or use another hydra.run.dir"
+        )
+    if stored.get("finished"):
+        raise ConfigError(
+            f"eval.resume=true: the evaluation in {out_dir} has finished (its results are in {SUMMARY_FILE}); "
+            "leave eval.resume out to run it again"
         )
     resumed = Resumed(mlflow_run_id=stored.get("mlflow_run_id"))
     summary_path = out_dir / SUMMARY_FILE
@@ -90,6 +120,13 @@ def start_output(cfg: DictConfig, out_dir: Path, resumed: Resumed | None, mlflow
         episodes.write_text("".join(json.dumps(r) + "\n" for r in rows))
     record = {"identity": identity(cfg), "mlflow_run_id": mlflow_run_id}
     (out_dir / IDENTITY_FILE).write_text(json.dumps(record, indent=1) + "\n")
+
+
+def mark_finished(out_dir: Path) -> None:
+    """Recorded once everything is written, so that a later ``eval.resume=true`` does not pick this one."""
+    path = out_dir / IDENTITY_FILE
+    record = json.loads(path.read_text())
+    path.write_text(json.dumps({**record, "finished": True}, indent=1) + "\n")
 
 
 def _rows(path: Path) -> list[dict]:

@@ -22,7 +22,7 @@ from src.evaluation.evaluate import evaluate_batch, evaluate_policy
 from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
-from src.evaluation.resume import EPISODES_FILE, Resumed, load_resumable, start_output
+from src.evaluation.resume import EPISODES_FILE, Resumed, load_resumable, mark_finished, resume_dir, start_output
 from src.evaluation.validation import validate_eval_config
 from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
@@ -118,8 +118,10 @@ def run_evaluation(cfg: DictConfig) -> dict:
 
     threadpool_limits(threads)
     e = cfg.eval
-    out_dir = Path(cfg.paths.output_dir)
+    out_dir = resume_dir(cfg, Path(cfg.paths.output_dir))
     resumed = load_resumable(cfg, out_dir)  # before anything is written: a wrong resume is refused
+    if resumed is not None and out_dir != Path(cfg.paths.output_dir):
+        log.info("eval.resume=true: going on with the interrupted evaluation in %s", out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     policies = {"lstm": planner, **extra}
     policies.update({name: build_baseline(name, planner.grid_size) for name in e.baselines or []})
@@ -167,6 +169,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     else:
         run.finish(_artifacts(out_dir, reports), lambda: plot_sweeps(results, out_dir))
         results["mlflow_run_id"] = run.run_id
+    mark_finished(out_dir)
     return results
 
 
