@@ -103,7 +103,8 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
     """kill -9 at several moments of the first-time table setup; the store must work afterwards every time.
 
     The killed process runs what train.py runs to make its store (`ensure_experiment`), without train.py's
-    seconds of imports before it; a real train.py then logs a run into the last store."""
+    seconds of imports before it; then what train.py runs (`run_training`, in-process) logs a run into the last
+    store."""
     create = (
         "import sys; from src.tracking.store import ensure_experiment; ensure_experiment(sys.argv[1], 'kill-db', None)"
     )
@@ -127,10 +128,9 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
             MlflowClient(f"sqlite:///{db}").create_experiment("after-kill")
         except Exception as exc:
             raise AssertionError(f"killed {delay} s into store creation: {exc!r}") from exc
-    ok = subprocess.run(
-        _args(tmp, "run2", "kill-db", "trainer.max_epochs=1"), cwd=REPO, capture_output=True, text=True, timeout=300
-    )
-    assert ok.returncode == 0, ok.stderr[-2000:]
+    from src.training.run import run_training
+
+    run_training(compose_train(_args(tmp, "run2", "kill-db", "trainer.max_epochs=1")[2:], tmp))
     assert "FINISHED" in [r.info.status for r in _runs(tmp, "kill-db")]
 
 
@@ -143,15 +143,21 @@ def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
     last = tmp_path / "run1" / "checkpoints" / "last.ckpt"
     run_json = (tmp_path / "run1" / "run.json").read_text()
     (before,) = _runs(tmp_path, "ck")
+    # What train.py checks, in-process for two of them; the third through the command line (one line, exit 2).
+    import train as entry
+    from src.config.errors import ConfigError
+
     for extra, words in (
         (["model.net.hidden_size=32"], "model.net.hidden_size"),
         (["data.n_train=300"], "data.n_train"),
-        ([], "FINISHED"),
     ):
         args = _args(tmp_path, "run2", "ck", "trainer.max_epochs=2", *extra, f"ckpt_path={last}")
-        proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
-        lines = [x for x in proc.stderr.splitlines() if x.strip()]
-        assert proc.returncode == 2 and len(lines) == 1 and words in lines[0], proc.stderr[-2000:]
+        with pytest.raises(ConfigError, match=words):
+            entry.train(compose_train(args[2:], tmp_path))
+    args = _args(tmp_path, "run2", "ck", "trainer.max_epochs=2", f"ckpt_path={last}")
+    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+    lines = [x for x in proc.stderr.splitlines() if x.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "FINISHED" in lines[0], proc.stderr[-2000:]
     (after,) = _runs(tmp_path, "ck")
     assert after.info.status == "FINISHED" and after.data.tags == before.data.tags
     assert after.data.params == before.data.params
@@ -306,10 +312,9 @@ def test_a_run_killed_before_its_first_epoch_is_marked_killed_by_the_next_start(
     proc.wait()
     (run,) = _runs(tmp_path, "orphan")
     assert run.info.status == "RUNNING"
-    later = subprocess.run(
-        _args(tmp_path, "run2", "orphan", "trainer.max_epochs=1"), cwd=REPO, capture_output=True, text=True, timeout=300
-    )
-    assert later.returncode == 0, later.stderr[-2000:]
+    from src.training.run import run_training
+
+    run_training(compose_train(_args(tmp_path, "run2", "orphan", "trainer.max_epochs=1")[2:], tmp_path))  # in-process
     statuses = {r.info.run_id: r.info.status for r in _runs(tmp_path, "orphan")}
     assert statuses[run.info.run_id] == "KILLED"
 

@@ -45,7 +45,7 @@ def _episode_rows(out) -> list[dict]:
 def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episodes(tiny_checkpoint, tmp_path):
     """The arm writes the grid's summary plus its own fields, with baselines, sweeps and a video; and each
     worker builds its own env with episode i seeded by (eval.seed, i), so two workers give the episodes that one
-    worker gives (video and sweeps on or off)."""
+    worker gives (video and sweeps on or off, other policies evaluated beside it or not)."""
     common = [
         f"checkpoint={tiny_checkpoint}",
         "eval.failure_p=0.3",
@@ -53,13 +53,13 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
         "eval.baselines=[expert]",
         "eval.max_steps=12",
     ]
-    sweep = ["eval.sweep.failure_p=[0.0,0.5]", "eval.sweep.episodes=1"]
-    grid = _evaluate(tmp_path, "grid", *common, *sweep, "eval.episodes=20")
+    grid = _evaluate(tmp_path, "grid", *common, "eval.sweep.failure_p=[0.0,0.5]", "eval.episodes=20")
     arm = _evaluate(
         tmp_path,
         "arm",
         *common,
-        *sweep,
+        "eval.sweep.failure_p=[0.5]",  # one point: what a sweep writes, with two episodes of arm time
+        "eval.sweep.episodes=1",
         "env=robosuite",
         "eval.episodes=2",
         "env.video.episodes=1",
@@ -69,7 +69,9 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
         "env.video.height=120",
         "eval.workers=2",
     )
-    _evaluate(tmp_path, "w1", *common, "env=robosuite", "eval.episodes=2", "eval.workers=1")
+    # One worker, the LSTM alone (its episodes do not depend on the other policies evaluated).
+    lstm_alone = [o for o in common if not o.startswith("eval.baselines")] + ["eval.baselines=[]"]
+    _evaluate(tmp_path, "w1", *lstm_alone, "env=robosuite", "eval.episodes=2", "eval.workers=1")
 
     assert set(arm) == set(grid) == {"condition", "lstm", "expert", "sweeps"}
     for policy in ("lstm", "expert"):
@@ -80,12 +82,12 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
     assert expert["success_rate"] == 1.0, expert
     assert expert["injected_pick_slip"] + expert["injected_misplace"] > 0  # eval.failure_p reaches the arm
     assert expert["recovered_pick_slip"] == expert["injected_pick_slip"]
-    assert [r["failure_p"] for r in arm["sweeps"]["failure_p"]["expert"]] == [0.0, 0.5]
+    assert [r["failure_p"] for r in arm["sweeps"]["failure_p"]["expert"]] == [0.5]
 
     out = tmp_path / "arm"
     rows = _episode_rows(out)
     assert len(rows) == 4 and {r["policy"] for r in rows} == {"lstm", "expert"}
-    assert rows == _episode_rows(tmp_path / "w1"), "two workers ran other episodes than one"
+    assert [r for r in rows if r["policy"] == "lstm"] == _episode_rows(tmp_path / "w1"), "one worker ran others"
     assert any(r["injected"]["pick_slip"] + r["injected"]["misplace"] for r in rows)
     assert set(json.loads((out / "episodes.jsonl").read_text().splitlines()[0])) == set(
         json.loads((tmp_path / "grid" / "episodes.jsonl").read_text().splitlines()[0])

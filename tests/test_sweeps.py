@@ -14,7 +14,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from src.config.sweeps import sweep_jobs
-from tests.conftest import REPO
+from tests.conftest import REPO, compose_train
 from tests.helpers import EPOCH_SLEEP, FAULT
 
 TINY = [
@@ -139,17 +139,13 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
     finished = set(runs["0"].data.metrics)
     assert set(runs["1"].data.metrics) < finished
 
-    resumed = subprocess.run(
-        [a for a in args if a not in ("-m", "hydra/launcher=processes", "data.failure_p=0.0,0.1,0.2")]
-        + ["data.failure_p=0.1"]
-        + ["resume=true", f"paths.resume_search_dirs=[{tmp_path / 'sweep'}]"]
-        + [f"hydra.run.dir={tmp_path / 'resumed'}"],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    from src.training.run import run_training
+
+    # What `python train.py <job #1's overrides> resume=true` runs, in-process.
+    job1 = [a for a in args[3:] if a not in ("hydra/launcher=processes", "data.failure_p=0.0,0.1,0.2")]
+    run_training(
+        compose_train([*job1, "data.failure_p=0.1", "resume=true", f"paths.resume_search_dirs=[{sweep}]"], tmp_path)
     )
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
     again = {r.data.tags["sweep_job"]: r for r in _runs(tmp_path, "pk")}
     assert again["1"].info.run_id == runs["1"].info.run_id and again["1"].info.status == "FINISHED"
     assert set(again["1"].data.metrics) == finished
