@@ -58,11 +58,19 @@ def test_the_failure_sweep_preset_expands_to_its_five_jobs():
 
 @pytest.mark.parametrize(
     "bad,named",
-    [("data.failure_p=0.1,1.5", "[data.failure_p=1.5] data.failure_p"), ("hydra.launcher.n_jobs=0", "n_jobs=0")],
+    [
+        ("data.failure_p=0.1,1.5", "2 of 4 sweep jobs are invalid, so none was started: [seed=0 data.failure_p=1.5]"),
+        ("hydra/launcher=processes hydra.launcher.n_jobs=0", "n_jobs=0"),
+        ("hydra/launcher=ray", "hydra/launcher='ray' is not a known option; allowed: basic, joblib, processes"),
+        ("hydra/sweeper=nope", "hydra/sweeper='nope'"),
+        ("hydra/launcher=processes,joblib", "Hydra cannot sweep"),
+        ("--cfg job", "-m cannot be combined with --cfg"),
+    ],
 )
 def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp_path):
+    """Bad values, unknown launchers or sweepers, and a mode flag beside -m: one line, exit 2, nothing made."""
     proc = subprocess.run(
-        _multirun_args(tmp_path, "bad", bad, "hydra/launcher=processes"),
+        _multirun_args(tmp_path, "bad", "seed=0,1", *bad.split()),
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -70,7 +78,7 @@ def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp
     )
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr[-3000:]
-    assert named in lines[0] and ("allowed" in lines[0] or "must be" in lines[0]), lines[0]
+    assert named in lines[0] and ("allowed" in lines[0] or "must be" in lines[0] or "cannot" in lines[0]), lines[0]
     assert (
         not (tmp_path / "mlruns").exists() and not (tmp_path / "sweep").exists() and not (tmp_path / "cache").exists()
     )

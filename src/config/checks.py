@@ -50,22 +50,44 @@ def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
     """Reject ``group=option`` overrides naming an option that has no file in ``conf/<group>/``.
 
     Hydra would fail too, but with a multi-line report; this gives the one-line error early.
-    Sweep values (``a,b``) are checked one by one; Hydra's own groups (``hydra/...``) are left to it.
+    Sweep values (``a,b``) are checked one by one; Hydra's own groups (``hydra/launcher``, ``hydra/sweeper``, ...)
+    against the options Hydra and its plugins offer.
     """
     for arg in argv:
         if arg.startswith("-") or "=" not in arg:
             continue
         key, value = arg.split("=", 1)
         key = key.lstrip("+")
+        if key.startswith("hydra/") and "(" not in value:
+            if "," in value:
+                raise ConfigError(f"{key}={value} is not allowed; Hydra cannot sweep its own groups: name one option")
+            _check_options(key, value, _hydra_group_options(conf_dir, key))
+            continue
         group_dir = conf_dir / key
         if key.startswith(("hydra", "~")) or "." in key or not group_dir.is_dir():
             continue
         if "(" in value:  # sweep functions like choice(...) are expanded by Hydra
             continue
-        allowed = sorted(p.stem for p in group_dir.glob("*.yaml"))
-        for option in value.split(","):
-            if option not in ("null", "") and option not in allowed:
-                raise ConfigError(f"{key}={option!r} is not a known option; allowed: {', '.join(allowed)}")
+        _check_options(key, value, sorted(p.stem for p in group_dir.glob("*.yaml")))
+
+
+def _check_options(key: str, value: str, allowed: list[str]) -> None:
+    for option in value.split(","):
+        if option not in ("null", "") and option not in allowed:
+            raise ConfigError(f"{key}={option!r} is not a known option; allowed: {', '.join(allowed)}")
+
+
+def _hydra_group_options(conf_dir: Path, group: str) -> list[str]:
+    """The options of one of Hydra's own config groups: its own, its plugins' and ``conf/<group>/``."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
+            return sorted(GlobalHydra.instance().config_loader().get_group_options(group))
+    finally:
+        GlobalHydra.instance().clear()
 
 
 def check_writable_dir(key: str, path) -> None:

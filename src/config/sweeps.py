@@ -9,6 +9,25 @@ from pathlib import Path
 from src.config.errors import ConfigError
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
+# Hydra's command-line flags that take the next argument as their value (`hydra.main`'s argument parser).
+VALUE_FLAGS = ("--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd")
+INFO_FLAGS = ("--info", "-i")  # its value is optional: one of these
+INFO_VALUES = ("all", "config", "defaults", "defaults-tree", "plugins", "searchpath")
+
+
+def command_overrides(argv: Iterable[str]) -> list[str]:
+    """The overrides of a command line: what is left once Hydra's flags and their values are taken out."""
+    out, argv = [], list(argv)
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in VALUE_FLAGS or (a in INFO_FLAGS and i + 1 < len(argv) and argv[i + 1] in INFO_VALUES):
+            i += 2
+            continue
+        if not a.startswith("-"):
+            out.append(a)
+        i += 1
+    return out
 
 
 def is_multirun(argv: Iterable[str]) -> bool:
@@ -62,12 +81,22 @@ def _check_launcher(launcher) -> None:
         )
 
 
+# Hydra takes one of these modes per command, and -m is one of them.
+ONE_MODE_FLAGS = ("--cfg", "-c", "--info", "-i", "--run", "-r", "--shell-completion", "-sc")
+
+
 def validate_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:
     """Compose and ``validate`` every job; one `ConfigError` lists every bad job, and nothing has run."""
+    other = [a for a in argv if a.split("=")[0] in ONE_MODE_FLAGS]
+    if other and any(a in MULTIRUN_FLAGS for a in argv):
+        raise ConfigError(
+            f"-m cannot be combined with {other[0].split('=')[0]}: Hydra either sweeps or prints/runs one job; "
+            "to see one job's config, run it without -m and with --cfg job (e.g. seed=1 instead of seed=0,1)"
+        )
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    overrides = [a for a in argv if not a.startswith("-")]
+    overrides = command_overrides(argv)
     jobs = sweep_jobs(overrides, conf_dir, config_name)
     bad = []
     for job in jobs:
