@@ -65,6 +65,7 @@ def test_the_failure_sweep_preset_expands_to_its_five_jobs():
         ("hydra/sweeper=nope", "hydra/sweeper='nope'"),
         ("hydra/launcher=processes,joblib", "Hydra cannot sweep"),
         ("--cfg job", "-m cannot be combined with --cfg"),
+        ("hparams_search=optuna hydra.sweeper.storage=sqlite:///optuna.db", "hydra.sweeper.storage=sqlite"),
     ],
 )
 def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp_path):

@@ -47,18 +47,14 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
     """The overrides of every job the basic sweeper would launch: the command line's sweeps crossed with the
     config's ``hydra.sweeper.params`` (the command line wins on a key both set). Sweeps that only a sampler
     can expand (optuna's intervals) are left at their defaults."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
+    base = _compose_fixed(overrides, conf_dir, config_name)
     fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
-        base = compose(config_name, overrides=fixed, return_hydra_config=True)
-    GlobalHydra.instance().clear()
     _check_launcher(base.hydra.launcher)
+    _check_sweeper(base.hydra.sweeper)
     sweeps = {o.get_key_element(): o for o in parsed if o.is_sweep_override()}
     for key, value in (base.hydra.sweeper.get("params") or {}).items():
         if key not in sweeps:
@@ -72,6 +68,22 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
     return [fixed + list(combo) for combo in itertools.product(*axes)]
 
 
+def _compose_fixed(overrides: list[str], conf_dir: Path, config_name: str):
+    """The config, Hydra's node included, with the command line's sweeps left out."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
+            return compose(config_name, overrides=fixed, return_hydra_config=True)
+    finally:
+        GlobalHydra.instance().clear()
+
+
 def _check_launcher(launcher) -> None:
     """A launcher's job count (joblib's and the processes launcher's ``n_jobs``) before it is built."""
     n_jobs = launcher.get("n_jobs")
@@ -83,6 +95,17 @@ def _check_launcher(launcher) -> None:
 
 # Hydra takes one of these modes per command, and -m is one of them.
 ONE_MODE_FLAGS = ("--cfg", "-c", "--info", "-i", "--run", "-r", "--shell-completion", "-sc")
+
+
+def _check_sweeper(sweeper) -> None:
+    """An Optuna storage, which this project's pins cannot open."""
+    if "optuna" in str(sweeper.get("_target_", "")) and sweeper.get("storage"):
+        # optuna 2.10 (hydra-optuna-sweeper 1.3 requires optuna<3) fails to create or open an RDB storage under
+        # SQLAlchemy 2, which MLflow 3 requires: an AssertionError in its schema version check.
+        raise ConfigError(
+            f"hydra.sweeper.storage={sweeper.storage} is not allowed; optuna 2.10, the one hydra-optuna-sweeper 1.3 "
+            "supports, cannot use a database storage beside MLflow 3's SQLAlchemy 2: leave it null"
+        )
 
 
 def validate_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:
