@@ -191,7 +191,8 @@ class ProcessesLauncher(Launcher):
                             self.hydra_context.callbacks.on_job_end(config=job.config, job_return=results[job.num])
                         else:
                             results[job.num] = pickle.loads(job.result)
-                            job.failure = f"{job.label} raised an error (its log is in {job.working_dir})"
+                            if results[job.num].status == JobStatus.FAILED:
+                                job.failure = f"{job.label} raised an error (its log is in {job.working_dir})"
         finally:
             signal.signal(signal.SIGTERM, previous)
         for job in waiting:
