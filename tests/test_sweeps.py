@@ -85,6 +85,25 @@ def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp
     )
 
 
+def test_the_processes_launcher_keeps_each_jobs_result_and_names_every_failed_one(tmp_path):
+    """Three jobs of a bare Hydra app on hydra/launcher=processes: one returns, one raises, one is killed by a
+    signal. Each runs in its own process, the others are not disturbed, and the sweep's summary line names both
+    failures; the exit status is Hydra's for a failed job (1)."""
+    proc = subprocess.run(
+        [sys.executable, "tests/apps/jobs.py", "-m", "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
+         "+x=ok,raise,die", f"hydra.sweep.dir={tmp_path}"],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out[-3000:]
+    assert (
+        f"sweep: 2 of 3 jobs failed: #1 (+x=raise) raised an error (its log is in {tmp_path}/1); "
+        "#2 (+x=die) was killed by signal SIGKILL"
+    ) in out, out[-3000:]
+    assert "ValueError: this job was asked to raise" in out  # Hydra's report of the first failed job
+    assert (tmp_path / "0" / "jobs.log").exists() and (tmp_path / "0" / ".hydra" / "overrides.yaml").exists()
+
+
 def _runs(tmp: Path, experiment: str):
     client = MlflowClient(f"sqlite:///{tmp}/mlruns/mlflow.db")
     return client.search_runs([client.get_experiment_by_name(experiment).experiment_id])
