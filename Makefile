@@ -6,11 +6,11 @@ STAMP := $(VENV)/.installed
 
 .PHONY: train test test-fast bench lint clean keras-venv
 
-$(STAMP): requirements.txt
+$(STAMP): requirements.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	# torch first, pinned: the CPU build; an unpinned torch would pull a multi-GB CUDA build.
-	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -r requirements.txt
+	# torch first, at the lock's pin (the CPU build here): installed with the rest, a resolver may pull another build.
+	$(BIN)/python -m pip install --quiet "$$(grep '^torch==' requirements.lock)"
+	$(BIN)/python -m pip install --quiet -r requirements.lock
 	touch $(STAMP)
 
 # The paper recipe (Table I); extra Hydra overrides via ARGS="...".
