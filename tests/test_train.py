@@ -296,3 +296,43 @@ def test_rollout_callback_logs_success_and_drives_checkpoint_selection(tmp_path,
     ckpt = torch.load(Path(cfg.paths.output_dir) / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=True)
     (state,) = [v for k, v in ckpt["callbacks"].items() if "monitor': 'rollout/success_rate'" in k]
     assert float(state["best_model_score"]) == max(m.value for m in history)
+
+
+# Measured (docs/scale-out.md): after 3 epochs of this config, the two-process run's val/loss was 3.6e-4 from one
+# process's and its accuracies equal; the tolerance leaves room for other processors' rounding.
+DDP_TOLERANCE = {"val/loss": 2e-3, "val/action_acc": 0.02, "val/arg_acc": 0.02}
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
+def test_two_cpu_processes_make_one_run_with_the_metrics_of_one_process(tmp_path):
+    """trainer=ddp_cpu trainer.devices=2 (gloo): one MLflow run, FINISHED, each epoch logged once, the closed-loop
+    rollout played by one process and logged every epoch, and val metrics within a measured tolerance of one
+    process's on the same data and global batch (each process takes its half of every batch)."""
+    data = ["debug=tiny", "data.n_train=32", "data.n_val=16", "data.batch_size=8", "trainer.max_epochs=3", "test=false"]
+    data += ["callbacks=rollout", "callbacks.grid_rollout.episodes=20"]
+    proc = subprocess.run(
+        [sys.executable, "train.py", *data, "trainer=ddp_cpu", "trainer.devices=2", "threads=1",
+         f"paths.mlruns_dir={tmp_path}/mlruns", f"paths.cache_dir={tmp_path}/cache", f"hydra.run.dir={tmp_path}/ddp",
+         "logger.experiment_name=ddp"],
+        cwd=REPO, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "sync_dist" not in proc.stderr, "an epoch metric was logged unsynced"
+    run_training(compose_train([*data, "logger.experiment_name=one"], tmp_path))  # one process, in this one
+
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    histories = {}
+    for name in ("ddp", "one"):
+        (run,) = client.search_runs([client.get_experiment_by_name(name).experiment_id])
+        assert run.info.status == "FINISHED"
+        histories[name] = {
+            key: [m.value for m in sorted(client.get_metric_history(run.info.run_id, key), key=lambda m: m.step)]
+            for key in [*DDP_TOLERANCE, "rollout/success_rate"]
+        }
+        steps = [m.step for m in client.get_metric_history(run.info.run_id, "val/loss")]
+        assert steps == [0, 1, 2], f"{name}: each epoch once"
+    assert len(histories["ddp"]["rollout/success_rate"]) == 3
+    for key, tol in DDP_TOLERANCE.items():
+        far = [(a, b) for a, b in zip(histories["ddp"][key], histories["one"][key], strict=True) if abs(a - b) > tol]
+        assert not far, f"{key}: two processes vs one {far}"

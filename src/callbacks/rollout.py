@@ -42,6 +42,15 @@ class GridRollout(L.Callback):
     def on_validation_epoch_end(self, trainer, pl_module):
         if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every:
             return
+        # One process plays the episodes; in multi-process training the others receive its summary.
+        summary = self._rollouts(pl_module) if trainer.is_global_zero else None
+        if trainer.world_size > 1:
+            summary = trainer.strategy.broadcast(summary, src=0)
+        sync = trainer.world_size > 1  # the same value everywhere: averaging it changes nothing
+        pl_module.log("rollout/success_rate", summary["success_rate"], sync_dist=sync)
+        pl_module.log("rollout/mean_steps", summary["steps_mean"], sync_dist=sync)
+
+    def _rollouts(self, pl_module) -> dict:
         encoder = encoder_from_config(pl_module.hparams.encoder_config)
         # A CPU copy in eval mode: the planner reads the weights as they are now, and training goes on
         # with the original.
@@ -53,5 +62,4 @@ class GridRollout(L.Callback):
         else:
             env = GridWorld(encoder.grid_size, self.failures)
             summary = evaluate_policy(planner, env, self.episodes, self.failures, self.max_steps, self.seed)
-        pl_module.log("rollout/success_rate", summary["success_rate"])
-        pl_module.log("rollout/mean_steps", summary["steps_mean"])
+        return summary

@@ -30,12 +30,13 @@ class TimeToTarget(L.Callback):
         if trainer.sanity_checking:
             return
         now = time.perf_counter()
-        pl_module.log("time/epoch_seconds", now - self._epoch_start)
+        pl_module.log("time/epoch_seconds", now - self._epoch_start, sync_dist=trainer.world_size > 1)
         value = trainer.callback_metrics.get(self.monitor)
         if self.reached_at is None and value is not None and float(value) >= self.target:
             self.reached_at = now - self._fit_start
-            pl_module.log("time/to_target_seconds", self.reached_at)
-            pl_module.log("time/to_target_epoch", float(trainer.current_epoch))
+            sync = trainer.world_size > 1
+            pl_module.log("time/to_target_seconds", self.reached_at, sync_dist=sync)
+            pl_module.log("time/to_target_epoch", float(trainer.current_epoch), sync_dist=sync)
 
     def state_dict(self):
         return {"reached_at": self.reached_at, "elapsed": time.perf_counter() - self._fit_start}

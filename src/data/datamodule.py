@@ -101,6 +101,30 @@ class EpochShuffledBatches(Sampler[list[int]]):
         return (self.n + self.batch_size - 1) // self.batch_size
 
 
+class RankShare(Sampler[list[int]]):
+    """This process's share of each batch in multi-process training: ``batch[rank::world]``, so that a step of all
+    processes together sees the batch one process would (``data.batch_size`` is the global batch). For training,
+    a last batch smaller than ``world`` is left out by every process alike (they must step together)."""
+
+    def __init__(self, batches: Sampler[list[int]], rank: int, world: int, training: bool):
+        self.batches, self.rank, self.world, self.training = batches, rank, world, training
+
+    def set_epoch(self, epoch: int) -> None:
+        if hasattr(self.batches, "set_epoch"):
+            self.batches.set_epoch(epoch)
+
+    def _kept(self, size: int) -> bool:
+        return size >= self.world if self.training else size > self.rank
+
+    def __iter__(self):
+        for batch in self.batches:
+            if self._kept(len(batch)):
+                yield batch[self.rank :: self.world]
+
+    def __len__(self) -> int:
+        return sum(self._kept(len(b)) for b in self.batches)
+
+
 class SwapDataModule(L.LightningDataModule):
     """Train/val/test splits of length <= ``maxlen`` and a long split of unseen lengths.
 
@@ -204,6 +228,9 @@ class SwapDataModule(L.LightningDataModule):
             batches = EpochShuffledBatches(len(ds), batch_size, self.seed)
         else:
             batches = BatchSampler(SequentialSampler(ds), batch_size, drop_last=False)
+        trainer = self.trainer
+        if trainer is not None and trainer.world_size > 1:
+            batches = RankShare(batches, trainer.global_rank, trainer.world_size, training=shuffle)
         # batch_size=None: the sampler yields index lists and the dataset builds each batch.
         return DataLoader(ds, batch_size=None, sampler=batches)
 

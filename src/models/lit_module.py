@@ -69,8 +69,12 @@ class TeacherForcingModule(L.LightningModule):
         counts = self._counts.pop(prefix, None)
         if counts is None:
             return
+        distributed = self.trainer.world_size > 1
+        if distributed:  # each process counted its share of the split: the epoch's counts are their sum
+            counts = self.all_gather(counts).sum(dim=0)
         metrics = {f"{prefix}/{k}": v for k, v in epoch_metrics(counts, self.arg_loss_weight).items()}
-        self.log_dict(metrics, prog_bar=False)
+        # Every process holds the same values now; sync_dist averages them (no change) for Lightning's bookkeeping.
+        self.log_dict(metrics, prog_bar=False, sync_dist=distributed)
         if prefix == "train":  # as float32, the values Lightning's log passes on
             as_logged = {k: torch.tensor(v, dtype=torch.float32).item() for k, v in metrics.items()}
             self._train_logged = {"epoch": self.current_epoch, "metrics": as_logged}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from lightning.pytorch.loggers import MLFlowLogger
+from lightning.pytorch.utilities import rank_zero_only
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 
@@ -27,6 +28,7 @@ class EpochMLFlowLogger(MLFlowLogger):
         keys = client.get_run(run_id).data.metrics
         return {k: max(m.step for m in client.get_metric_history(run_id, k)) for k in keys}
 
+    @rank_zero_only  # as the base class's: in multi-process training only the first process logs
     def log_metrics(self, metrics, step=None):
         if "epoch" in metrics:
             step = int(metrics["epoch"])
