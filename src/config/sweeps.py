@@ -13,6 +13,8 @@ MULTIRUN_FLAGS = ("-m", "--multirun")
 VALUE_FLAGS = ("--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd")
 INFO_FLAGS = ("--info", "-i")  # its value is optional: one of these
 INFO_VALUES = ("all", "config", "defaults", "defaults-tree", "plugins", "searchpath")
+# Hydra takes one of these modes per command, and -m is one of them.
+ONE_MODE_FLAGS = ("--cfg", "-c", "--info", "-i", "--run", "-r", "--shell-completion", "-sc")
 
 
 def command_overrides(argv: Iterable[str]) -> list[str]:
@@ -51,8 +53,8 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
 
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
-    base = _compose_fixed(overrides, conf_dir, config_name)
     fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
+    base = _compose_with_hydra(fixed, conf_dir, config_name)
     _check_launcher(base.hydra.launcher)
     _check_sweeper(base.hydra.sweeper)
     sweeps = {o.get_key_element(): o for o in parsed if o.is_sweep_override()}
@@ -68,18 +70,15 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
     return [fixed + list(combo) for combo in itertools.product(*axes)]
 
 
-def _compose_fixed(overrides: list[str], conf_dir: Path, config_name: str):
-    """The config, Hydra's node included, with the command line's sweeps left out."""
+def _compose_with_hydra(overrides: list[str], conf_dir: Path, config_name: str):
+    """The config of ``overrides`` (no sweeps among them), Hydra's own node included."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
-    from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    parsed = OverridesParser.create().parse_overrides(overrides)
-    fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(version_base="1.3", config_dir=str(conf_dir)):
-            return compose(config_name, overrides=fixed, return_hydra_config=True)
+            return compose(config_name, overrides=overrides, return_hydra_config=True)
     finally:
         GlobalHydra.instance().clear()
 
@@ -91,10 +90,6 @@ def _check_launcher(launcher) -> None:
         raise ConfigError(
             f"hydra.launcher.n_jobs={n_jobs} is not allowed; it must be a number of jobs >= 1, or -1 (one per CPU)"
         )
-
-
-# Hydra takes one of these modes per command, and -m is one of them.
-ONE_MODE_FLAGS = ("--cfg", "-c", "--info", "-i", "--run", "-r", "--shell-completion", "-sc")
 
 
 def _check_sweeper(sweeper) -> None:
