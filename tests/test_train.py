@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -333,6 +334,61 @@ def test_two_cpu_processes_make_one_run_with_the_metrics_of_one_process(tmp_path
         steps = [m.step for m in client.get_metric_history(run.info.run_id, "val/loss")]
         assert steps == [0, 1, 2], f"{name}: each epoch once"
     assert len(histories["ddp"]["rollout/success_rate"]) == 3
+    (run,) = client.search_runs([client.get_experiment_by_name("ddp").experiment_id])
+    assert run.data.metrics["time/fit_seconds"] > 0, "the spawned workers' fit time reaches the run"
     for key, tol in DDP_TOLERANCE.items():
         far = [(a, b) for a, b in zip(histories["ddp"][key], histories["one"][key], strict=True) if abs(a - b) > tol]
         assert not far, f"{key}: two processes vs one {far}"
+
+
+PARENT_SCRIPT = """
+import multiprocessing, os, sys, time
+sys.path.insert(0, sys.argv[2])
+
+
+def child(path):
+    from src.callbacks.lifecycle import EndWithParentProcess
+
+    EndWithParentProcess().setup(None, None, "fit")
+    with open(path, "w") as f:
+        f.write(str(os.getpid()))
+    time.sleep(300)
+
+
+if __name__ == "__main__":
+    p = multiprocessing.get_context("spawn").Process(target=child, args=(sys.argv[1],))
+    p.start()
+    p.join()
+"""
+
+
+def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
+    """What a ddp_spawn worker or a processes-launcher job does when train.py or the sweep gets kill -9."""
+    import signal
+    import time
+
+    import psutil
+
+    script, pid_file = tmp_path / "parent.py", tmp_path / "child.pid"
+    script.write_text(PARENT_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script), str(pid_file), str(REPO)])
+    deadline = time.monotonic() + 120
+    while not (pid_file.exists() and pid_file.read_text()):
+        assert parent.poll() is None and time.monotonic() < deadline, "the child did not start"
+        time.sleep(0.05)
+    child = psutil.Process(int(pid_file.read_text()))
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 30
+
+    def gone() -> bool:  # ended: reaped, or a zombie where no init reaps orphans (some containers)
+        try:
+            return child.status() == psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return True
+
+    while not gone():
+        if time.monotonic() > deadline:
+            child.kill()
+            raise AssertionError("the child went on running after its parent was killed")
+        time.sleep(0.1)

@@ -1,2 +1,3 @@
-"""Callbacks: Lightning's for a training run (`GridRollout`, `TimeToTarget`, `FitTimer`) and Hydra's for a sweep
+"""Callbacks: Lightning's for a training run (`GridRollout`, `TimeToTarget`, `FitTimer`,
+`EndWithParentProcess`) and Hydra's for a sweep
 (`PrepareMlflowStore`)."""

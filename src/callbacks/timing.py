@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import lightning as L
+import torch
 
 
 class TimeToTarget(L.Callback):
@@ -47,6 +48,9 @@ class TimeToTarget(L.Callback):
         self._fit_start = time.perf_counter() - self._before  # whichever of this and on_fit_start comes first
 
 
+FIT_SECONDS = "time/fit_seconds"
+
+
 class FitTimer(L.Callback):
     """Wall seconds spent fitting, over every process of a run: the elapsed time rides in each checkpoint, so a
     resumed run's ``time/fit_seconds`` counts the interrupted processes' share too (up to their last save)."""
@@ -63,6 +67,8 @@ class FitTimer(L.Callback):
 
     def on_fit_end(self, trainer, pl_module):
         self._before, self._start = self.seconds, None
+        if trainer.world_size > 1:  # fitted in spawned workers: callback metrics are what reaches the launcher
+            trainer.callback_metrics[FIT_SECONDS] = torch.tensor(self._before)
 
     def state_dict(self):
         return {"seconds": self.seconds}

@@ -13,7 +13,8 @@ import lightning as L
 import torch
 from omegaconf import DictConfig, open_dict
 
-from src.callbacks.timing import FitTimer
+from src.callbacks.lifecycle import EndWithParentProcess
+from src.callbacks.timing import FIT_SECONDS, FitTimer
 from src.config.errors import ConfigError
 from src.tracking.runs import (
     SigtermInterrupts,
@@ -89,7 +90,7 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts) -> dict[str, float]:
         fit_timer = FitTimer()
         callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
         trainer: L.Trainer = hydra.utils.instantiate(
-            cfg.trainer, callbacks=[*callbacks, fit_timer], logger=logger or False
+            cfg.trainer, callbacks=[*callbacks, fit_timer, EndWithParentProcess()], logger=logger or False
         )
         if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
             log_config(logger, cfg)
@@ -141,7 +142,8 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
         trainer.fit(model, datamodule=datamodule, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
     finally:
         sigterm.deferred = False
-    fit_seconds = fit_timer.seconds  # this process's share plus what the interrupted ones spent
+    # This process's share plus what the interrupted ones spent; after a spawned fit, the first worker's count.
+    fit_seconds = float(trainer.callback_metrics.get(FIT_SECONDS, fit_timer.seconds))
     if trainer.interrupted:
         raise KeyboardInterrupt("training was interrupted")
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
@@ -152,7 +154,7 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
             **{k: v for k, v in logged.items() if k.startswith(("val/", "rollout/", "time/to_target"))},
             **metrics,
         }
-    metrics["time/fit_seconds"] = fit_seconds
+    metrics[FIT_SECONDS] = fit_seconds
 
     best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
     if cfg.get("test") and not trainer.fast_dev_run:
