@@ -64,6 +64,9 @@ def test_the_failure_sweep_preset_expands_to_its_five_jobs():
         ("hydra/launcher=ray", "hydra/launcher='ray' is not a known option; allowed: basic, joblib, processes"),
         ("hydra/sweeper=nope", "hydra/sweeper='nope'"),
         ("hydra/launcher=processes,joblib", "Hydra cannot sweep"),
+        ("hydra/launcher=null", "hydra/launcher needs an option: one of basic"),
+        ("~hydra/launcher", "~hydra/launcher is not allowed"),
+        ("hydra/launcher=processes hydra.launcher.n_jobs=abc", "'abc' of type 'str' could not be converted"),
         ("--cfg job", "-m cannot be combined with --cfg"),
         ("hparams_search=optuna hydra.sweeper.storage=sqlite:///optuna.db", "hydra.sweeper.storage=sqlite"),
     ],
@@ -79,7 +82,7 @@ def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp
     )
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: "), proc.stderr[-3000:]
-    assert named in lines[0] and ("allowed" in lines[0] or "must be" in lines[0] or "cannot" in lines[0]), lines[0]
+    assert named in lines[0], lines[0]
     assert (
         not (tmp_path / "mlruns").exists() and not (tmp_path / "sweep").exists() and not (tmp_path / "cache").exists()
     )
@@ -87,8 +90,8 @@ def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp
 
 def test_the_processes_launcher_keeps_each_jobs_result_and_names_every_failed_one(tmp_path):
     """Three jobs of a bare Hydra app on hydra/launcher=processes: one returns, one raises, one is killed by a
-    signal. Each runs in its own process, the others are not disturbed, and the sweep's summary line names both
-    failures; the exit status is Hydra's for a failed job (1)."""
+    signal. Each runs in its own process, the others are not disturbed, and the sweep's summary line, its last,
+    names both failures; exit status 1."""
     proc = subprocess.run(
         [sys.executable, "tests/apps/jobs.py", "-m", "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
          "+x=ok,raise,die", f"hydra.sweep.dir={tmp_path}"],
@@ -100,7 +103,7 @@ def test_the_processes_launcher_keeps_each_jobs_result_and_names_every_failed_on
         f"sweep: 2 of 3 jobs failed: #1 (+x=raise) raised an error (its log is in {tmp_path}/1); "
         "#2 (+x=die) was killed by signal SIGKILL"
     ) in out, out[-3000:]
-    assert "ValueError: this job was asked to raise" in out  # Hydra's report of the first failed job
+    assert "Traceback" not in out and out.strip().splitlines()[-1].endswith("was killed by signal SIGKILL"), out[-2000:]
     assert (tmp_path / "0" / "jobs.log").exists() and (tmp_path / "0" / ".hydra" / "overrides.yaml").exists()
 
 

@@ -392,3 +392,14 @@ def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
             child.kill()
             raise AssertionError("the child went on running after its parent was killed")
         time.sleep(0.1)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="the refusal is for machines where torch sees no GPU")
+@pytest.mark.parametrize("preset", ["gpu", "ddp"])
+def test_a_gpu_preset_where_torch_sees_no_gpu_is_refused_in_one_line(preset, tmp_path):
+    from src.config.errors import ConfigError
+    from src.training.validation import validate_train_config
+
+    with pytest.raises(ConfigError, match="trainer.accelerator=gpu is not allowed here: torch sees no CUDA") as info:
+        validate_train_config(compose_train([f"trainer={preset}"], tmp_path))
+    assert "\n" not in str(info.value)

@@ -2,9 +2,11 @@
 
 joblib's loky pool ends every running job when one of its workers dies (``TerminatedWorkerError``), so one
 ``kill -9`` leaves all of them unfinished. Here a job whose process dies fails alone: the others run on, the lost
-job gets a FAILED result naming its overrides and the signal, and Hydra's ``on_job_end`` callbacks get that
-result in this process (the project's callback marks the job's MLflow run KILLED). A SIGTERM to the sweep goes on to the
-running jobs, no new job starts, and the sweep exits 143.
+job gets a FAILED result naming its overrides and the signal, and Hydra's ``on_job_end`` callbacks get that result
+in this process (the project's callback marks the job's MLflow run KILLED). A sweep that lost a job exits 1 after
+its summary line. A SIGTERM to the sweep goes on to the running jobs, no new job starts, and the sweep exits 143.
+After Ctrl-C (SIGINT, which the terminal sends to the jobs as well) no new job starts, the running ones end as
+they handle it, and the sweep exits 130.
 """
 
 # No `from __future__ import annotations`: Hydra runs this module unregistered in sys.modules, and dataclasses
@@ -117,7 +119,7 @@ class ProcessesLauncher(Launcher):
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
-        self.stopped = False
+        self.stopped_by: int | None = None  # the signal that stopped the sweep
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         self.config, self.task_function, self.hydra_context = config, task_function, hydra_context
@@ -147,8 +149,11 @@ class ProcessesLauncher(Launcher):
         failed = [job for job in jobs if results[job.num].status == JobStatus.FAILED]
         if failed:
             log.error("sweep: %d of %d jobs failed: %s", len(failed), len(jobs), "; ".join(j.failure for j in failed))
-        if self.stopped:
-            raise SystemExit(128 + signal.SIGTERM)
+        if self.stopped_by is not None:
+            raise SystemExit(128 + self.stopped_by)
+        if any(job.result is None for job in failed):
+            # A lost job has no traceback to show: the line above is the report (Hydra's would add its own frames).
+            raise SystemExit(1)
         return [results[job.num] for job in jobs]
 
     def _run(self, jobs: list[_Job]) -> dict[int, JobReturn]:
@@ -158,14 +163,15 @@ class ProcessesLauncher(Launcher):
         waiting, running, results = list(jobs), [], {}
 
         def stop(signum, frame):
-            self.stopped = True
-            for job in running:
-                job.process.terminate()
+            self.stopped_by = signum
+            if signum == signal.SIGTERM:  # Ctrl-C reaches every process of the terminal's group by itself
+                for job in running:
+                    job.process.terminate()
 
-        previous = signal.signal(signal.SIGTERM, stop)
+        previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
-            while running or (waiting and not self.stopped):
-                while waiting and len(running) < self.n_jobs and not self.stopped:
+            while running or (waiting and self.stopped_by is None):
+                while waiting and len(running) < self.n_jobs and self.stopped_by is None:
                     job = waiting.pop(0)
                     job.reader, writer = ctx.Pipe(duplex=False)
                     payload = cloudpickle.dumps((self.hydra_context, self.task_function, job.config, state))
@@ -194,9 +200,10 @@ class ProcessesLauncher(Launcher):
                             if results[job.num].status == JobStatus.FAILED:
                                 job.failure = f"{job.label} raised an error (its log is in {job.working_dir})"
         finally:
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         for job in waiting:
-            results[job.num] = _lost(job, "was not started: the sweep got SIGTERM")
+            results[job.num] = _lost(job, f"was not started: the sweep got {signal.Signals(self.stopped_by).name}")
         return results
 
 

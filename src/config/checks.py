@@ -54,14 +54,14 @@ def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
     against the options Hydra and its plugins offer.
     """
     for arg in argv:
+        if arg.startswith("~hydra/"):  # deleting one of Hydra's groups (no "=" needed)
+            _check_hydra_group(*arg.partition("=")[::2], conf_dir)
         if arg.startswith("-") or "=" not in arg:
             continue
         key, value = arg.split("=", 1)
         key = key.lstrip("+")
-        if key.startswith("hydra/") and "(" not in value:
-            if "," in value:
-                raise ConfigError(f"{key}={value} is not allowed; Hydra cannot sweep its own groups: name one option")
-            _check_options(key, value, _hydra_group_options(conf_dir, key))
+        if key.lstrip("~").startswith("hydra/") and "(" not in value:
+            _check_hydra_group(key, value, conf_dir)
             continue
         group_dir = conf_dir / key
         if key.startswith(("hydra", "~")) or "." in key or not group_dir.is_dir():
@@ -69,6 +69,18 @@ def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
         if "(" in value:  # sweep functions like choice(...) are expanded by Hydra
             continue
         _check_options(key, value, sorted(p.stem for p in group_dir.glob("*.yaml")))
+
+
+def _check_hydra_group(key: str, value: str, conf_dir: Path) -> None:
+    """One of Hydra's own groups (``hydra/launcher``, ``hydra/sweeper``, ...): one option it offers, never none."""
+    group = key.lstrip("~")
+    allowed = _hydra_group_options(conf_dir, group)
+    if key.startswith("~") or value in ("null", ""):
+        given = f"{key}={value}" if value else key
+        raise ConfigError(f"{given} is not allowed; {group} needs an option: one of {', '.join(allowed)}")
+    if "," in value:
+        raise ConfigError(f"{key}={value} is not allowed; Hydra cannot sweep its own groups: name one option")
+    _check_options(key, value, allowed)
 
 
 def _check_options(key: str, value: str, allowed: list[str]) -> None:

@@ -54,7 +54,10 @@ def sweep_jobs(overrides: list[str], conf_dir: Path, config_name: str) -> list[l
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
     fixed = [o.input_line for o in parsed if not o.is_sweep_override()]
-    base = _compose_with_hydra(fixed, conf_dir, config_name)
+    try:
+        base = _compose_with_hydra(fixed, conf_dir, config_name)
+    except Exception as exc:  # Hydra raises several kinds for a config it cannot compose (a bad type, a key)
+        raise ConfigError(f"the sweep's config cannot be composed: {_first_line(exc)}") from exc
     _check_launcher(base.hydra.launcher)
     _check_sweeper(base.hydra.sweeper)
     sweeps = {o.get_key_element(): o for o in parsed if o.is_sweep_override()}
@@ -81,6 +84,12 @@ def _compose_with_hydra(overrides: list[str], conf_dir: Path, config_name: str):
             return compose(config_name, overrides=overrides, return_hydra_config=True)
     finally:
         GlobalHydra.instance().clear()
+
+
+def _first_line(exc: BaseException) -> str:
+    """The first line of ``exc``'s message, and of its cause's (where Hydra says what was wrong with a value)."""
+    lines = [next((x.strip() for x in str(e).splitlines() if x.strip()), "") for e in (exc, exc.__cause__) if e]
+    return ": ".join(x for x in lines if x) or type(exc).__name__
 
 
 def _check_launcher(launcher) -> None:

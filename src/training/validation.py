@@ -66,6 +66,7 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
     check_int(cfg, "trainer.max_epochs", 1)
+    _check_accelerator(cfg)
     seed = check_int(cfg, "seed", 0)
     if seed > MAX_SEED:
         raise ConfigError(f"seed={seed} is not allowed; seed must be an integer in [0, {MAX_SEED}]")
@@ -85,3 +86,16 @@ def validate_train_config(cfg: DictConfig) -> None:
             f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
             "(e.g. ~scheduler.eta_min), or choose scheduler=cosine"
         )
+
+
+def _check_accelerator(cfg: DictConfig) -> None:
+    """A GPU preset on a machine without a visible CUDA device fails here, in one line, not in Lightning."""
+    accelerator = OmegaConf.select(cfg, "trainer.accelerator")
+    if accelerator in ("gpu", "cuda"):
+        import torch  # only for a GPU preset: the other checks run before torch loads
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"trainer.accelerator={accelerator} is not allowed here: torch sees no CUDA device "
+                f"(torch {torch.__version__}); use trainer=cpu or trainer=ddp_cpu, or a CUDA build on a GPU machine"
+            )
