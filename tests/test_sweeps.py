@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -180,6 +181,30 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
     again = {r.data.tags["sweep_job"]: r for r in _runs(tmp_path, "pk")}
     assert again["1"].info.run_id == runs["1"].info.run_id and again["1"].info.status == "FINISHED"
     assert set(again["1"].data.metrics) == finished
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("sbatch") is None, reason="needs a SLURM cluster: bash .ci/slurm.sh start (as root)")
+@pytest.mark.usefixtures("seeded_store")
+def test_a_submitit_slurm_sweep_runs_three_jobs_each_tagged_with_its_slurm_job(tmp_path):
+    """Three jobs through a real SLURM controller (.ci/slurm.sh starts one in CI): three FINISHED runs, each
+    tagged with its own SLURM job id and the node it ran on."""
+    proc = _multirun(
+        tmp_path,
+        "slurm",
+        "seed=0,1,2",
+        "hydra/launcher=submitit_slurm",
+        "hydra.launcher.cpus_per_task=1",
+        "hydra.launcher.timeout_min=10",
+        f"hydra.launcher.submitit_folder={tmp_path}/submitit/%j",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = _runs(tmp_path, "slurm")
+    assert sorted(int(r.data.params["seed"]) for r in runs) == [0, 1, 2]
+    assert {r.info.status for r in runs} == {"FINISHED"}
+    assert len({r.data.tags["slurm.job_id"] for r in runs}) == 3
+    nodes = subprocess.run(["sinfo", "-h", "-o", "%n"], capture_output=True, text=True, check=True).stdout.split()
+    assert {r.data.tags["slurm.node"] for r in runs} <= set(nodes)
 
 
 @pytest.mark.slow

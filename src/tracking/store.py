@@ -59,7 +59,23 @@ def run_tags() -> dict[str, str]:
     tags["mlflow.source.git.commit"] = sha
     tags["git.dirty"] = str(dirty).lower()
     tags["command"] = " ".join(sys.argv)
+    tags.update(slurm_tags())
     return tags
+
+
+# SLURM's environment in a job (sbatch, srun, submitit_slurm), as run tags.
+SLURM_TAGS = {
+    "SLURM_JOB_ID": "slurm.job_id",
+    "SLURM_ARRAY_JOB_ID": "slurm.array_job_id",
+    "SLURM_ARRAY_TASK_ID": "slurm.array_task_id",
+    "SLURMD_NODENAME": "slurm.node",
+    "SLURM_CLUSTER_NAME": "slurm.cluster",
+}
+
+
+def slurm_tags() -> dict[str, str]:
+    """The SLURM job this process runs in, if any: its id, array job and task, node and cluster."""
+    return {tag: os.environ[var] for var, tag in SLURM_TAGS.items() if os.environ.get(var)}
 
 
 def sqlite_path(tracking_uri: str) -> Path | None:
