@@ -23,3 +23,12 @@ class FaultInjection(L.Callback):
 
     def on_train_epoch_end(self, trainer, pl_module):
         time.sleep(float(os.environ.get(EPOCH_SLEEP, "0")))
+
+
+def wait_until(done, proc, what: str, timeout: float = 300, detail=lambda: "") -> None:
+    """Poll ``done()`` until it is true; fail if ``proc`` ends first or ``timeout`` seconds pass."""
+    deadline = time.monotonic() + timeout
+    while not done():
+        assert proc.poll() is None, f"the process ended before {what}: {detail()}"
+        assert time.monotonic() < deadline, f"no {what} within {timeout} s: {detail()}"
+        time.sleep(0.05)

@@ -15,7 +15,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from tests.conftest import REPO, compose_train
-from tests.helpers import EPOCH_SLEEP, FAULT, STALL_TEST
+from tests.helpers import EPOCH_SLEEP, FAULT, STALL_TEST, wait_until
 from tests.test_reliability import _args, _wait_for_checkpoint
 
 # Real processes, real signals.
@@ -33,11 +33,7 @@ def _runs(tmp: Path, experiment: str):
 
 
 def _wait_for(path: Path, proc, timeout: float = 240) -> None:
-    deadline = time.time() + timeout
-    while not path.exists():
-        assert proc.poll() is None, "the process ended before the awaited moment"
-        assert time.time() < deadline, f"{path} did not appear"
-        time.sleep(0.02)
+    wait_until(path.exists, proc, f"{path}", timeout)
 
 
 # ---- losing results -------------------------------------------------------------------------------------

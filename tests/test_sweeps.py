@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -16,7 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from src.config.sweeps import sweep_jobs
 from tests.conftest import REPO, compose_train
-from tests.helpers import EPOCH_SLEEP, FAULT
+from tests.helpers import EPOCH_SLEEP, FAULT, wait_until
 
 TINY = [
     "debug=tiny",
@@ -138,10 +137,7 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
     log = tmp_path / "sweep.log"
 
     def wait_for(what, done):
-        deadline = time.monotonic() + 300
-        while not done():
-            assert proc.poll() is None and time.monotonic() < deadline, f"{what}: {log.read_text()[-3000:]}"
-            time.sleep(0.05)
+        wait_until(done, proc, what, detail=lambda: log.read_text()[-3000:])
 
     def status(job: str):
         run = {r.data.tags.get("sweep_job"): r for r in _runs(tmp_path, "pk")}.get(job)

@@ -13,6 +13,7 @@ from mlflow.tracking import MlflowClient
 
 from src.training.run import run_training
 from tests.conftest import REPO, compose_train
+from tests.helpers import wait_until
 
 EPOCH_METRICS = [
     f"{split}/{name}"
@@ -372,10 +373,7 @@ def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
     script, pid_file = tmp_path / "parent.py", tmp_path / "child.pid"
     script.write_text(PARENT_SCRIPT)
     parent = subprocess.Popen([sys.executable, str(script), str(pid_file), str(REPO)])
-    deadline = time.monotonic() + 120
-    while not (pid_file.exists() and pid_file.read_text()):
-        assert parent.poll() is None and time.monotonic() < deadline, "the child did not start"
-        time.sleep(0.05)
+    wait_until(lambda: pid_file.exists() and pid_file.read_text(), parent, "the child's start", timeout=120)
     child = psutil.Process(int(pid_file.read_text()))
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait()

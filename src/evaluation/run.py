@@ -209,9 +209,7 @@ def _evaluate_all(
                 rec.close()
             with sigterm.held():
                 results[name] = summary
-                write_reports(results, out_dir)
-                if run is not None:
-                    run.log_metrics(policy_metrics(name, summary))
+                _publish(results, out_dir, run, policy_metrics(name, summary))
             log.info("%s: success %.4f", name, summary["success_rate"])
         run_sweeps(e, policies, env, pool, results, out_dir, run, sigterm)
     finally:
@@ -238,9 +236,16 @@ def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir:
                 )
                 with sigterm.held():
                     rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})
-                    write_reports(results, out_dir)
-                    if run is not None:
-                        run.log_metrics({f"{name}/sweep_{key}/{k}": float(s[k]) for k in SWEEP_COLUMNS}, step=index)
+                    _publish(
+                        results, out_dir, run, {f"{name}/sweep_{key}/{k}": float(s[k]) for k in SWEEP_COLUMNS}, index
+                    )
+
+
+def _publish(results: dict, out_dir: Path, run, metrics: dict[str, float], step: int = 0) -> None:
+    """What just finished, kept: the summary rewritten with it, and its metrics in the MLflow run."""
+    write_reports(results, out_dir)
+    if run is not None:
+        run.log_metrics(metrics, step=step)
 
 
 def policy_metrics(name: str, summary: dict) -> dict[str, float]:
