@@ -3,7 +3,8 @@
 The scalar functions draw from an ``rng``; here they get a stand-in whose ``random()`` and
 ``integers(n)`` replay given uniforms (``integers(n) = floor(u * n)``, as `batch_world` maps a
 uniform to a choice). Every branch is hit: slips, misplaces (with 0..8 free neighbours), invalid
-picks and places, End, disturbances of either cube.
+picks and places, End, disturbances of either cube; and the widened failure model's options (misplaces two
+cells away or onto key cells, drops on the way, finishing places, goal disturbances) one by one.
 """
 
 from __future__ import annotations
@@ -19,6 +20,16 @@ from src.task.events import Event
 from src.task.world import FailureModel, WorldState
 
 G = 6  # a small grid: cubes are often next to each other and to the edges
+
+# Each widening option alone, and all of them together, at rates that make every branch frequent.
+WIDE = {
+    "radius 2": FailureModel(0.5, 0.5, 0.0, misplace_radius=2),
+    "onto key cells": FailureModel(0.5, 0.5, 0.0, misplace_onto_special=True),
+    "same wrong cell": FailureModel(0.5, 0.5, 0.0, misplace_same_cell=True),
+    "carry drop": FailureModel(0.5, 0.3, 0.0, carry_drop_p=0.4),
+    "finishing place": FailureModel(0.5, 0.1, 0.0, finish_fail_p=0.9),
+    "all": FailureModel(0.5, 0.4, 0.0, 2, True, True, carry_drop_p=0.3, finish_fail_p=0.8, disturb_goal_p=0.5),
+}
 
 
 class ReplayRng:
@@ -44,6 +55,14 @@ def _random_states(n: int, rng: np.random.Generator) -> list[WorldState]:
             a = a0
         if rng.random() < 0.3 and a != b0:
             b = b0
+        # And the layouts only the widened model makes: B on TEMP, A on B's start, B on A's start.
+        r = rng.random()
+        if r < 0.1 and a != t:
+            b = t
+        elif r < 0.2 and b != b0:
+            a = b0
+        elif r < 0.3 and a != a0:
+            b = a0
         held = int(rng.choice([world.NONE, world.CUBE_A, world.CUBE_B]))
         states.append(WorldState(G, a, b, t, a0, b0, held))
     return states
@@ -84,12 +103,27 @@ def test_expert_actions_equal_world_expert_action():
         assert place[i] == (-1 if p is None else p[0] * G + p[1])
 
 
-@pytest.mark.parametrize("p_fail", [0.0, 0.5, 1.0])
-def test_apply_actions_equals_world_apply_action(p_fail):
+def _finishing_decisions(states, actions, places, rng):
+    """Turn a fifth of the Place decisions into the place that completes the swap, where the state allows."""
+    for i, s in enumerate(states):
+        if actions[i] == world.PLACE and rng.random() < 0.2 and s.held != world.NONE:
+            if s.held == world.CUBE_A and s.b == s.a0:
+                places[i] = s.b0
+            elif s.held == world.CUBE_B and s.a == s.b0:
+                places[i] = s.a0
+
+
+@pytest.mark.parametrize(
+    "failures",
+    [FailureModel(p, p, 0.0) for p in (0.0, 0.5, 1.0)] + list(WIDE.values()),
+    ids=["p0", "p0.5", "p1"] + list(WIDE),
+)
+def test_apply_actions_equals_world_apply_action(failures):
     rng = np.random.default_rng(2)
-    failures = FailureModel(p_fail, p_fail, 0.0)
+    p_fail = failures.place_fail_p
     states = _random_states(3000, rng)
     actions, places = _random_decisions(states, rng)
+    _finishing_decisions(states, actions, places, rng)
     u_fail, u_choice = rng.random(len(states)), rng.random(len(states))
     place_xy = np.array([p if p is not None else (-1, -1) for p in places])
     nxt, event = bw.apply_actions(
@@ -102,7 +136,62 @@ def test_apply_actions_equals_world_apply_action(p_fail):
         assert event[i] == ev
         seen.add(ev)
     want = {Event.OK, Event.INVALID} | ({Event.PICK_SLIP, Event.MISPLACE} if p_fail > 0 else set())
-    assert seen == want
+    assert seen == want | ({Event.CARRY_DROP} if failures.carry_drop_p else set())
+
+
+def _placements(failures: FailureModel, n: int, seed: int):
+    """``n`` valid places from random states under ``failures``: (state, target, landed cell, event)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for s in (s for s in _random_states(n * 3, rng) if s.held != world.NONE):
+        other = s.b if s.held == world.CUBE_A else s.a
+        target = divmod(int(rng.integers(G * G)), G)
+        if target == other:
+            continue
+        nxt, event = world.apply_action(s, world.PLACE, target, rng, failures)
+        out.append((s, target, nxt.a if s.held == world.CUBE_A else nxt.b, event))
+    return out[:n]
+
+
+def _chebyshev(c1, c2) -> int:
+    return max(abs(c1[0] - c2[0]), abs(c1[1] - c2[1]))
+
+
+def test_each_widening_option_changes_where_a_failed_place_lands():
+    """What each option promises, seen in the landing cells: radius 2 reaches two cells away, key cells only
+    with misplace_onto_special, the same wrong cell every time with misplace_same_cell, drops near the path,
+    and the finishing place at finish_fail_p."""
+    narrow = _placements(FailureModel(0.0, 1.0, 0.0), 3000, 10)
+    assert {_chebyshev(t, c) for _, t, c, e in narrow if e == Event.MISPLACE} == {1}
+    assert not any(c in s.key_cells() for s, _, c, e in narrow if e == Event.MISPLACE)
+
+    wide = _placements(FailureModel(0.0, 1.0, 0.0, misplace_radius=2, misplace_onto_special=True), 3000, 10)
+    assert {_chebyshev(t, c) for _, t, c, e in wide if e == Event.MISPLACE} == {1, 2}
+    assert any(c in s.key_cells() for s, _, c, e in wide if e == Event.MISPLACE)
+
+    # The same state and target, many draws: one landing cell with misplace_same_cell, several without.
+    s = WorldState(G, (2, 2), (4, 4), (0, 5), (2, 2), (4, 4), held=world.CUBE_A)
+    for same, want in ((True, 1), (False, 7)):  # 8 neighbours less A's start
+        fm = FailureModel(0.0, 1.0, 0.0, misplace_same_cell=same)
+        rng = np.random.default_rng(11)
+        landed = {world.apply_action(s, world.PLACE, (1, 3), rng, fm)[0].a for _ in range(300)}
+        assert len(landed) == want, landed
+
+    drops = _placements(FailureModel(0.0, 0.0, 0.0, carry_drop_p=1.0), 3000, 12)
+    assert {e for *_, e in drops} == {Event.CARRY_DROP}
+    for s, target, cell, _ in drops:
+        source = s.a if s.held == world.CUBE_A else s.b
+        path = {world.path_cell(source, target, t) for t in np.linspace(0, 0.999, 200)}
+        assert cell != target and min(_chebyshev(cell, q) for q in path) <= 1
+
+    # finish_fail_p: the place completing the swap fails at its own rate, any other at place_fail_p (0).
+    done = WorldState(G, (2, 2), (1, 1), (0, 5), (1, 1), (2, 2), held=world.CUBE_A)
+    rng = np.random.default_rng(13)
+    fm = FailureModel(0.0, 0.0, 0.0, finish_fail_p=0.5)
+    finish = [world.apply_action(done, world.PLACE, (2, 2), rng, fm)[1] for _ in range(2000)]
+    other = [world.apply_action(done, world.PLACE, (3, 3), rng, fm)[1] for _ in range(500)]
+    assert 0.45 < np.mean([e == Event.MISPLACE for e in finish]) < 0.55
+    assert set(other) == {Event.OK}
 
 
 def test_misplace_lands_where_world_would_for_every_choice():
@@ -130,15 +219,25 @@ def test_misplace_lands_where_world_would_for_every_choice():
     assert (event == Event.MISPLACE).mean() > 0.9
 
 
-def test_disturb_equals_world_disturb():
+@pytest.mark.parametrize("goal_p", [0.0, 0.6])
+def test_disturb_equals_world_disturb(goal_p):
     rng = np.random.default_rng(4)
+    failures = FailureModel(0.0, 0.0, 0.5, disturb_goal_p=goal_p)
     states = _random_states(3000, rng)
-    u = rng.random((3, len(states)))
-    nxt, moved = bw.disturb(bw.BatchState.from_states(states), 0.5, u[0], u[1], u[2])
+    u = rng.random((bw.step_draws(failures) - 2, len(states)))
+    nxt, moved = bw.disturb(bw.BatchState.from_states(states), failures, u)
+    goal_moves = 0
     for i, s in enumerate(states):
-        expected, was_moved = world.disturb(s, ReplayRng([u[0, i]], [u[1, i], u[2, i]]), 0.5)
+        # The replayed draws in world.disturb's order: whether and which cube and where; then the goal draws.
+        randoms, choices = [u[0, i]], [u[1, i], u[2, i]] if u[0, i] < 0.5 else []
+        if goal_p:
+            randoms += [u[3, i], u[4, i]]
+            choices += [u[5, i], u[6, i]]
+        expected, was_moved = world.disturb(s, ReplayRng(randoms, choices), failures)
         assert nxt.row(i) == expected and moved[i] == was_moved
-    assert 0.4 < moved.mean() < 0.6
+        goal_moves += was_moved and u[0, i] >= 0.5
+    assert 0.4 < moved.mean() < (0.6 if not goal_p else 0.9)
+    assert (goal_moves > 100) == bool(goal_p)
 
 
 def test_apply_actions_rejects_unknown_action_ids():
@@ -156,15 +255,23 @@ def test_initial_states_are_distinct_and_uniform():
         assert counts.min() > 600 - 125 and counts.max() < 600 + 125
 
 
-@pytest.mark.parametrize("disturb_p", [0.0, 0.15])
-def test_batched_episodes_are_expert_episodes(disturb_p):
+@pytest.mark.parametrize(
+    "failures",
+    [
+        FailureModel(0.3, 0.3, 0.0),
+        FailureModel(0.3, 0.3, 0.15),
+        FailureModel(0.3, 0.3, 0.05, 2, True, True, carry_drop_p=0.1, finish_fail_p=0.5, disturb_goal_p=0.1),
+    ],
+    ids=["failures", "disturbances", "widened"],
+)
+def test_batched_episodes_are_expert_episodes(failures):
     """The expert, fed each recorded observation sequence, makes exactly the recorded decisions,
     and every episode ends swapped."""
-    d = generate_padded_batched(1500, 10, FailureModel(0.3, 0.3, disturb_p), seed=7)
+    d = generate_padded_batched(1500, 10, failures, seed=7, max_len=60)
     expert = ExpertPolicy(10)
     for i in range(len(d["lengths"])):
         n = int(d["lengths"][i])
-        assert 7 <= n <= 30
+        assert 7 <= n <= 60
         assert (d["action"][i, n:] == -1).all() and (d["obs"][i, n:] == 0).all()
         expert.reset()
         for t in range(n):
@@ -175,6 +282,7 @@ def test_batched_episodes_are_expert_episodes(disturb_p):
         a0, b0 = tuple(d["obs"][i, 0, :2]), tuple(d["obs"][i, 0, 2:4])
         last = d["obs"][i, n - 1]
         assert tuple(last[:2]) == b0 and tuple(last[2:4]) == a0 and last[4] == 0
+    assert not (d["event"] == Event.INVALID).any()  # the expert never asks for the impossible, widened or not
 
 
 def test_batched_statistics_match_the_reference_generator():

@@ -49,7 +49,7 @@ def run_episode(planner: PDDLReplanner, state: world.WorldState, rng, failures, 
             return state, True, surprises, disturbances
         state, event = world.apply_action(state, action, cell, rng, failures)
         assert event != Event.INVALID, f"planner chose an impossible action {action} {cell} in {state}"
-        state, moved = world.disturb(state, rng, disturb_p)
+        state, moved = world.disturb(state, rng, world.FailureModel(0.0, 0.0, disturb_p))
         surprises += event in (Event.PICK_SLIP, Event.MISPLACE) or moved
         disturbances += moved
     return state, False, surprises, disturbances

@@ -55,7 +55,7 @@ def run_expert_episode(
             disturbed.append(False)
             break
         state, event = world.apply_action(state, action, place, rng, failures)
-        state, moved = world.disturb(state, rng, failures.disturb_p)
+        state, moved = world.disturb(state, rng, failures)
         events.append(event)
         disturbed.append(moved)
     else:  # pragma: no cover - the expert ends with probability 1; this guards the loop
@@ -154,9 +154,9 @@ def simulate_batch(
             break
         # Episodes that said End leave the batch (no action is applied, and no disturbance follows).
         s, a, p_xy, live = s.take(go), a[go], p_xy[go], live[go]
-        u = rng.random((5, len(live)))
+        u = rng.random((bw.step_draws(failures), len(live)))
         s, ev = bw.apply_actions(s, a, p_xy, failures, u[0], u[1])
-        s, moved = bw.disturb(s, failures.disturb_p, u[2], u[3], u[4])
+        s, moved = bw.disturb(s, failures, u[2:])
         event[live, t] = ev
         disturbed[live, t] = moved
     return {"obs": obs, "action": action, "place": place, "event": event, "disturbed": disturbed, "lengths": lengths}

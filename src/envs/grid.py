@@ -40,7 +40,7 @@ class GridWorld:
         done = action == world.END
         disturbed = False
         if not done:
-            self.state, disturbed = world.disturb(self.state, self.rng, self.failures.disturb_p)
+            self.state, disturbed = world.disturb(self.state, self.rng, self.failures)
         info = StepInfo(event=event, disturbed=disturbed, done=done, success=done and self.state.is_swapped())
         return observation_dict(self.state, report_of(event, action)), info
 

@@ -113,11 +113,13 @@ def rollout_batch(
     layer per step instead of N matvecs. The episodes are drawn from ``np.random.default_rng(seed)`` as a
     batch, so they are not those of `rollout_episode` for the same seed: the two agree in distribution, not
     episode by episode. Returns per-episode arrays [N]: success (bool), outcome (index into `OUTCOMES`), steps,
-    pick_slip, misplace, invalid, disturbances; and wall_s, the seconds the loop took.
+    one count per injected failure kind (pick_slip, misplace, carry_drop), invalid, disturbances; and wall_s,
+    the seconds the loop took.
     """
     rng = np.random.default_rng(seed)
     s = bw.sample_initial_states(episodes, grid_size, rng)
-    out = {k: np.zeros(episodes, dtype=np.int64) for k in ("steps", "pick_slip", "misplace", "invalid", "disturbances")}
+    counted = ("steps", *(kind.label for kind in INJECTED_FAILURES), "invalid", "disturbances")
+    out = {k: np.zeros(episodes, dtype=np.int64) for k in counted}
     outcome = np.full(episodes, OUTCOMES.index("timeout"))
     live = np.arange(episodes)
     report = np.zeros(episodes, dtype=np.int64)  # the executor's report of the last action, as the envs send it
@@ -125,11 +127,11 @@ def rollout_batch(
     policy.reset(episodes)
     for step in range(1, max_steps + 1):
         action, place = policy.act(np.concatenate([s.observation(), report[:, None]], axis=1))
-        u = rng.random((5, len(live)))
+        u = rng.random((bw.step_draws(failures), len(live)))
         s, event = bw.apply_actions(s, action, place, failures, u[0], u[1])
         report = report_codes(event, action)
         out["steps"][live] = step
-        for kind in (Event.PICK_SLIP, Event.MISPLACE, Event.INVALID):
+        for kind in (*INJECTED_FAILURES, Event.INVALID):
             out[kind.label][live] += event == kind
         ended = action == world.END
         outcome[live[ended]] = np.where(
@@ -140,7 +142,7 @@ def rollout_batch(
             break
         s, live, report = s.take(go), live[go], report[go]
         policy.keep(go)
-        s, moved = bw.disturb(s, failures.disturb_p, u[2][go], u[3][go], u[4][go])
+        s, moved = bw.disturb(s, failures, u[2:, go])
         out["disturbances"][live] += moved
     wall = time.perf_counter() - t0
     return {**out, "outcome": outcome, "success": outcome == OUTCOMES.index("success"), "wall_s": wall}

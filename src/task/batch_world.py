@@ -19,10 +19,27 @@ from dataclasses import dataclass
 import numpy as np
 
 from src.task.events import Event
-from src.task.world import CUBE_A, CUBE_B, END, NONE, PICK_A, PICK_B, PLACE, FailureModel, WorldState
+from src.task.world import (
+    CUBE_A,
+    CUBE_B,
+    DROP_OFFSETS,
+    END,
+    NONE,
+    PICK_A,
+    PICK_B,
+    PLACE,
+    FailureModel,
+    WorldState,
+    misplace_offsets,
+)
 
-# The 8 neighbours in the order `world.neighbours` lists them (dx outer, dy inner).
-NEIGHBOUR_DX, NEIGHBOUR_DY = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy]).T
+DROP_DX, DROP_DY = np.array(DROP_OFFSETS).T
+
+
+def step_draws(failures: FailureModel) -> int:
+    """How many uniform rows one step of the world takes: two for the action (`apply_actions`), three for a
+    disturbance, and four more for goal disturbances when ``disturb_goal_p`` is set (`disturb`)."""
+    return 5 + (4 if failures.disturb_goal_p > 0.0 else 0)
 
 
 @dataclass
@@ -129,12 +146,14 @@ def expert_actions(s: BatchState) -> tuple[np.ndarray, np.ndarray]:
     """`world.expert_action` for every row: action [N] and flat place cell [N] (-1 off Place)."""
     held_a, held_b = s.held == CUBE_A, s.held == CUBE_B
     b_on_a0 = s.b == s.a0
-    action = np.where(
-        held_a | held_b,
-        PLACE,
-        np.where((s.a == s.b0) & b_on_a0, END, np.where(b_on_a0 | (s.a != s.temp), PICK_A, PICK_B)),
+    pick = np.where(
+        s.b == s.temp, np.where(s.a == s.a0, PICK_A, PICK_B), np.where(b_on_a0 | (s.a != s.temp), PICK_A, PICK_B)
     )
-    place = np.where(held_a, np.where(b_on_a0, s.b0, s.temp), np.where(held_b, s.a0, -1))
+    action = np.where(held_a | held_b, PLACE, np.where((s.a == s.b0) & b_on_a0, END, pick))
+    target_a = np.where(b_on_a0, s.b0, s.temp)
+    target_a = np.where(target_a == s.b, s.b0, target_a)
+    target_b = np.where(s.a != s.a0, s.a0, s.temp)
+    place = np.where(held_a, target_a, np.where(held_b, target_b, -1))
     return action, place
 
 
@@ -149,13 +168,14 @@ def apply_actions(
     """`world.apply_action` for every row, given its two uniform draws in [0, 1).
 
     ``place_xy`` [N, 2] is the Place target (x, y); rows off Place may hold anything (-1).
-    ``u_fail`` decides a slip or misplace (``< pick_fail_p`` / ``place_fail_p``), ``u_choice`` which
-    free neighbour a misplaced cube lands on. Returns the next state and `Event` values [N] (OK,
-    PICK_SLIP, MISPLACE, INVALID).
+    ``u_fail`` decides a slip, misplace or drop (as `world.failed_place` reads its first draw), ``u_choice``
+    which free candidate cell a misplaced or dropped cube lands on. Returns the next state and `Event` values
+    [N] (OK, PICK_SLIP, MISPLACE, CARRY_DROP, INVALID).
     """
     if np.any((action < 0) | (action > END)):
         raise ValueError(f"action must be one of {list(range(END + 1))}, got {np.unique(action).tolist()}")
     g = s.grid_size
+    rows = np.arange(len(s))
     empty = s.held == NONE
     event = np.zeros(len(s), dtype=np.int64)
 
@@ -174,38 +194,84 @@ def apply_actions(
     event[bad_place] = Event.INVALID
     placing = is_place & ~bad_place
     dest = place
-    fails = placing & (u_fail < failures.place_fail_p)
+    p = np.full(len(s), failures.place_fail_p)
+    if failures.finish_fail_p is not None:
+        finishing = np.where(s.held == CUBE_A, (place == s.b0) & (other == s.a0), (place == s.a0) & (other == s.b0))
+        p = np.where(finishing, failures.finish_fail_p, p)
+    fails = placing & (u_fail < p)
+    drops = placing & ~fails & (u_fail < p + failures.carry_drop_p)
+
+    def blocked_out(cand: np.ndarray, free: np.ndarray) -> np.ndarray:
+        for cell in (other,) if failures.misplace_onto_special else (s.a0, s.b0, s.temp, other):
+            free &= cand != cell[:, None]
+        return free
+
     if fails.any():
-        cx, cy = px[:, None] + NEIGHBOUR_DX, py[:, None] + NEIGHBOUR_DY  # [N, 8]
+        ddx, ddy = np.array(misplace_offsets(failures.misplace_radius)).T
+        cx, cy = px[:, None] + ddx, py[:, None] + ddy  # [N, K]
         cand = cx * g + cy
-        free = (cx >= 0) & (cx < g) & (cy >= 0) & (cy < g)
-        for blocked in (s.a0, s.b0, s.temp, other):
-            free &= cand != blocked[:, None]
-        count, col = _pick_kth(free, u_choice)
+        free = blocked_out(cand, (cx >= 0) & (cx < g) & (cy >= 0) & (cy < g))
+        count, col = _pick_kth(free, np.zeros(len(s)) if failures.misplace_same_cell else u_choice)
         misplace = fails & (count > 0)
         event[misplace] = Event.MISPLACE
-        dest = np.where(misplace, cand[np.arange(len(s)), col], place)
+        dest = np.where(misplace, cand[rows, col], dest)
+    if drops.any():
+        source = np.where(s.held == CUBE_A, s.a, s.b)
+        sx, sy = source // g, source % g
+        t = (u_fail - p) / (failures.carry_drop_p or 1.0)
+        # world.path_cell: floor(t * d + 0.5), the same float operations
+        qx = sx + np.floor(t * (px - sx) + 0.5).astype(np.int64)
+        qy = sy + np.floor(t * (py - sy) + 0.5).astype(np.int64)
+        cx, cy = qx[:, None] + DROP_DX, qy[:, None] + DROP_DY  # [N, 9]
+        cand = cx * g + cy
+        free = blocked_out(cand, (cx >= 0) & (cx < g) & (cy >= 0) & (cy < g) & (cand != place[:, None]))
+        count, col = _pick_kth(free, u_choice)
+        dropped = drops & (count > 0)
+        event[dropped] = Event.CARRY_DROP
+        dest = np.where(dropped, cand[rows, col], dest)
     a = np.where(placing & (s.held == CUBE_A), dest, s.a)
     b = np.where(placing & (s.held == CUBE_B), dest, s.b)
     held = np.where(placing, NONE, held)
     return BatchState(g, a, b, s.temp, s.a0, s.b0, held), event
 
 
-def disturb(
-    s: BatchState, disturb_p: float, u_disturb: np.ndarray, u_cube: np.ndarray, u_dest: np.ndarray
-) -> tuple[BatchState, np.ndarray]:
-    """`world.disturb` for every row, given its three uniform draws; returns (state, moved [N])."""
+def _moved_to(s: BatchState, u_dest: np.ndarray) -> np.ndarray:
+    """Per row, the flat cell ``u_dest`` picks among those that are neither cube's nor a key cell."""
     n, g = len(s), s.grid_size
-    moved = u_disturb < disturb_p if disturb_p > 0.0 else np.zeros(n, dtype=bool)
-    if not moved.any():
-        return s, moved
-    # Resting cubes in the order (A, B); with both resting, u_cube picks one of the two.
-    move_a = np.where(s.held == NONE, u_cube < 0.5, s.held == CUBE_B)
     blocked = np.zeros((n, g * g), dtype=bool)
     rows = np.arange(n)
     for cell in (s.a0, s.b0, s.temp, s.a, s.b):
         blocked[rows, cell] = True
-    _, dest = _pick_kth(~blocked, u_dest)
-    a = np.where(moved & move_a, dest, s.a)
-    b = np.where(moved & ~move_a, dest, s.b)
-    return BatchState(g, a, b, s.temp, s.a0, s.b0, s.held), moved
+    return _pick_kth(~blocked, u_dest)[1]
+
+
+def disturb(s: BatchState, failures: FailureModel, u: np.ndarray) -> tuple[BatchState, np.ndarray]:
+    """`world.disturb` for every row, given its uniform draws ``u`` [step_draws - 2, N]: whether, which cube
+    and where for ``disturb_p``; then, with ``disturb_goal_p``, whether A and B and where each goes. Returns
+    (state, moved [N])."""
+    n = len(s)
+    moved = u[0] < failures.disturb_p if failures.disturb_p > 0 else np.zeros(n, dtype=bool)
+    if moved.any():
+        # Resting cubes in the order (A, B); with both resting, u[1] picks one of the two.
+        move_a = np.where(s.held == NONE, u[1] < 0.5, s.held == CUBE_B)
+        dest = _moved_to(s, u[2])
+        s = BatchState(
+            s.grid_size,
+            np.where(moved & move_a, dest, s.a),
+            np.where(moved & ~move_a, dest, s.b),
+            s.temp,
+            s.a0,
+            s.b0,
+            s.held,
+        )
+    if failures.disturb_goal_p > 0:
+        for cube, u_hit, u_dest in ((CUBE_A, u[3], u[5]), (CUBE_B, u[4], u[6])):
+            on_goal = (s.held != cube) & ((s.a == s.b0) if cube == CUBE_A else (s.b == s.a0))
+            hit = on_goal & (u_hit < failures.disturb_goal_p)
+            if hit.any():
+                dest = _moved_to(s, u_dest)
+                a = np.where(hit, dest, s.a) if cube == CUBE_A else s.a
+                b = np.where(hit, dest, s.b) if cube == CUBE_B else s.b
+                s = BatchState(s.grid_size, a, b, s.temp, s.a0, s.b0, s.held)
+            moved = moved | hit
+    return s, moved

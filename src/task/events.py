@@ -14,9 +14,10 @@ class Event(IntEnum):
 
     OK = 0
     PICK_SLIP = 1  # an injected failure: the pick slipped, the gripper stays empty
-    MISPLACE = 2  # an injected failure: the cube landed on a free neighbour of its target
+    MISPLACE = 2  # an injected failure: the cube landed near its target, not on it
     INVALID = 3  # impossible in the state (pick while holding, place while empty or onto the other cube)
     PHYSICAL_FAILURE = 4  # the arm only: a primitive failed in the simulator with nothing injected
+    CARRY_DROP = 5  # an injected failure: the cube slipped from the gripper on the way to its target
 
     @property
     def label(self) -> str:
@@ -24,4 +25,4 @@ class Event(IntEnum):
 
 
 # The failures that are injected on purpose, with a rate (`FailureModel`), in every env.
-INJECTED_FAILURES = (Event.PICK_SLIP, Event.MISPLACE)
+INJECTED_FAILURES = (Event.PICK_SLIP, Event.MISPLACE, Event.CARRY_DROP)

@@ -34,13 +34,15 @@ def report_of(event: Event, action: int) -> Event:
 
 def report_codes(event: np.ndarray, action: np.ndarray) -> np.ndarray:
     """The executor's reports of actions with these outcomes, as codes into `REPORTS`: a pick or place that
-    failed in the simulator (nothing injected) reads as a slip or a misplace too; an invalid action changed
-    nothing: ok."""
+    failed in the simulator (nothing injected) reads as a slip or a misplace too, as does a cube dropped on
+    the way; an invalid action changed nothing: ok."""
     event, action = np.asarray(event), np.asarray(action)
     code = np.zeros(event.shape, dtype=np.int64)
     is_pick = (action == PICK_A) | (action == PICK_B)
     code[(event == Event.PICK_SLIP) | ((event == Event.PHYSICAL_FAILURE) & is_pick)] = REPORTS.index(Event.PICK_SLIP)
-    code[(event == Event.MISPLACE) | ((event == Event.PHYSICAL_FAILURE) & ~is_pick)] = REPORTS.index(Event.MISPLACE)
+    # A cube dropped on the way landed elsewhere too: the executor reports it as a misplace.
+    landed_elsewhere = (event == Event.MISPLACE) | (event == Event.CARRY_DROP)
+    code[landed_elsewhere | ((event == Event.PHYSICAL_FAILURE) & ~is_pick)] = REPORTS.index(Event.MISPLACE)
     return code
 
 

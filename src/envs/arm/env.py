@@ -196,10 +196,11 @@ class ArmEnv:
     def _disturb(self) -> bool:
         """`world.disturb` on the observed state; a moved cube is lifted to its new cell at rest."""
         before = self.state
-        after, moved = world.disturb(before, self.rng, self.failures.disturb_p)
-        if moved:
-            label, cell = ("A", after.a) if after.a != before.a else ("B", after.b)
-            self.scene.move_cube(label, cell)
+        after, moved = world.disturb(before, self.rng, self.failures)
+        if moved:  # one cube, or with goal disturbances maybe both
+            for label, cell, was in (("A", after.a, before.a), ("B", after.b, before.b)):
+                if cell != was:
+                    self.scene.move_cube(label, cell)
             self._seen = self.observer()
         return moved
 
