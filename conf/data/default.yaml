@@ -8,6 +8,14 @@ pick_fail_p: null
 place_fail_p: null
 # Probability, after each action, that a person moves a resting cube (paper recipe: 0).
 disturb_p: 0.0
+# A wider failure model (src/task/world.py, FailureModel); these values are the paper's. A misplaced cube lands
+# within misplace_radius cells of its target (1: the 8 neighbours), on a start cell or TEMP only with
+# misplace_onto_special; carry_drop_p: a place drops the cube near its path instead; disturb_goal_p: after each
+# action, each cube resting on its goal is moved with this probability, on top of disturb_p.
+misplace_radius: 1
+misplace_onto_special: false
+carry_drop_p: 0.0
+disturb_goal_p: 0.0
 # Longest training/val/test sequence (paper: 30); longer episodes are redrawn.
 maxlen: 30
 n_train: 3000

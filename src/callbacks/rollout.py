@@ -20,6 +20,8 @@ class GridRollout(L.Callback):
     ``callbacks.model_checkpoint.monitor=rollout/success_rate`` selects on closed-loop success).
     The episodes are the same every time (``seed``), so epochs are compared on equal terms.
 
+    ``failures``: the widened model's settings (`world.WIDE_FIELDS`), as the training data's by default.
+
     ``batched=True`` steps all episodes as one batch (`evaluate_batch`: the same distribution, other
     episodes than one at a time for a seed), about 50x faster, so thousands of episodes cost a fraction
     of a second per epoch (docs/benchmarks.md, "grid").
@@ -34,9 +36,10 @@ class GridRollout(L.Callback):
         max_steps: int = 100,
         seed: int = 12345,
         batched: bool = False,
+        failures: dict | None = None,
     ):
         self.episodes, self.every = episodes, every_n_epochs
-        self.failures = failure_model(failure_p, disturb_p=disturb_p)
+        self.failures = failure_model(failure_p, disturb_p=disturb_p, **(failures or {}))
         self.max_steps, self.seed, self.batched = max_steps, seed, batched
 
     def on_validation_epoch_end(self, trainer, pl_module):

@@ -39,6 +39,20 @@ def check_int(cfg, key: str, minimum: int, why: str = "") -> int:
     return int(v)
 
 
+def check_failure_shape(cfg, prefix: str) -> None:
+    """The widened failure model's keys under ``prefix`` (``data``, ``eval.failures``) that are present and not
+    null: probabilities in [0, 1), a misplace radius >= 1, flags true or false."""
+    node = get_key(cfg, prefix)
+    for key in ("carry_drop_p", "finish_fail_p", "disturb_goal_p"):
+        if key in node:
+            check_prob(cfg, f"{prefix}.{key}")
+    if node.get("misplace_radius") is not None:
+        check_int(cfg, f"{prefix}.misplace_radius", 1, " (1: the 8 neighbours of the target)")
+    for key in ("misplace_onto_special", "misplace_same_cell"):
+        if node.get(key) is not None:
+            check_choice(cfg, f"{prefix}.{key}", [False, True])
+
+
 def check_choice(cfg, key: str, allowed: Iterable) -> None:
     v = get_key(cfg, key)
     allowed = list(allowed)

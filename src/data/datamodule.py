@@ -7,7 +7,6 @@ beats packed sequences, and in-memory indexing with no worker processes avoids l
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict
 
 import lightning as L
 import numpy as np
@@ -150,6 +149,10 @@ class SwapDataModule(L.LightningDataModule):
         long_max_len: int = 100,
         long_failure_p: float = 0.5,
         long_disturb_p: float = 0.0,
+        misplace_radius: int = 1,
+        misplace_onto_special: bool = False,
+        carry_drop_p: float = 0.0,
+        disturb_goal_p: float = 0.0,
         batch_size: int = 4,
         eval_batch_size: int = 512,
         seed: int = 0,
@@ -162,8 +165,15 @@ class SwapDataModule(L.LightningDataModule):
         self.generator = generator
         self.encoder = encoder
         self.grid_size = grid_size
-        self.failures = failure_model(failure_p, pick_fail_p, place_fail_p, disturb_p)
-        self.long_failures = failure_model(long_failure_p, disturb_p=long_disturb_p)
+        # Where failures put a cube (the widened model, `FailureModel`): the same for every split.
+        wide = dict(
+            misplace_radius=misplace_radius,
+            misplace_onto_special=misplace_onto_special,
+            carry_drop_p=carry_drop_p,
+            disturb_goal_p=disturb_goal_p,
+        )
+        self.failures = failure_model(failure_p, pick_fail_p, place_fail_p, disturb_p, **wide)
+        self.long_failures = failure_model(long_failure_p, disturb_p=long_disturb_p, **wide)
         self.maxlen = maxlen
         self.sizes = {"train": n_train, "val": n_val, "test": n_test, "long": n_long}
         self.long_range = (long_min_len, long_max_len)
@@ -187,7 +197,7 @@ class SwapDataModule(L.LightningDataModule):
             "split": split,
             "n": self.sizes[split],
             "grid_size": self.grid_size,
-            "failures": asdict(failures),
+            "failures": failures.settings(),
             "min_len": lo,
             "max_len": hi,
             "seed": [self.seed, _SPLIT_STREAM[split]],

@@ -26,7 +26,8 @@ class TeacherForcingModule(L.LightningModule):
 
     Logs per epoch, for prefix in train/val (and test/long in the test stage): loss, action_loss,
     arg_loss, action_acc, arg_acc (per coordinate), place_acc (both), seq_acc (whole sequence).
-    The checkpoint carries what `src.policies.lstm.Planner` needs: the encoder and network configs.
+    The checkpoint carries what `src.policies.lstm.Planner` needs: the encoder and network configs (and the
+    training data's failure model, ``failure_config``, for evaluation).
     """
 
     def __init__(
@@ -38,6 +39,7 @@ class TeacherForcingModule(L.LightningModule):
         arg_head: str = "classification",
         encoder_config: dict | None = None,
         net_config: dict | None = None,
+        failure_config: dict | None = None,
     ):
         super().__init__()
         self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"], logger=False)
@@ -109,7 +111,8 @@ class TeacherForcingModule(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         run_id = getattr(self.logger, "run_id", None)
-        checkpoint[SPEC_KEY] = make_spec(self.hparams.encoder_config, self.hparams.net_config, run_id)
+        hp = self.hparams
+        checkpoint[SPEC_KEY] = make_spec(hp.encoder_config, hp.net_config, run_id, hp.get("failure_config"))
         # Lightning's checkpoint callbacks save after on_train_epoch_end has logged the epoch but before the logger
         # has received it: a run killed in between would resume after an epoch whose train/* metrics it lacks. They
         # ride in the checkpoint and are logged on resume.

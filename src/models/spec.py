@@ -13,10 +13,17 @@ LEGACY_SPEC_KEY = "planner"
 CHECKPOINT_FORMAT = 1
 
 
-def make_spec(encoder_config: dict | None, net_config: dict | None, mlflow_run_id: str | None) -> dict:
-    """The spec written into every checkpoint: the encoder and network configs, and the training run
-    (which lets evaluate.py link its runs to the training run)."""
-    return {"format": CHECKPOINT_FORMAT, "encoder": encoder_config, "net": net_config, "mlflow_run_id": mlflow_run_id}
+def make_spec(
+    encoder_config: dict | None, net_config: dict | None, mlflow_run_id: str | None, failures: dict | None = None
+) -> dict:
+    """The spec written into every checkpoint: the encoder and network configs, the training run (which lets
+    evaluate.py link its runs to the training run) and, where known, the failure model of its training data
+    (`FailureModel.settings`: what ``eval/failures=train`` evaluates with; absent in older checkpoints, whose
+    data all came from the paper's model)."""
+    spec = {"format": CHECKPOINT_FORMAT, "encoder": encoder_config, "net": net_config, "mlflow_run_id": mlflow_run_id}
+    if failures is not None:
+        spec["failures"] = failures
+    return spec
 
 
 def format_problem(spec: dict) -> str | None:

@@ -27,6 +27,12 @@ def build(cfg: DictConfig) -> tuple[Encoder, SwapDataModule, TeacherForcingModul
     # scheduler=none is an empty node: no scheduler, a constant learning rate.
     scheduler = hydra.utils.instantiate(cfg.scheduler) if cfg.get("scheduler") else None
     module = hydra.utils.instantiate(
-        cfg.model, net=net, scheduler=scheduler, encoder_config=encoder.config(), net_config=net_config, _convert_="all"
+        cfg.model,
+        net=net,
+        scheduler=scheduler,
+        encoder_config=encoder.config(),
+        net_config=net_config,
+        failure_config=datamodule.failures.settings(),
+        _convert_="all",
     )
     return encoder, datamodule, module

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from omegaconf import DictConfig, OmegaConf
 
-from src.config.checks import check_choice, check_int, check_logger, check_prob, check_writable_dir, get_key
+from src.config.checks import (
+    check_choice,
+    check_failure_shape,
+    check_int,
+    check_logger,
+    check_prob,
+    check_writable_dir,
+    get_key,
+)
 from src.config.errors import ConfigError
 from src.data.encoding import ENCODERS
 from src.data.generator import GENERATORS
@@ -26,8 +34,11 @@ def validate_train_config(cfg: DictConfig) -> None:
         "data.disturb_p",
         "data.long_failure_p",
         "data.long_disturb_p",
+        "data.carry_drop_p",
+        "data.disturb_goal_p",
     ):
         check_prob(cfg, key)
+    check_failure_shape(cfg, "data")
     grid = check_int(cfg, "data.grid_size", 3)
     if grid > MAX_GRID_SIZE:
         raise ConfigError(
