@@ -1,6 +1,7 @@
 # Closed-loop evaluation: `python evaluate.py checkpoint=<path or runs:/<run_id>> [env=robosuite] [overrides]`.
 defaults:
   - _self_
+  - eval/failures: train
   - env: grid
   - logger: mlflow
   - paths: default

@@ -90,16 +90,70 @@ def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoin
     assert len(lines) == 300 and all(json.loads(x)["policy"] == "pddl" for x in lines)
 
 
+def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_checkpoint, tmp_path):
+    """A checkpoint trained on the paper's failure model, scored on ``wide`` and ``adversarial``: the failures its
+    data never had happen (drops on the way, misplaces two cells away), the expert and the PDDL replanner recover
+    from every one, and the summary names the profile and what it resolved to."""
+    seen = {}
+    for profile, batched in (("train", False), ("wide", False), ("wide", True), ("adversarial", True)):
+        cfg = compose_eval(
+            [
+                f"checkpoint={tiny_checkpoint}",
+                f"eval/failures={profile}",
+                f"eval.batched={str(batched).lower()}",
+                "eval.episodes=200",
+                "eval.failure_p=0.5",
+                # The PDDL replanner once, one episode at a time (the others are the expert's checks too).
+                "eval.baselines=" + ("[expert,pddl]" if (profile, batched) == ("wide", False) else "[expert]"),
+                "~logger",
+            ],
+            tmp_path / f"{profile}-{batched}",
+        )
+        results = run_evaluation(cfg)
+        seen[profile, batched] = results
+        assert results["condition"]["failures"]["profile"] == profile
+        for name in {"expert", "pddl"} & set(results):
+            r = results[name]
+            if profile == "adversarial":  # a finishing place failing half the time can outlast 100 steps
+                assert r["premature_end_rate"] == 0.0 and r["success_rate"] > 0.9, name
+                continue
+            assert r["success_rate"] == 1.0, (profile, name)
+            for kind in ("pick_slip", "misplace", "carry_drop"):
+                assert r[f"recovered_{kind}"] == r[f"injected_{kind}"], (profile, name, kind)
+    # The tiny checkpoint's data came from the paper's model: "train" adds nothing to the rates.
+    assert seen["train", False]["condition"]["failures"] == {
+        "profile": "train",
+        "pick_fail_p": 0.5,
+        "place_fail_p": 0.5,
+        "disturb_p": 0.0,
+    }
+    assert seen["train", False]["expert"]["injected_carry_drop"] == 0
+    wide = seen["wide", False]["condition"]["failures"]
+    assert (wide["misplace_radius"], wide["misplace_onto_special"], wide["carry_drop_p"]) == (2, True, 0.05)
+    for key in (("wide", False), ("wide", True), ("adversarial", True)):
+        assert seen[key]["expert"]["injected_carry_drop"] > 0, key
+    adversarial = seen["adversarial", True]["condition"]["failures"]
+    assert adversarial["misplace_same_cell"] and adversarial["finish_fail_p"] == 0.5
+    # Where the cubes went, per episode: misplaces two cells away happen only in the wide profiles.
+    rows = [json.loads(x) for x in (tmp_path / "wide-False" / "out" / "episodes.jsonl").read_text().splitlines()]
+    assert {r["policy"] for r in rows} == {"lstm", "expert", "pddl"}
+    assert sum(r["injected"]["carry_drop"] for r in rows if r["policy"] == "expert") > 0
+
+
 def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
     from src.training.run import run_training
     from tests.conftest import compose_train
 
-    metrics = run_training(compose_train([*tiny_overrides, "test=false"], tmp_path / "train"))
+    # Trained on a widened failure model: eval/failures=train (the default) evaluates with it.
+    wide = ["data.misplace_radius=2", "data.carry_drop_p=0.1"]
+    metrics = run_training(compose_train([*tiny_overrides, *wide, "test=false"], tmp_path / "train"))
     ckpt = tmp_path / "train" / "out" / "checkpoints" / "best.ckpt"
     cfg = compose_eval([f"checkpoint={ckpt}", "eval.episodes=5", "eval.baselines=[]"], tmp_path / "ev")
     with open_dict(cfg):
         cfg.logger.tracking_uri = f"sqlite:///{tmp_path}/train/mlruns/mlflow.db"
     results = run_evaluation(cfg)
+    failures = results["condition"]["failures"]
+    assert (failures["profile"], failures["misplace_radius"], failures["carry_drop_p"]) == ("train", 2, 0.1)
     run = MlflowClient(cfg.logger.tracking_uri).get_run(results["mlflow_run_id"])
     assert run.data.tags["training_run_id"] == metrics["run_id"]
     # runs:/<id> fetches the same checkpoint from the store.
@@ -122,6 +176,8 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
         ("env=nope", "env"),
         ("eval.baselines=[oracle]", "eval.baselines"),
         ("eval.batched=sometimes", "eval.batched"),
+        ("eval.failures.misplace_radius=0", "eval.failures.misplace_radius"),
+        ("eval/failures=nastiest", "eval/failures"),
     ],
 )
 def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):

@@ -18,7 +18,9 @@ from src.envs.arm import primitives as P  # noqa: E402
 from src.envs.arm.observer import SceneObserver  # noqa: E402
 from src.envs.arm.scene import SwapCubes  # noqa: E402
 from src.task.events import Event  # noqa: E402
-from src.task.world import CUBE_A, END, NONE, expert_action, neighbours, sample_initial_state  # noqa: E402
+from src.task.world import CUBE_A, END, NONE, FailureModel, expert_action, neighbours, sample_initial_state  # noqa: E402
+from src.task.world import failed_place as world_failed_place  # noqa: E402
+from src.task.world import path_cell as world_path_cell  # noqa: E402
 
 HEADLESS = dict(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
 
@@ -267,7 +269,7 @@ def test_injected_misplace_is_observed(env):
     assert P.pick(env, "A").success
     assert enc().held == CUBE_A
     target = (5, 2)
-    out = P.place(env, target, failure_p=1.0, rng=np.random.default_rng(0))
+    out = P.place(env, target, failures=FailureModel(0.0, 1.0, 0.0), rng=np.random.default_rng(0))
     assert (out.success, out.reason, out.injected) == (False, "misplace", Event.MISPLACE)
     seen = enc()
     assert seen.failure is None and not seen.obs["gripper_full"]
@@ -306,7 +308,6 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     from src.envs.grid import GridWorld
     from src.task.decision import Decision
     from src.task.observation import REPORT_LABELS, validate_observation
-    from src.task.world import FailureModel
 
     grid = GridWorld(10)
     for seed in ([4, 0], [4, 1]):
@@ -338,6 +339,33 @@ def test_arm_env_follows_the_grid_contract(arm_env):
     assert info.disturbed and info.abort is None
     moved = [k for k in ("cube_a", "cube_b") if obs[k] != before[k]]
     assert len(moved) == 1 and obs[moved[0]] not in arm_env.state.key_cells()
+
+
+@pytest.mark.slow
+def test_arm_env_executes_the_widened_failures_where_the_world_draws_them(arm_env):
+    """A drop on the way, and a misplace two cells away onto the first free cell (misplace_same_cell), run by the
+    arm: the cube rests where `world.failed_place` put it, and the report says it landed elsewhere."""
+    from src.task.decision import Decision
+
+    arm_env.failures = FailureModel(0.0, 0.0, 0.0, carry_drop_p=1.0)
+    arm_env.reset(seed=[4, 5])
+    arm_env.step(Decision("PickA"))
+    source, temp = arm_env.state.a, arm_env.state.temp
+    obs, info = arm_env.step(Decision("Place", *temp))
+    assert (info.event, obs["last_report"], obs["gripper_full"]) == (Event.CARRY_DROP, "misplace", False)
+    path = {world_path_cell(source, temp, t) for t in np.linspace(0, 0.999, 200)}
+    assert (
+        obs["cube_a"] != temp
+        and min(max(abs(obs["cube_a"][0] - q[0]), abs(obs["cube_a"][1] - q[1])) for q in path) <= 1
+    )
+
+    arm_env.failures = FailureModel(0.0, 1.0, 0.0, misplace_radius=2, misplace_same_cell=True)
+    arm_env.step(Decision("PickA"))
+    state = arm_env.state
+    expected, event = world_failed_place(state, temp, np.random.default_rng(0), arm_env.failures)
+    obs, info = arm_env.step(Decision("Place", *temp))
+    assert info.event == event == Event.MISPLACE and obs["cube_a"] == expected
+    assert max(abs(expected[0] - temp[0]), abs(expected[1] - temp[1])) <= 2
 
 
 SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3", "Sawyer", "Baxter"]  # docs/arm.md: IIWA and Jaco do not yet
@@ -377,7 +405,6 @@ def test_baxter_recovers_an_injected_slip_and_misplace_as_the_expert_directs():
     action, taken from that observation, undoes it (pick again after a slip; pick from the wrong cell after a
     misplace, then place where it was meant to go)."""
     from src.envs.arm.env import build_scene
-    from src.task.world import FailureModel
 
     scene = build_scene("Baxter", 10, 0.04)
     try:

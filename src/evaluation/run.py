@@ -27,7 +27,7 @@ from src.evaluation.validation import validate_eval_config
 from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
 from src.policies.lstm import BatchPlanner, Planner
-from src.task.world import FailureModel, failure_model
+from src.task.world import WIDE_FIELDS, FailureModel, failure_model
 from src.tracking.runs import EvaluationRun, SigtermInterrupts
 
 log = logging.getLogger(__name__)
@@ -47,12 +47,25 @@ def load_planner(checkpoint, cfg: DictConfig) -> Planner:
     return planner
 
 
-def eval_failures(e: DictConfig, failure_p=None, disturb_p=None) -> FailureModel:
-    """``eval.*`` rates; a swept ``failure_p`` replaces both per-kind rates."""
+def failure_shape(e: DictConfig, planner: Planner) -> dict:
+    """Where ``eval/failures`` (the profile) puts failed and disturbed cubes: its `WIDE_FIELDS`, each null one
+    taken from the checkpoint's training data (the paper's model where the checkpoint does not record it)."""
+    trained = planner.metadata.get("failures") or {}
+    chosen = {k: e.failures.get(k) for k in WIDE_FIELDS}
+    return {k: (trained.get(k) if v is None else v) for k, v in chosen.items()}
+
+
+def eval_failures(e: DictConfig, shape: dict, failure_p=None, disturb_p=None) -> FailureModel:
+    """``eval.*`` rates in the profile's ``shape`` (`failure_shape`); a swept ``failure_p`` replaces both
+    per-kind rates."""
     if failure_p is not None:
-        return failure_model(failure_p, disturb_p=e.disturb_p)
+        return failure_model(failure_p, disturb_p=e.disturb_p, **shape)
     return failure_model(
-        e.failure_p, e.get("pick_fail_p"), e.get("place_fail_p"), e.disturb_p if disturb_p is None else disturb_p
+        e.failure_p,
+        e.get("pick_fail_p"),
+        e.get("place_fail_p"),
+        e.disturb_p if disturb_p is None else disturb_p,
+        **shape,
     )
 
 
@@ -131,10 +144,13 @@ def run_evaluation(cfg: DictConfig) -> dict:
         env.close()
         raise ConfigError(f"eval.batched=true steps grid episodes as arrays; it does not run on env={env.name}")
     condition = {"failure_p": e.failure_p, "disturb_p": e.disturb_p}
+    shape = failure_shape(e, planner)
     results: dict = {
         "condition": {
             "env": env.name,
             **condition,
+            # The failure profile, and what it resolved to (the rates are failure_p and disturb_p).
+            "failures": {"profile": e.failures.name, **eval_failures(e, shape).settings()},
             "episodes": e.episodes,
             "max_steps": e.max_steps,
             "seed": e.seed,
@@ -150,7 +166,9 @@ def run_evaluation(cfg: DictConfig) -> dict:
     with SigtermInterrupts() as sigterm:
         try:
             try:
-                _evaluate_all(cfg, env, policies, results, condition, out_dir, run, resumed or Resumed(), sigterm)
+                _evaluate_all(
+                    cfg, env, policies, results, condition, shape, out_dir, run, resumed or Resumed(), sigterm
+                )
             finally:
                 env.close()
         except BaseException as exc:
@@ -174,7 +192,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
 
 
 def _evaluate_all(
-    cfg, env, policies: dict, results: dict, condition: dict, out_dir: Path, run, resumed: Resumed, sigterm
+    cfg, env, policies: dict, results: dict, condition: dict, shape: dict, out_dir: Path, run, resumed: Resumed, sigterm
 ):
     """The policies, then the sweeps, into ``results``; the summary rewritten after each, with a SIGTERM held
     until a result, its summary and its metrics are all in. What ``resumed`` had finished is taken as it was:
@@ -196,7 +214,7 @@ def _evaluate_all(
                     policy,
                     env,
                     e.episodes,
-                    eval_failures(e),
+                    eval_failures(e, shape),
                     e,
                     record=rec,
                     progress=f"{env.name} {name}",
@@ -211,13 +229,15 @@ def _evaluate_all(
                 results[name] = summary
                 _publish(results, out_dir, run, policy_metrics(name, summary))
             log.info("%s: success %.4f", name, summary["success_rate"])
-        run_sweeps(e, policies, env, pool, results, out_dir, run, sigterm)
+        run_sweeps(e, shape, policies, env, pool, results, out_dir, run, sigterm)
     finally:
         if pool is not None:
             pool.close()
 
 
-def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir: Path, run, sigterm) -> None:
+def run_sweeps(
+    e: DictConfig, shape: dict, policies: dict, env, pool, results: dict, out_dir: Path, run, sigterm
+) -> None:
     """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included), into
     ``results["sweeps"]``: each point is in the summary (and the MLflow run, stepped by its index) as it finishes."""
     for key in ("failure_p", "disturb_p"):
@@ -230,7 +250,9 @@ def run_sweeps(e: DictConfig, policies: dict, env, pool, results: dict, out_dir:
             for index, v in enumerate(values):
                 if index < len(rows):  # finished before an interruption (eval.resume=true)
                     continue
-                fm = eval_failures(e, failure_p=v) if key == "failure_p" else eval_failures(e, disturb_p=v)
+                fm = (
+                    eval_failures(e, shape, failure_p=v) if key == "failure_p" else eval_failures(e, shape, disturb_p=v)
+                )
                 s = evaluate_condition(
                     policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name, pool=pool
                 )

@@ -6,7 +6,7 @@ from numbers import Integral, Real
 
 from omegaconf import DictConfig, ListConfig
 
-from src.config.checks import check_int, check_logger, check_prob
+from src.config.checks import check_failure_shape, check_int, check_logger, check_prob
 from src.config.errors import ConfigError
 
 BASELINES = ("expert", "pddl")
@@ -18,6 +18,7 @@ def validate_eval_config(cfg: DictConfig) -> None:
     e = cfg.eval
     for key in ("failure_p", "pick_fail_p", "place_fail_p", "disturb_p"):
         check_prob(cfg, f"eval.{key}")
+    check_failure_shape(cfg, "eval.failures")
     for key in ("episodes", "max_steps"):
         check_int(cfg, f"eval.{key}", 1)
     check_int(cfg, "eval.seed", 0)

@@ -169,7 +169,9 @@ class ArmEnv:
     def _execute(self, decision: Decision) -> tuple[dict, StepInfo]:
         """The primitive, the scene read back, and maybe a disturbance."""
         t0 = time.perf_counter()
-        outcome = execute_action(self.scene, decision.action_id, decision.place, failures=self.failures, rng=self.rng)
+        outcome = execute_action(
+            self.scene, decision.action_id, decision.place, failures=self.failures, rng=self.rng, state=self.state
+        )
         extras = {
             "primitive": "place" if decision.action_id == world.PLACE else "pick",
             "wall_s": time.perf_counter() - t0,

@@ -7,12 +7,13 @@ retreat. The wrist yaw is chosen so the fingers close across the direction to th
 Every primitive returns a `PrimitiveOutcome`; none can loop forever. Success is read from the simulator
 (robosuite's grasp check for picks, the cube's resting cell for places), never assumed. Injected failures
 mirror `src.task.world.apply_action`: a pick *slips* (the gripper opens just after lift-off and the cube drops
-back onto its cell), a place *misplaces* (the target moves to a free 8-neighbour that is not a key cell).
+back onto its cell); a place *misplaces* or *drops the cube on the way*, the target moving to the cell
+`world.failed_place` draws (by default a free 8-neighbour that is not a key cell).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -32,7 +33,20 @@ from src.envs.arm.motion import (
 )
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg, yaw_of
 from src.task.events import Event
-from src.task.world import CUBE_A, CUBE_B, END, NONE, NUM_ACTIONS, PICK_A, PICK_B, PLACE, Cell, FailureModel, neighbours
+from src.task.world import (
+    CUBE_A,
+    CUBE_B,
+    END,
+    NONE,
+    NUM_ACTIONS,
+    PICK_A,
+    PICK_B,
+    PLACE,
+    Cell,
+    FailureModel,
+    WorldState,
+    failed_place,
+)
 
 # Why a primitive failed physically (stable strings so callers can count them); injected failures are `Event`s.
 OK = "ok"
@@ -52,7 +66,7 @@ PRECONDITION_FAILURES = (GRIPPER_FULL, GRIPPER_EMPTY, OFF_GRID)
 class PrimitiveOutcome:
     """What a primitive did. ``success`` is read from the simulator; ``reason`` is `OK` or why not.
 
-    ``injected`` is the injected failure (`Event.PICK_SLIP`/`Event.MISPLACE`) when one was applied, and then
+    ``injected`` is the injected failure (`Event.PICK_SLIP`/`MISPLACE`/`CARRY_DROP`) when one was applied, and then
     ``reason`` is its label; ``cell`` is where the cube came to rest (place) or the cell it was picked from
     (pick), when known.
     """
@@ -138,27 +152,21 @@ def pick(
     return PrimitiveOutcome(False, NOT_GRASPED if not lifted else DROPPED, drv.steps, cell=start_cell)
 
 
-def misplace_target(env: SwapCubes, cell: Cell, other: Cell | None, rng: np.random.Generator) -> Cell | None:
-    """A free 8-neighbour of ``cell`` that is not a key cell nor ``other``, drawn like `world.apply_action`."""
-    blocked = set(env.world_state.key_cells()) if env.world_state is not None else set()
-    if other is not None:
-        blocked.add(other)
-    free = [c for c in neighbours(cell, env.grid_size) if c not in blocked]
-    return free[int(rng.integers(len(free)))] if free else None
-
-
 def place(
     env: SwapCubes,
     cell: Cell,
     *,
-    failure_p: float = 0.0,
+    failures: FailureModel | None = None,
     rng: np.random.Generator | None = None,
+    state: WorldState | None = None,
     max_steps: int | None = None,
 ) -> PrimitiveOutcome:
     """Place the held cube on ``cell``: over the target at transit height, descend, open, retreat.
 
-    With probability ``failure_p`` the target moves to a free neighbour (see `misplace_target`); the outcome is
-    then ``(False, "misplace")`` with the cell the cube actually rests on.
+    With ``failures`` and ``rng``, the target may move as `world.failed_place` draws it in ``state`` (the
+    observed state, the held cube at the cell it was picked from; None reads the cubes' cells from the scene):
+    a misplace or a drop on the way. The outcome is then ``(False, "misplace" or "carry_drop")`` with the cell
+    the cube actually rests on.
     """
     cell = (int(cell[0]), int(cell[1]))
     if not (0 <= cell[0] < env.grid_size and 0 <= cell[1] < env.grid_size):
@@ -169,10 +177,14 @@ def place(
     label = "A" if held == CUBE_A else "B"
     other = env.world_to_cell(env.cube_pose("B" if label == "A" else "A").pos)
     target, injected = cell, None
-    if _draw(rng, failure_p):
-        moved = misplace_target(env, cell, other, rng)
-        if moved is not None:
-            target, injected = moved, Event.MISPLACE
+    if failures is not None and rng is not None and other is not None and cell != other:
+        if state is None:
+            ws = env.world_state
+            a, b = env.world_to_cell(env.cube_pose("A").pos), env.world_to_cell(env.cube_pose("B").pos)
+            state = WorldState(env.grid_size, a or cell, b or cell, ws.temp, ws.a0, ws.b0)
+        state = replace(state, held=held, **({"b": other} if held == CUBE_A else {"a": other}))
+        target, event = failed_place(state, cell, rng, failures)
+        injected = None if event == Event.OK else event
     return _place_held(env, label, env.cell_to_world(target)[:2], target, injected, max_steps)
 
 
@@ -245,14 +257,14 @@ def execute_action(
     *,
     failures: FailureModel | None = None,
     rng: np.random.Generator | None = None,
+    state: WorldState | None = None,
 ) -> PrimitiveOutcome:
     """Run a planner decision (`src.task.world` action ids) as a primitive. End is a no-op success.
 
-    Picks slip with ``failures.pick_fail_p`` and places misplace with ``failures.place_fail_p``, drawn from
-    ``rng``; with no ``failures`` nothing is injected.
+    Picks slip with ``failures.pick_fail_p``; places misplace or drop the cube as `place` draws them in the
+    observed ``state``, from ``rng``; with no ``failures`` nothing is injected.
     """
     pick_p = failures.pick_fail_p if failures is not None else 0.0
-    place_p = failures.place_fail_p if failures is not None else 0.0
     if action == PICK_A:
         return pick(env, "A", failure_p=pick_p, rng=rng)
     if action == PICK_B:
@@ -260,7 +272,7 @@ def execute_action(
     if action == PLACE:
         if place_cell is None:
             return PrimitiveOutcome(False, OFF_GRID, 0)
-        return place(env, place_cell, failure_p=place_p, rng=rng)
+        return place(env, place_cell, failures=failures, rng=rng, state=state)
     if action == END:
         return PrimitiveOutcome(True, OK, 0)
     raise ValueError(f"action must be one of {list(range(NUM_ACTIONS))}, got {action!r}")
