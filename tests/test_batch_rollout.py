@@ -55,14 +55,25 @@ def test_batch_planner_decides_as_the_planner_row_by_row(cell, encoder_cls):
             rows = rows[keep]
 
 
-@pytest.mark.parametrize("failures", [FailureModel(0.3, 0.3, 0.0), FailureModel(0.2, 0.2, 0.2)])
+@pytest.mark.parametrize(
+    "failures",
+    [
+        FailureModel(0.3, 0.3, 0.0),
+        FailureModel(0.2, 0.2, 0.2),
+        FailureModel(0.2, 0.2, 0.0, 2, True, carry_drop_p=0.1, disturb_goal_p=0.05),
+    ],
+    ids=["failures", "disturbances", "widened"],
+)
 def test_batch_expert_always_succeeds_and_recovers_every_failure(failures):
     r = summarize_batch(rollout_batch(BatchExpert(10), 3000, failures, seed=1))
     assert r["success_rate"] == 1.0
     assert r["injected_pick_slip"] > 0 and r["injected_misplace"] > 0
-    assert r["recovered_pick_slip"] == r["injected_pick_slip"] and r["recovered_misplace"] == r["injected_misplace"]
+    assert (r["injected_carry_drop"] > 0) == (failures.carry_drop_p > 0)
+    for kind in ("pick_slip", "misplace", "carry_drop"):
+        assert r[f"recovered_{kind}"] == r[f"injected_{kind}"]
+    assert r["failure_contexts"] == {} and r["failure_reasons"] == {}
     assert r["invalid_decisions"] == 0
-    assert (r["disturbances"] > 0) == (failures.disturb_p > 0)
+    assert (r["disturbances"] > 0) == (failures.disturb_p + failures.disturb_goal_p > 0)
 
 
 class _Always:
@@ -133,6 +144,15 @@ def test_batched_and_sequential_evaluators_agree_in_distribution():
     sequential = evaluate_policy(_SloppyExpert(0.05, 1), GridWorld(10), 2000, failures, seed=4)
     assert 0.4 < batched["success_rate"] < 0.8
     _agree(batched, sequential, 20_000, 2000, keys)
+    # Where the failed episodes first left the expert's path: the same shares after each kind of step.
+    shares = []
+    for summary in (batched, sequential):
+        failed = sum(summary["failure_contexts"].values())
+        assert failed == summary["episodes"] - round(summary["success_rate"] * summary["episodes"])
+        shares.append({k: v / failed for k, v in summary["failure_contexts"].items()})
+    assert set(shares[0]) == set(shares[1]) == {"start", "ok", "pick_slip", "misplace", "disturbance"}
+    n_b, n_s = (round((1 - r["success_rate"]) * r["episodes"]) for r in (batched, sequential))
+    _agree(shares[0], shares[1], n_b, n_s, list(shares[0]))
     planner = _planner(seed=3)
     batched = summarize_batch(rollout_batch(BatchPlanner(planner), 4000, failures, max_steps=12, seed=4))
     sequential = evaluate_policy(planner, GridWorld(10), 400, failures, max_steps=12, seed=4)

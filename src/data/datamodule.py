@@ -16,7 +16,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, Sampler, Sequent
 from src.config.errors import ConfigError
 from src.data.cache import config_key, load_or_build
 from src.data.checks import split_problem
-from src.data.encoding import Encoder, with_reports
+from src.data.encoding import Encoder, with_reports, with_start_cells
 from src.data.generator import GENERATORS
 from src.task.events import INJECTED_FAILURES
 from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel, failure_model
@@ -54,6 +54,8 @@ class SequenceBatches(Dataset):
         obs = arrays["obs"]
         if encoder.failure_signal:
             obs = with_reports(obs, arrays["event"], arrays["action"])
+        if encoder.start_cells:
+            obs = with_start_cells(obs)
         self.obs = encoder.encode(torch.from_numpy(obs.astype(np.int64)))
         self.action = torch.from_numpy(arrays["action"].astype(np.int64))
         self.place = torch.from_numpy(arrays["place"].astype(np.int64))

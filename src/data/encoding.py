@@ -3,7 +3,10 @@
 Both the datamodule and the online planner encode through these classes, so a checkpoint's
 encoder is rebuilt exactly from its stored config. With ``failure_signal`` an encoder reads an 8th
 column, the executor's report of the last action (a code into `src.task.observation.REPORTS`), and
-appends it one-hot; without, any 8th column is ignored.
+appends it one-hot; without, any 8th column is ignored. With ``start_cells`` it reads the episode's start
+cells of A and B (their goals, swapped) from 4 columns at the end, appended by the datamodule
+(`with_start_cells`) and the planners from the first observation after a reset, and encodes them as it
+encodes the observation's cells: the network no longer has to remember them over the episode.
 """
 
 from __future__ import annotations
@@ -24,28 +27,40 @@ class Encoder:
 
     name: str = ""
 
-    def __init__(self, grid_size: int, failure_signal: bool = False):
+    def __init__(self, grid_size: int, failure_signal: bool = False, start_cells: bool = False):
         self.grid_size = int(grid_size)
         self.failure_signal = bool(failure_signal)
+        self.start_cells = bool(start_cells)
 
     @property
     def input_size(self) -> int:
-        return self.base_size + (len(REPORTS) if self.failure_signal else 0)
+        reports = len(REPORTS) if self.failure_signal else 0
+        return self.base_size + reports + (self.cells_size(4) if self.start_cells else 0)
 
     @property
     def base_size(self) -> int:
         """Inputs for the 7 observation integers."""
         raise NotImplementedError
 
+    def cells_size(self, n: int) -> int:
+        """Inputs for ``n`` coordinates encoded as the observation's are."""
+        raise NotImplementedError
+
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """obs: [..., 7] integer tensor ([..., 8] with ``failure_signal``) -> [..., input_size] float32."""
-        base = self.encode_base(obs[..., :OBS_DIM])
-        if not self.failure_signal:
-            return base
-        report = F.one_hot(obs[..., OBS_DIM].long(), len(REPORTS)).to(base.dtype)
-        return torch.cat([base, report], dim=-1)
+        """obs: [..., 7] integer tensor ([..., 8] with ``failure_signal``; with ``start_cells``, the episode's
+        start cells of A and B as 4 more columns at the end, `with_start_cells`) -> [..., input_size] float32."""
+        parts = [self.encode_base(obs[..., :OBS_DIM])]
+        if self.failure_signal:
+            parts.append(F.one_hot(obs[..., OBS_DIM].long(), len(REPORTS)).to(parts[0].dtype))
+        if self.start_cells:
+            parts.append(self.encode_cells(obs[..., -4:]))
+        return torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]
 
     def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def encode_cells(self, cells: torch.Tensor) -> torch.Tensor:
+        """[..., n] coordinates -> [..., cells_size(n)], as `encode_base` encodes the observation's."""
         raise NotImplementedError
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
@@ -53,21 +68,29 @@ class Encoder:
         raise NotImplementedError
 
     def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
-        """One observation (7 ints; 8 with ``failure_signal``) -> [input_size] float32, without torch (the
-        planner's hot path)."""
-        base = self.encode_one_base(obs[:OBS_DIM])
-        if not self.failure_signal:
-            return base
-        report = np.zeros(len(REPORTS), dtype=np.float32)
-        report[obs[OBS_DIM]] = 1.0
-        return np.concatenate([base, report])
+        """One observation (7 ints; 8 with ``failure_signal``; the start cells last with ``start_cells``) ->
+        [input_size] float32, without torch (the planner's hot path)."""
+        parts = [self.encode_one_base(obs[:OBS_DIM])]
+        if self.failure_signal:
+            report = np.zeros(len(REPORTS), dtype=np.float32)
+            report[obs[OBS_DIM]] = 1.0
+            parts.append(report)
+        if self.start_cells:
+            parts.append(self.encode_one_cells(obs[-4:]))
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
 
     def encode_one_base(self, obs: tuple[int, ...]) -> np.ndarray:
         raise NotImplementedError
 
+    def encode_one_cells(self, cells: tuple[int, ...]) -> np.ndarray:
+        """`encode_cells` of one observation's coordinates, in NumPy."""
+        raise NotImplementedError
+
     def config(self) -> dict:
-        # failure_signal only when set: checkpoints and cache keys from before it stay as they were.
+        # failure_signal and start_cells only when set: checkpoints and cache keys from before them stay as they were.
         extra = {"failure_signal": True} if self.failure_signal else {}
+        if self.start_cells:
+            extra["start_cells"] = True
         return {"name": self.name, "grid_size": self.grid_size, **extra}
 
 
@@ -82,6 +105,17 @@ class DiscreteEncoder(Encoder):
     @property
     def base_size(self) -> int:
         return 6 * self.grid_size + 1
+
+    def cells_size(self, n: int) -> int:
+        return n * self.grid_size
+
+    def encode_cells(self, cells: torch.Tensor) -> torch.Tensor:
+        return F.one_hot(cells.long(), self.grid_size).float().flatten(-2)
+
+    def encode_one_cells(self, cells: tuple[int, ...]) -> np.ndarray:
+        x = np.zeros(len(cells) * self.grid_size, dtype=np.float32)
+        x[[i * self.grid_size + int(c) for i, c in enumerate(cells)]] = 1.0
+        return x
 
     def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
         obs = obs.long()
@@ -120,6 +154,15 @@ class ContinuousEncoder(Encoder):
     def base_size(self) -> int:
         return OBS_DIM
 
+    def cells_size(self, n: int) -> int:
+        return n
+
+    def encode_cells(self, cells: torch.Tensor) -> torch.Tensor:
+        return cells.float() / (self.grid_size - 1)
+
+    def encode_one_cells(self, cells: tuple[int, ...]) -> np.ndarray:
+        return np.asarray(cells, dtype=np.float32) / np.float32(self.grid_size - 1)
+
     def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.float()
         scale = torch.full((OBS_DIM,), 1.0 / (self.grid_size - 1))
@@ -141,16 +184,25 @@ class ContinuousEncoder(Encoder):
 ENCODERS = {cls.name: cls for cls in (DiscreteEncoder, ContinuousEncoder)}
 
 
-def build_encoder(name: str, grid_size: int, failure_signal: bool = False) -> Encoder:
+def build_encoder(name: str, grid_size: int, failure_signal: bool = False, start_cells: bool = False) -> Encoder:
     """The encoder called ``name``; a one-line ValueError lists the known ones otherwise."""
     if name not in ENCODERS:
         raise ValueError(f"encoding must be one of {sorted(ENCODERS)}, got {name!r}")
-    return ENCODERS[name](grid_size, failure_signal)
+    return ENCODERS[name](grid_size, failure_signal, start_cells)
 
 
 def encoder_from_config(config: dict) -> Encoder:
     """The encoder an `Encoder.config()` dict (as a checkpoint stores it) describes."""
-    return build_encoder(config["name"], config["grid_size"], config.get("failure_signal", False))
+    return build_encoder(
+        config["name"], config["grid_size"], config.get("failure_signal", False), config.get("start_cells", False)
+    )
+
+
+def with_start_cells(obs: np.ndarray) -> np.ndarray:
+    """Episodes' observation columns [N, T, F] with the episode's start cells of A and B (its first observation's
+    ax, ay, bx, by) appended to every step: [N, T, F + 4], what an encoder with ``start_cells`` reads last."""
+    start = np.broadcast_to(obs[:, :1, :4], obs.shape[:-1] + (4,))
+    return np.concatenate([obs, start], axis=-1)
 
 
 def with_reports(obs: np.ndarray, event: np.ndarray, action: np.ndarray) -> np.ndarray:

@@ -17,6 +17,9 @@ from src.task.observation import report_codes
 from src.task.world import FailureModel
 
 OUTCOMES = ("success", "premature_end", "timeout", "aborted")
+# What came just before a policy first departed from the expert (`ExpertShadow`'s "after"): an event's label, the
+# start of the episode, or a disturbance. `rollout_batch` stores the index into this tuple (-1: no departure).
+CONTEXTS = (*(e.label for e in Event), "start", "disturbance")
 
 
 class ExpertShadow:
@@ -113,13 +116,17 @@ def rollout_batch(
     layer per step instead of N matvecs. The episodes are drawn from ``np.random.default_rng(seed)`` as a
     batch, so they are not those of `rollout_episode` for the same seed: the two agree in distribution, not
     episode by episode. Returns per-episode arrays [N]: success (bool), outcome (index into `OUTCOMES`), steps,
-    one count per injected failure kind (pick_slip, misplace, carry_drop), invalid, disturbances; and wall_s,
-    the seconds the loop took.
+    one count per injected failure kind (pick_slip, misplace, carry_drop), invalid, disturbances, and where the
+    policy first left the expert's path in the true state (as `ExpertShadow`): deviation_step (-1: never) and
+    deviation_after (an index into `CONTEXTS`); and wall_s, the seconds the loop took.
     """
     rng = np.random.default_rng(seed)
     s = bw.sample_initial_states(episodes, grid_size, rng)
     counted = ("steps", *(kind.label for kind in INJECTED_FAILURES), "invalid", "disturbances")
     out = {k: np.zeros(episodes, dtype=np.int64) for k in counted}
+    out["deviation_step"] = np.full(episodes, -1)
+    out["deviation_after"] = np.full(episodes, -1)
+    last = np.full(episodes, CONTEXTS.index("start"))  # per live episode: what its last step did
     outcome = np.full(episodes, OUTCOMES.index("timeout"))
     live = np.arange(episodes)
     report = np.zeros(episodes, dtype=np.int64)  # the executor's report of the last action, as the envs send it
@@ -127,9 +134,17 @@ def rollout_batch(
     policy.reset(episodes)
     for step in range(1, max_steps + 1):
         action, place = policy.act(np.concatenate([s.observation(), report[:, None]], axis=1))
+        expert_action, expert_place = bw.expert_actions(s)
+        departs = (action != expert_action) | (
+            (expert_action == world.PLACE) & (place[:, 0] * grid_size + place[:, 1] != expert_place)
+        )
+        first = departs & (out["deviation_step"][live] < 0)
+        out["deviation_step"][live[first]] = step - 1
+        out["deviation_after"][live[first]] = last[first]
         u = rng.random((bw.step_draws(failures), len(live)))
         s, event = bw.apply_actions(s, action, place, failures, u[0], u[1])
         report = report_codes(event, action)
+        last = event
         out["steps"][live] = step
         for kind in (*INJECTED_FAILURES, Event.INVALID):
             out[kind.label][live] += event == kind
@@ -140,9 +155,10 @@ def rollout_batch(
         go = ~ended
         if not go.any():
             break
-        s, live, report = s.take(go), live[go], report[go]
+        s, live, report, last = s.take(go), live[go], report[go], last[go]
         policy.keep(go)
         s, moved = bw.disturb(s, failures, u[2:, go])
         out["disturbances"][live] += moved
+        last = np.where(moved, CONTEXTS.index("disturbance"), last)
     wall = time.perf_counter() - t0
     return {**out, "outcome": outcome, "success": outcome == OUTCOMES.index("success"), "wall_s": wall}

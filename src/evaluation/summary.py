@@ -1,9 +1,10 @@
 """One summary format for every evaluation: from `rollout_episode` dicts (any env) or a `rollout_batch` result.
 
 Both give the headline keys (success with its 95% interval, steps, outcome rates, injected and recovered
-failures per kind, invalid decisions, disturbances). Episode summaries add decision latency and where failed
-episodes first left the expert's path; the arm adds physical failures and wall seconds per primitive; batched
-ones add throughput.
+failures per kind, invalid decisions, disturbances) and, for the failed episodes, where they first left the
+expert's path (``failure_contexts``: after which event; ``failure_steps``) and how they ended
+(``failure_reasons``). Episode summaries add decision latency; the arm adds physical failures and wall seconds
+per primitive; batched ones add throughput.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from collections import Counter
 
 import numpy as np
 
-from src.evaluation.rollout import OUTCOMES
+from src.evaluation.rollout import CONTEXTS, OUTCOMES
 from src.task.events import INJECTED_FAILURES
 
 
@@ -101,6 +102,11 @@ def summarize_batch(r: dict) -> dict:
     for kind in INJECTED_FAILURES:
         summary[f"injected_{kind.label}"] = int(r[kind.label].sum())
         summary[f"recovered_{kind.label}"] = int(r[kind.label][r["success"]].sum())
+    failed = ~r["success"]
+    departed = failed & (r["deviation_step"] >= 0)
+    summary["failure_contexts"] = _count(CONTEXTS[i] for i in r["deviation_after"][departed])
+    summary["failure_steps"] = _count(str(i) for i in r["deviation_step"][departed])
+    summary["failure_reasons"] = _count(OUTCOMES[i] for i in r["outcome"][failed])
     return summary
 
 

@@ -115,7 +115,7 @@ class Planner:
         self.grid_size = encoder.grid_size
         self.metadata = metadata or {}
         self._step = SingleStep(self.net)
-        self._state = self._step.initial_state()
+        self.reset()
 
     @classmethod
     def from_checkpoint(cls, ref: str | Path, encoding: str | None = None, tracking_uri: str | None = None) -> Planner:
@@ -133,8 +133,9 @@ class Planner:
         return cls(net, encoder, meta)
 
     def reset(self) -> None:
-        """Start a new episode: forget the recurrent state."""
+        """Start a new episode: forget the recurrent state (and the start cells, for an encoder that reads them)."""
         self._state = self._step.initial_state()
+        self._start: tuple[int, ...] | None = None
 
     @property
     def state(self) -> list:
@@ -147,6 +148,10 @@ class Planner:
         A bad observation raises ValueError and leaves the recurrent state as it was.
         """
         values = validate_observation(obs, self.grid_size, with_report=self.encoder.failure_signal)
+        if self.encoder.start_cells:  # the first observation of an episode shows both cubes on their start cells
+            if self._start is None:
+                self._start = values[:4]
+            values = (*values, *self._start)
         x = self.encoder.encode_one(values)
         (action_logits, x_out, y_out), self._state = self._step(x, self._state)
         action = int(action_logits.argmax())
@@ -165,18 +170,25 @@ class BatchPlanner:
 
     def __init__(self, planner: Planner):
         self.net, self.encoder, self.grid_size = planner.net, planner.encoder, planner.grid_size
-        self.state = None
+        self.state = self.start = None
 
     def reset(self, n: int) -> None:
         self.state = None  # zeros, as `Planner.reset`
+        self.start = None  # the first observations' cells of A and B, for an encoder that reads them
 
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.encoder.start_cells:
+            if self.start is None:
+                self.start = obs[:, :4].copy()
+            obs = np.concatenate([obs, self.start], axis=1)
         with torch.inference_mode():
             x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64))).unsqueeze(1)  # [N, 1, F]
             a_logits, x_out, y_out, self.state = self.net(x, self.state)
             return a_logits[:, 0].argmax(1).numpy(), self.net.place_cells(x_out[:, 0], y_out[:, 0]).numpy()
 
     def keep(self, mask: np.ndarray) -> None:
+        if self.start is not None:
+            self.start = self.start[mask]
         rows = torch.from_numpy(mask)
         # nn.LSTM state is (h, c), nn.GRU state is h; both [layers, N, H].
         self.state = tuple(t[:, rows] for t in self.state) if isinstance(self.state, tuple) else self.state[:, rows]

@@ -66,6 +66,7 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_choice(cfg, "data.generator", GENERATORS)
     check_choice(cfg, "encoding.name", sorted(ENCODERS))
     check_choice(cfg, "encoding.failure_signal", [False, True])
+    check_choice(cfg, "encoding.start_cells", [False, True])
     check_choice(cfg, "model.net.cell", sorted(CELLS))
     check_choice(cfg, "model.arg_head", list(ARG_HEADS))
     if get_key(cfg, "model.net.arg_head") != get_key(cfg, "model.arg_head"):
