@@ -19,9 +19,9 @@ from src.task.decision import Decision
 from src.task.world import FailureModel
 
 
-def _planner(cell="lstm", encoder_cls=DiscreteEncoder, seed=0):
+def _planner(cell="lstm", encoder_cls=DiscreteEncoder, seed=0, start_cells=False):
     torch.manual_seed(seed)
-    enc = encoder_cls(10)
+    enc = encoder_cls(10, start_cells=start_cells)
     return Planner(RecurrentNet(enc.input_size, 10, cell=cell, hidden_size=16, num_layers=2), enc)
 
 
@@ -33,11 +33,13 @@ def _random_obs(rng, n):
 
 @pytest.mark.parametrize("cell", ["lstm", "gru"])
 @pytest.mark.parametrize("encoder_cls", [DiscreteEncoder, ContinuousEncoder])
-def test_batch_planner_decides_as_the_planner_row_by_row(cell, encoder_cls):
-    """Five steps of 64 episodes, with rows dropped midway: every decision equals `Planner.act`."""
+@pytest.mark.parametrize("start_cells", [False, True])
+def test_batch_planner_decides_as_the_planner_row_by_row(cell, encoder_cls, start_cells):
+    """Five steps of 64 episodes, with rows dropped midway: every decision equals `Planner.act` (with
+    ``start_cells``, each row's first observation stays its start cells after the drop)."""
     rng = np.random.default_rng(0)
-    batch = BatchPlanner(_planner(cell, encoder_cls))
-    singles = [_planner(cell, encoder_cls) for _ in range(64)]
+    batch = BatchPlanner(_planner(cell, encoder_cls, start_cells=start_cells))
+    singles = [_planner(cell, encoder_cls, start_cells=start_cells) for _ in range(64)]
     batch.reset(64)
     rows = np.arange(64)
     for step in range(5):

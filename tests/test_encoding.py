@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from src.data.encoding import ContinuousEncoder, DiscreteEncoder, build_encoder
+from src.data.encoding import ContinuousEncoder, DiscreteEncoder, build_encoder, with_start_cells
 from src.data.generator import run_expert_episode
 from src.task.world import FailureModel
 
@@ -32,11 +32,18 @@ def test_unknown_encoding_is_rejected():
         build_encoder("foo", 10)
 
 
+@pytest.mark.parametrize("start_cells", [False, True])
 @pytest.mark.parametrize("cls", [DiscreteEncoder, ContinuousEncoder])
-def test_single_observation_path_matches_the_batch_encoder(cls):
+def test_single_observation_path_matches_the_batch_encoder(cls, start_cells):
     rng = np.random.default_rng(1)
-    obs = np.concatenate([run_expert_episode(10, rng, FailureModel(0.3, 0.3, 0.1)).obs for _ in range(20)])
-    enc = cls(10)
+    episodes = [run_expert_episode(10, rng, FailureModel(0.3, 0.3, 0.1)).obs for _ in range(20)]
+    if start_cells:  # each step carries its episode's first ax, ay, bx, by, as with_start_cells appends them
+        episodes = [with_start_cells(ep[None])[0] for ep in episodes]
+        assert all((ep[:, -4:] == ep[0, :4]).all() for ep in episodes)
+    obs = np.concatenate(episodes)
+    enc = cls(10, start_cells=start_cells)
+    assert enc.input_size == cls(10).input_size + (40 if cls is DiscreteEncoder else 4) * start_cells
+    assert enc.config().get("start_cells", False) == start_cells
     batch = enc.encode(torch.from_numpy(obs.astype(np.int64))).double().numpy()
     for row, expected in zip(obs, batch, strict=True):
         assert np.allclose(enc.encode_one(tuple(int(v) for v in row)), expected)

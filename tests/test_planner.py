@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from src.data.encoding import ContinuousEncoder, DiscreteEncoder, with_reports
+from src.data.encoding import ContinuousEncoder, DiscreteEncoder, with_reports, with_start_cells
 from src.data.generator import run_expert_episode
 from src.envs.grid import GridWorld
 from src.evaluation.rollout import rollout_episode
@@ -37,14 +37,29 @@ def _obs_dicts(ep):
     ]
 
 
-@pytest.mark.parametrize("encoder_cls,cell", [(DiscreteEncoder, "lstm"), (ContinuousEncoder, "gru")])
-def test_step_by_step_equals_full_sequence(encoder_cls, cell):
+@pytest.mark.parametrize(
+    "enc,cell",
+    [
+        (DiscreteEncoder(10), "lstm"),
+        (ContinuousEncoder(10), "gru"),
+        (DiscreteEncoder(10, failure_signal=True, start_cells=True), "lstm"),
+        (ContinuousEncoder(10, start_cells=True), "lstm"),
+    ],
+    ids=["discrete-lstm", "continuous-gru", "discrete-report-start", "continuous-start"],
+)
+def test_step_by_step_equals_full_sequence(enc, cell):
+    """The planner, fed one observation dict at a time, decides as the network over the sequence the datamodule
+    builds (reports and start cells appended as it appends them)."""
     torch.manual_seed(0)
-    enc = encoder_cls(10)
     net = RecurrentNet(enc.input_size, 10, cell=cell, hidden_size=16, num_layers=3)
     ep = run_expert_episode(10, np.random.default_rng(0), FailureModel(0.3, 0.3, 0.1))
+    seq = ep.obs[None]
+    if enc.failure_signal:
+        seq = with_reports(seq, ep.event[None], ep.action[None])
+    if enc.start_cells:
+        seq = with_start_cells(seq)
     with torch.no_grad():
-        a, x, y, _ = net(enc.encode(torch.from_numpy(ep.obs.astype(np.int64)))[None])
+        a, x, y, _ = net(enc.encode(torch.from_numpy(seq.astype(np.int64))))
     planner = Planner(net, enc)
     planner.reset()
     for t, obs in enumerate(_obs_dicts(ep)):
