@@ -43,7 +43,8 @@ RECIPES = {
     "fast": "python train.py experiment=fast",
     "fast-continuous": "python train.py experiment=fast encoding=continuous",
     "robust": "python train.py experiment=robust",
-    "disturbances": "python train.py experiment=disturbances",
+    # Folded into robust by issue 25; its config is in git history (commit a6a16ec and before).
+    "disturbances": "python train.py experiment=disturbances (before issue 25)",
 }
 
 

@@ -6,7 +6,7 @@ Every figure is a median over repeats; ratios compare runs measured in the same 
     python -m bench --full           # also a full 150-epoch paper run and time-to-accuracy runs (~10 min more)
     python -m bench --only planner generator
     python -m bench --only keras     # the paper's stack beside the project (needs `make keras-venv`)
-    python -m bench --only recipes   # fast and robust as a user runs them, robust's closed loop (~3 min)
+    python -m bench --only recipes   # fast and robust as a user runs them, robust's closed loop (~10 min)
 
 Each group is a module of this package with ``GROUPS`` (the row groups it writes) and ``run(record)``.
 """

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from bench.common import Recorder
 from src import REPO_ROOT
@@ -65,18 +66,56 @@ def recipe_rows(record: Recorder, group: str, experiments: tuple[str, ...]) -> N
             closed_loop_rows(record, group, exp, f"runs:/{run_id}", tracking_uri)
 
 
-def closed_loop_rows(record: Recorder, group: str, exp: str, checkpoint: str, tracking_uri: str) -> None:
-    """Success of the run's selected checkpoint over 10,000 batched grid episodes at failure_p 0.2 and 0.5."""
-    from src.evaluation.evaluate import evaluate_batch
-    from src.policies.lstm import BatchPlanner, Planner
-    from src.task.world import FailureModel
+# The closed-loop conditions a recipe is scored on (issue 25): the paper's failure model, and the held-out
+# profiles of eval/failures, each as `evaluate.py` overrides.
+CONDITIONS = (
+    ("paper model, failure_p 0.2", ["eval/failures=paper", "eval.failure_p=0.2"], "goal >= 0.999"),
+    ("paper model, failure_p 0.5", ["eval/failures=paper", "eval.failure_p=0.5"], ""),
+    ("wide, failure_p 0.2", ["eval/failures=wide", "eval.failure_p=0.2"], "floor 0.999"),
+    ("wide, failure_p 0.5", ["eval/failures=wide", "eval.failure_p=0.5"], "floor 0.995"),
+    (
+        "wide + disturb_p 0.1 + disturb_goal_p 0.05, failure_p 0.2",
+        ["eval/failures=wide", "eval.failure_p=0.2", "eval.disturb_p=0.1", "eval.failures.disturb_goal_p=0.05"],
+        "floor 0.99",
+    ),
+    ("adversarial, failure_p 0.2", ["eval/failures=adversarial", "eval.failure_p=0.2"], "report"),
+)
 
-    planner = Planner.from_checkpoint(checkpoint, tracking_uri=tracking_uri)
-    for p in (0.2, 0.5):
-        s = evaluate_batch(BatchPlanner(planner), 10_000, FailureModel(p, p), planner.grid_size, seed=0)
+
+def closed_loop_rows(record: Recorder, group: str, exp: str, checkpoint: str, tracking_uri: str) -> None:
+    """Success of the run's selected checkpoint over 10,000 batched grid episodes in each of `CONDITIONS`, run as
+    a user runs it (`evaluate.py`), with its 95% Wilson interval and the expert's rate on the same episodes."""
+    import json
+    import tempfile
+
+    for label, overrides, goal in CONDITIONS:
+        with tempfile.TemporaryDirectory() as out:
+            proc = subprocess.run(
+                [
+                    sys.executable,
+                    "evaluate.py",
+                    f"checkpoint={checkpoint}",
+                    "eval.batched=true",
+                    "eval.episodes=10000",
+                    "eval.baselines=[expert]",
+                    *overrides,
+                    f"logger.tracking_uri={tracking_uri}",
+                    "logger.experiment_name=bench",
+                    f"hydra.run.dir={out}",
+                ],
+                cwd=REPO_ROOT,
+                capture_output=True,
+                text=True,
+            )
+            if proc.returncode != 0:
+                record(group, f"experiment={exp}: {label}", "FAILED", proc.stderr.strip().splitlines()[-1][:80])
+                continue
+            summary = json.loads((Path(out) / "summary.json").read_text())
+        s = summary["lstm"]
         record(
             group,
-            f"experiment={exp}: closed-loop success, grid, failure_p {p}",
+            f"experiment={exp}: closed loop, {label}",
             f"{s['success_rate']:.4f}",
-            "10,000 batched episodes; goal >= 0.999 at 0.2" if p == 0.2 else "10,000 batched episodes",
+            f"[{s['success_ci_low']:.4f}, {s['success_ci_high']:.4f}]; expert {summary['expert']['success_rate']:.4f};"
+            f" 10,000 batched episodes; {goal}",
         )

@@ -1,6 +1,7 @@
-# The failures the checkpoint was trained with. Each setting here (src/task/world.py, FailureModel) says where a
-# failure or a person puts a cube; null takes the checkpoint's training data's value (the paper's model for a
-# checkpoint that does not record it). The rates are eval.failure_p and eval.disturb_p in every profile.
+# The failures the checkpoint was trained with (the default profile). Each setting (src/task/world.py,
+# FailureModel) says where a failure or a person puts a cube; null takes the checkpoint's training data's
+# value (the paper's model for a checkpoint that does not record it). The rates of slips, misplaces and
+# disturbances are eval.failure_p and eval.disturb_p in every profile.
 name: train
 misplace_radius: null
 misplace_onto_special: null
