@@ -117,5 +117,5 @@ def closed_loop_rows(record: Recorder, group: str, exp: str, checkpoint: str, tr
             f"experiment={exp}: closed loop, {label}",
             f"{s['success_rate']:.4f}",
             f"[{s['success_ci_low']:.4f}, {s['success_ci_high']:.4f}]; expert {summary['expert']['success_rate']:.4f};"
-            f" 10,000 batched episodes; {goal}",
+            " 10,000 batched episodes" + (f"; {goal}" if goal else ""),
         )

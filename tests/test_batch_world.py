@@ -157,7 +157,7 @@ def _chebyshev(c1, c2) -> int:
     return max(abs(c1[0] - c2[0]), abs(c1[1] - c2[1]))
 
 
-def test_each_widening_option_changes_where_a_failed_place_lands():
+def test_each_widening_option_changes_where_a_place_landing_lands():
     """What each option promises, seen in the landing cells: radius 2 reaches two cells away, key cells only
     with misplace_onto_special, the same wrong cell every time with misplace_same_cell, drops near the path,
     and the finishing place at finish_fail_p."""

@@ -19,8 +19,8 @@ from src.envs.arm.observer import SceneObserver  # noqa: E402
 from src.envs.arm.scene import SwapCubes  # noqa: E402
 from src.task.events import Event  # noqa: E402
 from src.task.world import CUBE_A, END, NONE, FailureModel, expert_action, neighbours, sample_initial_state  # noqa: E402
-from src.task.world import failed_place as world_failed_place  # noqa: E402
 from src.task.world import path_cell as world_path_cell  # noqa: E402
+from src.task.world import place_landing as world_place_landing  # noqa: E402
 
 HEADLESS = dict(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
 
@@ -344,7 +344,7 @@ def test_arm_env_follows_the_grid_contract(arm_env):
 @pytest.mark.slow
 def test_arm_env_executes_the_widened_failures_where_the_world_draws_them(arm_env):
     """A drop on the way, and a misplace two cells away onto the first free cell (misplace_same_cell), run by the
-    arm: the cube rests where `world.failed_place` put it, and the report says it landed elsewhere."""
+    arm: the cube rests where `world.place_landing` put it, and the report says it landed elsewhere."""
     from src.task.decision import Decision
 
     arm_env.failures = FailureModel(0.0, 0.0, 0.0, carry_drop_p=1.0)
@@ -362,7 +362,7 @@ def test_arm_env_executes_the_widened_failures_where_the_world_draws_them(arm_en
     arm_env.failures = FailureModel(0.0, 1.0, 0.0, misplace_radius=2, misplace_same_cell=True)
     arm_env.step(Decision("PickA"))
     state = arm_env.state
-    expected, event = world_failed_place(state, temp, np.random.default_rng(0), arm_env.failures)
+    expected, event = world_place_landing(state, temp, np.random.default_rng(0), arm_env.failures)
     obs, info = arm_env.step(Decision("Place", *temp))
     assert info.event == event == Event.MISPLACE and obs["cube_a"] == expected
     assert max(abs(expected[0] - temp[0]), abs(expected[1] - temp[1])) <= 2

@@ -221,6 +221,10 @@ BAD_INPUTS = [
     ("encoding.failure_signal=maybe", "encoding.failure_signal"),
     ("trainer.gradient_clip_val=-1", "trainer.gradient_clip_val"),
     ("logger.experiment_name=", "logger.experiment_name"),
+    ("data.misplace_radius=0", "data.misplace_radius"),
+    ("data.misplace_onto_special=sometimes", "data.misplace_onto_special"),
+    ("data.carry_drop_p=1.0", "data.carry_drop_p"),
+    ("encoding.start_cells=maybe", "encoding.start_cells"),
     ("trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
 ]
 

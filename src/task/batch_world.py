@@ -168,7 +168,7 @@ def apply_actions(
     """`world.apply_action` for every row, given its two uniform draws in [0, 1).
 
     ``place_xy`` [N, 2] is the Place target (x, y); rows off Place may hold anything (-1).
-    ``u_fail`` decides a slip, misplace or drop (as `world.failed_place` reads its first draw), ``u_choice``
+    ``u_fail`` decides a slip, misplace or drop (as `world.place_landing` reads its first draw), ``u_choice``
     which free candidate cell a misplaced or dropped cube lands on. Returns the next state and `Event` values
     [N] (OK, PICK_SLIP, MISPLACE, CARRY_DROP, INVALID).
     """

@@ -136,13 +136,7 @@ def sample_initial_state(grid_size: int, rng: np.random.Generator) -> WorldState
 
 def neighbours(cell: Cell, grid_size: int) -> list[Cell]:
     """The up to 8 cells around ``cell`` on the grid, dx outer and dy inner (the order misplaces draw from)."""
-    x, y = cell
-    return [
-        (x + dx, y + dy)
-        for dx in (-1, 0, 1)
-        for dy in (-1, 0, 1)
-        if (dx or dy) and 0 <= x + dx < grid_size and 0 <= y + dy < grid_size
-    ]
+    return _free([(cell[0] + dx, cell[1] + dy) for dx, dy in misplace_offsets(1)], set(), grid_size)
 
 
 def misplace_offsets(radius: int) -> list[tuple[int, int]]:
@@ -168,7 +162,7 @@ def _free(cells, blocked: set[Cell], grid_size: int) -> list[Cell]:
     return [c for c in cells if 0 <= c[0] < grid_size and 0 <= c[1] < grid_size and c not in blocked]
 
 
-def failed_place(
+def place_landing(
     state: WorldState, place: Cell, rng: np.random.Generator, failures: FailureModel
 ) -> tuple[Cell, Event]:
     """Where the held cube lands when placed on ``place`` (a valid target), and the event: OK on the target, a
@@ -208,7 +202,7 @@ def apply_action(
     """Apply one planner decision; return the next state and what happened.
 
     A pick may slip (gripper stays empty, the cube stays where it was). A place may land elsewhere
-    (`failed_place`: by default a free 8-neighbour of its target that is not a key cell, A/B start or
+    (`place_landing`: by default a free 8-neighbour of its target that is not a key cell, A/B start or
     TEMP). Decisions that are
     impossible in the state (pick while holding, place while empty, place on the other cube, End)
     leave the state unchanged and return ``Event.INVALID`` (``Event.OK`` for End).
@@ -225,7 +219,7 @@ def apply_action(
         other = state.b if state.held == CUBE_A else state.a
         if place == other or not (0 <= place[0] < state.grid_size and 0 <= place[1] < state.grid_size):
             return state, Event.INVALID
-        place, event = failed_place(state, place, rng, failures)
+        place, event = place_landing(state, place, rng, failures)
         if state.held == CUBE_A:
             return replace(state, a=place, held=NONE), event
         return replace(state, b=place, held=NONE), event

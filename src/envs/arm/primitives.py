@@ -8,7 +8,7 @@ Every primitive returns a `PrimitiveOutcome`; none can loop forever. Success is 
 (robosuite's grasp check for picks, the cube's resting cell for places), never assumed. Injected failures
 mirror `src.task.world.apply_action`: a pick *slips* (the gripper opens just after lift-off and the cube drops
 back onto its cell); a place *misplaces* or *drops the cube on the way*, the target moving to the cell
-`world.failed_place` draws (by default a free 8-neighbour that is not a key cell).
+`world.place_landing` draws (by default a free 8-neighbour that is not a key cell).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from src.task.world import (
     Cell,
     FailureModel,
     WorldState,
-    failed_place,
+    place_landing,
 )
 
 # Why a primitive failed physically (stable strings so callers can count them); injected failures are `Event`s.
@@ -163,7 +163,7 @@ def place(
 ) -> PrimitiveOutcome:
     """Place the held cube on ``cell``: over the target at transit height, descend, open, retreat.
 
-    With ``failures`` and ``rng``, the target may move as `world.failed_place` draws it in ``state`` (the
+    With ``failures`` and ``rng``, the target may move as `world.place_landing` draws it in ``state`` (the
     observed state, the held cube at the cell it was picked from; None reads the cubes' cells from the scene):
     a misplace or a drop on the way. The outcome is then ``(False, "misplace" or "carry_drop")`` with the cell
     the cube actually rests on.
@@ -183,7 +183,7 @@ def place(
             a, b = env.world_to_cell(env.cube_pose("A").pos), env.world_to_cell(env.cube_pose("B").pos)
             state = WorldState(env.grid_size, a or cell, b or cell, ws.temp, ws.a0, ws.b0)
         state = replace(state, held=held, **({"b": other} if held == CUBE_A else {"a": other}))
-        target, event = failed_place(state, cell, rng, failures)
+        target, event = place_landing(state, cell, rng, failures)
         injected = None if event == Event.OK else event
     return _place_held(env, label, env.cell_to_world(target)[:2], target, injected, max_steps)
 
