@@ -18,7 +18,16 @@ from src.envs.arm import primitives as P  # noqa: E402
 from src.envs.arm.observer import SceneObserver  # noqa: E402
 from src.envs.arm.scene import SwapCubes  # noqa: E402
 from src.task.events import Event  # noqa: E402
-from src.task.world import CUBE_A, END, NONE, FailureModel, expert_action, neighbours, sample_initial_state  # noqa: E402
+from src.task.world import (  # noqa: E402
+    ACTIONS,
+    CUBE_A,
+    END,
+    NONE,
+    FailureModel,
+    expert_action,
+    neighbours,
+    sample_initial_state,
+)
 from src.task.world import path_cell as world_path_cell  # noqa: E402
 from src.task.world import place_landing as world_place_landing  # noqa: E402
 
@@ -366,6 +375,24 @@ def test_arm_env_executes_the_widened_failures_where_the_world_draws_them(arm_en
     obs, info = arm_env.step(Decision("Place", *temp))
     assert info.event == event == Event.MISPLACE and obs["cube_a"] == expected
     assert max(abs(expected[0] - temp[0]), abs(expected[1] - temp[1])) <= 2
+
+
+@pytest.mark.slow
+def test_arm_env_moves_a_cube_off_its_goal_with_goal_disturbances(arm_env):
+    """disturb_goal_p on the arm: the moment B rests on its goal (A's start), a person moves it off, and the
+    observation sees it on a free cell that is no key cell."""
+    from src.task.decision import Decision
+
+    arm_env.failures = FailureModel(0.0, 0.0, 0.0, disturb_goal_p=1.0)
+    arm_env.reset(seed=[4, 6])
+    for _ in range(3):  # PickA, Place on TEMP, PickB: no cube on its goal yet, nothing moves
+        action, cell = expert_action(arm_env.state)
+        _, info = arm_env.step(Decision(ACTIONS[action], *(cell or ())))
+        assert info.event == Event.OK and not info.disturbed
+    a0 = arm_env.state.a0
+    obs, info = arm_env.step(Decision("Place", *a0))
+    assert info.event == Event.OK and info.disturbed and info.abort is None
+    assert obs["cube_b"] != a0 and obs["cube_b"] not in arm_env.state.key_cells() and not obs["gripper_full"]
 
 
 SWAPPING_ROBOTS = ["Panda", "UR5e", "Kinova3", "Sawyer", "Baxter"]  # docs/arm.md: IIWA and Jaco do not yet
