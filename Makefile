@@ -3,13 +3,17 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Where torch comes from: empty takes the package index's default build (the CPU one on this project's
+# machines). For a GPU, set it to the wheel index of the CUDA build you want (README, "GPU"): the same torch
+# version, pinned by the lock, from there.
+TORCH_INDEX ?=
 
 .PHONY: train test test-fast bench lint clean keras-venv
 
 $(STAMP): requirements.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	# torch first, at the lock's pin (the CPU build here): installed with the rest, a resolver may pull another build.
-	$(BIN)/python -m pip install --quiet "$$(grep '^torch==' requirements.lock)"
+	$(BIN)/python -m pip install --quiet "$$(grep '^torch==' requirements.lock)" $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX))
 	$(BIN)/python -m pip install --quiet -r requirements.lock
 	touch $(STAMP)
 

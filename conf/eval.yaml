@@ -31,6 +31,9 @@ eval:
   # Grid only: step all episodes of the network and the expert as one batch (10-20x faster; other
   # episodes for the seed, the same distribution; no episodes.jsonl rows or latencies for them).
   batched: false
+  # Where the batched network runs: auto (CUDA when torch sees a GPU, else the CPU), cpu or cuda. One episode at a
+  # time the planner always decides on the CPU, in NumPy: for one row that is faster than any device.
+  device: auto
   # Robustness sweeps: success against each listed value (null: no sweep); plots go to MLflow.
   sweep:
     failure_p: null

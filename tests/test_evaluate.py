@@ -140,6 +140,37 @@ def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_che
     assert sum(r["injected"]["carry_drop"] for r in rows if r["policy"] == "expert") > 0
 
 
+def test_the_batched_network_runs_on_the_device_asked_and_cuda_without_a_gpu_is_refused(tiny_checkpoint, tmp_path):
+    """eval.device: the CPU (what auto means without a GPU) gives the default's numbers; cuda where torch sees
+    none is one line before anything runs. On a GPU machine, auto puts the batched network there."""
+    import torch
+
+    from src.evaluation.run import eval_device
+
+    runs = {}
+    for device in ("auto", "cpu"):
+        cfg = compose_eval(
+            [
+                f"checkpoint={tiny_checkpoint}",
+                "eval.batched=true",
+                "eval.episodes=200",
+                f"eval.device={device}",
+                "eval.baselines=[]",
+                "~logger",
+            ],
+            tmp_path / device,
+        )
+        runs[device] = run_evaluation(cfg)["lstm"]
+    assert runs["auto"]["success_rate"] == runs["cpu"]["success_rate"]
+    assert runs["auto"]["failure_contexts"] == runs["cpu"]["failure_contexts"]
+    assert eval_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        cfg = compose_eval([f"checkpoint={tiny_checkpoint}", "eval.device=cuda", "~logger"], tmp_path / "cuda")
+        with pytest.raises(ConfigError, match=r"eval\.device=cuda is not allowed here: torch sees no CUDA device"):
+            run_evaluation(cfg)
+        assert not (tmp_path / "cuda" / "out").exists()
+
+
 def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
     from src.training.run import run_training
     from tests.conftest import compose_train
@@ -178,6 +209,7 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
         ("eval.batched=sometimes", "eval.batched"),
         ("eval.failures.misplace_radius=0", "eval.failures.misplace_radius"),
         ("eval/failures=nastiest", "eval/failures"),
+        ("eval.device=tpu", "eval.device"),
     ],
 )
 def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):

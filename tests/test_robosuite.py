@@ -426,6 +426,21 @@ def test_an_unknown_robot_is_refused_before_anything_runs():
         build_scene("NoSuchRobot", 10, 0.04)
 
 
+def test_the_render_device_reaches_robosuite_and_a_bad_one_is_refused():
+    """env.render_device: the GPU index robosuite renders offscreen frames on (no renderer is made here, so this
+    runs on a machine without a GPU); not an index: refused before anything is simulated."""
+    from src.envs.arm.env import build_scene
+    from src.envs.base import EnvConfigError
+
+    scene = build_scene("Panda", 10, 0.04, render_device=1)
+    try:
+        assert scene.render_gpu_device_id == 1
+    finally:
+        scene.close()
+    with pytest.raises(EnvConfigError, match=r"env\.render_device=-2 is not allowed; give a GPU index >= 0"):
+        build_scene("Panda", 10, 0.04, render_device=-2)
+
+
 @pytest.mark.slow
 def test_baxter_recovers_an_injected_slip_and_misplace_as_the_expert_directs():
     """The paper's robot: each injected failure shows in the planner's observation, and the expert's next

@@ -10,6 +10,7 @@ grid_size: null         # null: the checkpoint's grid size
 cell_size: 0.04         # m; 3 cm cubes on 4 cm cells keep neighbours apart
 grid_origin: null       # world (x, y) of cell (0, 0); null centres the grid in the arm's reach
 camera: boardview       # frames the drawn board and the gripper (frontview: robosuite's own)
+render_device: null     # the GPU index that renders offscreen frames (robosuite's render_gpu_device_id); null: its default
 # Offscreen mp4 + final PNG of the first `episodes` episodes of `policy` (MUJOCO_GL=egl or osmesa); 0: none.
 video:
   episodes: 0

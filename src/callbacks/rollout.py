@@ -58,10 +58,9 @@ class GridRollout(L.Callback):
         # A CPU copy in eval mode: the planner reads the weights as they are now, and training goes on
         # with the original.
         planner = Planner(copy.deepcopy(pl_module.net).cpu(), encoder)
-        if self.batched:
-            summary = evaluate_batch(
-                BatchPlanner(planner), self.episodes, self.failures, encoder.grid_size, self.max_steps, self.seed
-            )
+        if self.batched:  # on the device the module trains on (the CPU copy above decides one episode at a time)
+            batch = BatchPlanner(planner, pl_module.device)
+            summary = evaluate_batch(batch, self.episodes, self.failures, encoder.grid_size, self.max_steps, self.seed)
         else:
             env = GridWorld(encoder.grid_size, self.failures)
             summary = evaluate_policy(planner, env, self.episodes, self.failures, self.max_steps, self.seed)

@@ -139,7 +139,7 @@ class DiscreteEncoder(Encoder):
         coords = torch.cat([x[..., : 4 * g], x[..., 4 * g + 1 :]], dim=-1)
         coords = coords.unflatten(-1, (6, g)).argmax(-1)
         grip = x[..., 4 * g].round().long()
-        out = torch.empty((*x.shape[:-1], OBS_DIM), dtype=torch.long)
+        out = torch.empty((*x.shape[:-1], OBS_DIM), dtype=torch.long, device=x.device)
         out[..., list(COORD_COLUMNS)] = coords
         out[..., GRIPPER_COLUMN] = grip
         return out
@@ -165,7 +165,7 @@ class ContinuousEncoder(Encoder):
 
     def encode_base(self, obs: torch.Tensor) -> torch.Tensor:
         x = obs.float()
-        scale = torch.full((OBS_DIM,), 1.0 / (self.grid_size - 1))
+        scale = torch.full((OBS_DIM,), 1.0 / (self.grid_size - 1), device=obs.device)
         scale[GRIPPER_COLUMN] = 1.0
         return x * scale
 
@@ -176,7 +176,7 @@ class ContinuousEncoder(Encoder):
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         x = x[..., : self.base_size]
-        scale = torch.full((OBS_DIM,), float(self.grid_size - 1))
+        scale = torch.full((OBS_DIM,), float(self.grid_size - 1), device=x.device)
         scale[GRIPPER_COLUMN] = 1.0
         return (x * scale).round().long()
 

@@ -69,6 +69,13 @@ def eval_failures(e: DictConfig, shape: dict, failure_p=None, disturb_p=None) ->
     )
 
 
+def eval_device(device: str) -> str:
+    """``eval.device`` as a torch device: auto is CUDA where torch sees a GPU, else the CPU."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device
+
+
 def build_baseline(name: str, grid_size: int):
     if name == "expert":
         return ExpertPolicy(grid_size)
@@ -94,7 +101,10 @@ def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConf
     episodes as one batch (other episodes for the seed, the same distribution, no per-episode records or
     latencies); the PDDL replanner always runs one episode at a time."""
     if e.get("batched") and isinstance(policy, Planner | ExpertPolicy):
-        batch = BatchPlanner(policy) if isinstance(policy, Planner) else BatchExpert(env.grid_size)
+        if isinstance(policy, Planner):
+            batch = BatchPlanner(policy, eval_device(e.get("device", "auto")))
+        else:
+            batch = BatchExpert(env.grid_size)
         return evaluate_batch(batch, episodes, fm, env.grid_size, e.max_steps, e.seed)
     return evaluate_policy(policy, env, episodes, fm, e.max_steps, e.seed, **episode_kwargs)
 

@@ -10,6 +10,7 @@ from src.config.checks import check_failure_shape, check_int, check_logger, chec
 from src.config.errors import ConfigError
 
 BASELINES = ("expert", "pddl")
+DEVICES = ("auto", "cpu", "cuda")
 NOT_POLICY_KEYS = ("condition", "sweeps", "mlflow_run_id")  # summary.json's other top-level keys
 
 
@@ -34,6 +35,17 @@ def validate_eval_config(cfg: DictConfig) -> None:
     unknown = [b for b in baselines if b not in BASELINES]
     if unknown:
         raise ConfigError(f"eval.baselines={list(baselines)} is not allowed; choose from {list(BASELINES)}")
+    device = e.get("device", "auto")
+    if device not in DEVICES:
+        raise ConfigError(f"eval.device={device!r} is not allowed; choose one of {list(DEVICES)}")
+    if device == "cuda":
+        import torch  # only for an explicit GPU: the other checks run before torch loads
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"eval.device=cuda is not allowed here: torch sees no CUDA device (torch {torch.__version__}); "
+                "use eval.device=auto or cpu, or a CUDA build of torch on a GPU machine"
+            )
     for key in ("batched", "resume"):
         if not isinstance(e.get(key, False), bool):
             raise ConfigError(f"eval.{key}={e[key]!r} is not allowed; eval.{key} must be true or false")

@@ -12,6 +12,7 @@ history. Observations use integer cells; the checkpoint's encoder (discrete or c
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -165,11 +166,14 @@ class BatchPlanner:
 
     A batch step goes through the network itself (``nn.LSTM`` under ``torch.inference_mode``, carrying its
     state): for thousands of rows its fused kernels beat `SingleStep`'s NumPy, which wins only for one row
-    (docs/benchmarks.md, "planner").
+    (docs/benchmarks.md, "planner"). ``device`` (default: the CPU) is where the network and its state live;
+    observations come in and decisions go out as NumPy arrays on the CPU either way.
     """
 
-    def __init__(self, planner: Planner):
-        self.net, self.encoder, self.grid_size = planner.net, planner.encoder, planner.grid_size
+    def __init__(self, planner: Planner, device: str | torch.device | None = None):
+        self.device = torch.device(device or "cpu")
+        self.net = planner.net if self.device.type == "cpu" else copy.deepcopy(planner.net).to(self.device)
+        self.encoder, self.grid_size = planner.encoder, planner.grid_size
         self.state = self.start = None
 
     def reset(self, n: int) -> None:
@@ -182,13 +186,14 @@ class BatchPlanner:
                 self.start = obs[:, :4].copy()
             obs = np.concatenate([obs, self.start], axis=1)
         with torch.inference_mode():
-            x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64))).unsqueeze(1)  # [N, 1, F]
+            x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64)).to(self.device)).unsqueeze(1)  # [N, 1, F]
             a_logits, x_out, y_out, self.state = self.net(x, self.state)
-            return a_logits[:, 0].argmax(1).numpy(), self.net.place_cells(x_out[:, 0], y_out[:, 0]).numpy()
+            place = self.net.place_cells(x_out[:, 0], y_out[:, 0])
+            return a_logits[:, 0].argmax(1).cpu().numpy(), place.cpu().numpy()
 
     def keep(self, mask: np.ndarray) -> None:
         if self.start is not None:
             self.start = self.start[mask]
-        rows = torch.from_numpy(mask)
+        rows = torch.from_numpy(mask).to(self.device)
         # nn.LSTM state is (h, c), nn.GRU state is h; both [layers, N, H].
         self.state = tuple(t[:, rows] for t in self.state) if isinstance(self.state, tuple) else self.state[:, rows]

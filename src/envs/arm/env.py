@@ -36,6 +36,7 @@ def build_scene(
     control_freq: int = 20,
     horizon: int = 100_000,
     offscreen: bool = False,
+    render_device: int | None = None,
 ) -> SwapCubes:
     """The robosuite ``SwapCubes`` scene; a robot robosuite does not know, or a grid off the table or out of
     the arm's reach, raises `EnvConfigError` before anything is simulated."""
@@ -55,6 +56,12 @@ def build_scene(
         cell_size=cell_size,
         has_offscreen_renderer=offscreen,
     )
+    if render_device is not None:  # the GPU that renders offscreen frames (EGL); robosuite's own choice otherwise
+        if isinstance(render_device, bool) or not isinstance(render_device, int) or render_device < 0:
+            raise EnvConfigError(
+                f"env.render_device={render_device!r} is not allowed; give a GPU index >= 0, or null for robosuite's own"
+            )
+        kwargs["render_gpu_device_id"] = render_device
     if grid_origin is not None:
         kwargs["grid_origin"] = tuple(grid_origin)
     if gripper in (None, "default"):
@@ -92,6 +99,7 @@ class ArmEnv:
         camera: str = "frontview",
         video: dict | None = None,
         failures: FailureModel | None = None,
+        render_device: int | None = None,
     ):
         self.video = dict(video or {})
         self.camera = camera
@@ -107,6 +115,7 @@ class ArmEnv:
             control_freq,
             horizon,
             offscreen=self.video.get("episodes", 0) > 0,
+            render_device=render_device,
         )
         self.observer = SceneObserver(self.scene)
         self.failures = failures or FailureModel()
