@@ -59,7 +59,8 @@ def server(tmp_path_factory):
             "server",
             "--backend-store-uri",
             f"sqlite:///{tmp}/server.db",
-            "--default-artifact-root",
+            # Proxied artifacts: clients see mlflow-artifacts:/ and the server writes them here.
+            "--artifacts-destination",
             str(tmp / "artifacts"),
             "--host",
             "127.0.0.1",
@@ -119,6 +120,11 @@ def test_a_run_on_a_tracking_server_records_what_the_ui_shows(trained):
     uri, tmp = trained
     exp = _api(uri, "experiments/get-by-name", experiment_name="served")["experiment"]
     assert {"key": "mlflow.experimentKind", "value": "custom_model_development"} in exp["tags"]
+    # Every artifact on the server, through its proxy; none on the client (its mlruns/ holds no artifact).
+    assert exp["artifact_location"].startswith("mlflow-artifacts:"), exp["artifact_location"]
+    on_server = {p.name for p in (tmp / "artifacts").rglob("*") if p.is_file()}
+    assert {"best.ckpt", "config.yaml", "fig6a_action_accuracy.png", "MLmodel"} <= on_server, sorted(on_server)
+    assert not [p for p in (tmp / "mlruns").rglob("*") if p.is_file() and "artifacts" in p.parts]
     r = requests.post(f"{uri}/api/2.0/mlflow/runs/search", json={"experiment_ids": [exp["experiment_id"]]}, timeout=30)
     (run,) = r.json()["runs"]
     assert run["info"]["status"] == "FINISHED"

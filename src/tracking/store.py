@@ -113,6 +113,20 @@ def ensure_sqlite_store(path: Path) -> None:
                 tmp.unlink()
 
 
+def experiment_location(tracking_uri: str, artifact_location: str | None) -> str | None:
+    """Where a new experiment keeps its artifacts. A local path (the config's default, under mlruns/) serves a
+    local store only: against a tracking server (http, https) it is left out, so that the server's own artifact
+    store (its proxied ``mlflow-artifacts:/`` or its default root) takes every artifact and nothing lands on the
+    client. A URI (``s3://...``, ``mlflow-artifacts:/...``, ``file://...``) is the user's choice, passed as is."""
+    if not artifact_location:
+        return None
+    if "://" in str(artifact_location) or str(artifact_location).startswith("mlflow-artifacts:"):
+        return str(artifact_location)
+    if tracking_uri.startswith(("http://", "https://")):
+        return None
+    return Path(artifact_location).resolve().as_uri()
+
+
 def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location: str | None) -> str:
     """Create the store (see `ensure_sqlite_store`) and the experiment if needed; return the experiment id.
 
@@ -129,8 +143,9 @@ def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location
     exp = client.get_experiment_by_name(experiment_name)
     if exp is None:
         try:
-            location = Path(artifact_location).resolve().as_uri() if artifact_location else None
-            client.create_experiment(experiment_name, artifact_location=location)
+            client.create_experiment(
+                experiment_name, artifact_location=experiment_location(tracking_uri, artifact_location)
+            )
         except mlflow.exceptions.MlflowException:
             pass  # another process created it between our lookup and create
         exp = client.get_experiment_by_name(experiment_name)
