@@ -30,14 +30,29 @@ def train(cfg: DictConfig) -> dict[str, float]:
     # at once. run_training repeats both (read-only) checks.
     validate_train_config(cfg)
     resume_target(cfg)
+    from src.tracking.store import bound_http_retries, server_unavailable
     from src.training.run import run_training
 
-    return run_training(cfg)
+    tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
+    bound_http_retries(tracking_uri)
+    try:
+        return run_training(cfg)
+    except Exception as exc:
+        gone = server_unavailable(exc, tracking_uri)
+        if gone is None:
+            raise
+        raise gone from exc
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    metrics = exit_on_config_error(train, cfg)
+    from src.tracking.store import TrackingServerUnavailable
+
+    try:
+        metrics = exit_on_config_error(train, cfg)
+    except TrackingServerUnavailable as err:  # not the user's mistake (exit 1), and nothing to add to the line
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
     # The value an optimising sweeper (hparams_search=optuna) maximises.
     objective = cfg.get("optimized_metric")
     return metrics.get(objective) if objective else None

@@ -316,3 +316,77 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path):
     for rid in runs:
         names = {d.dataset.name for d in client.get_run(rid).inputs.dataset_inputs}
         assert names == {f"long{k}" for k in range(6)}
+
+
+def _start_server(tmp: Path, port: int) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [str(BIN / "mlflow"), "server", "--backend-store-uri", f"sqlite:///{tmp}/server.db"]
+        + ["--artifacts-destination", str(tmp / "artifacts"), "--host", "127.0.0.1", "--port", str(port)]
+        + ["--workers", "1"],
+        env=_env(MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    _wait_http(f"http://127.0.0.1:{port}/health", proc)
+    return proc
+
+
+@pytest.mark.slow
+def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_completes_it(tmp_path):
+    """The server is killed after the first epoch: train.py ends within its bounded retries, with one line and
+    exit 1, never a hang; with the server back, the same command and resume=true finishes the same run, every
+    epoch logged once."""
+    port = _free_port()
+    uri = f"http://127.0.0.1:{port}"
+    args = [
+        sys.executable,
+        "train.py",
+        "debug=tiny",
+        "data.n_train=1000",  # epochs of about a second: time to kill the server between two
+        "trainer.max_epochs=5",
+        "logger.system_metrics=false",
+        f"logger.tracking_uri={uri}",
+        "logger.experiment_name=dies",
+        f"hydra.run.dir={tmp_path}/run",
+        f"paths.mlruns_dir={tmp_path}/mlruns",
+        f"paths.cache_dir={tmp_path}/cache",
+        f"paths.resume_search_dirs=[{tmp_path}]",
+    ]
+    server = _start_server(tmp_path, port)
+    train = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        run_id = None
+        while time.monotonic() < deadline and train.poll() is None:
+            r = requests.post(f"{uri}/api/2.0/mlflow/runs/search", json={"experiment_ids": ["1"]}, timeout=30)
+            runs = r.json().get("runs", []) if r.status_code == 200 else []
+            if runs and any(m["key"] == "val/loss" for m in runs[0]["data"].get("metrics", [])):
+                run_id = runs[0]["info"]["run_id"]
+                break
+            time.sleep(0.5)
+        assert run_id is not None, "no epoch was logged"
+        os.killpg(server.pid, signal.SIGKILL)
+        server.wait(timeout=30)
+        t0 = time.monotonic()
+        _, stderr = train.communicate(timeout=240)
+        lines = [x for x in stderr.splitlines() if x.strip() and not x.startswith(("[", "INFO", "WARNING"))]
+        assert train.returncode == 1, stderr[-3000:]
+        assert lines[-1].startswith(f"error: the tracking server {uri} stopped answering"), stderr[-3000:]
+        assert "Traceback" not in stderr
+        assert time.monotonic() - t0 < 180
+    finally:
+        if train.poll() is None:
+            train.kill()
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGKILL)
+    server = _start_server(tmp_path, port)
+    try:
+        done = subprocess.run([*args, "resume=true"], cwd=REPO, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-3000:]
+        run = _api(uri, "runs/get", run_id=run_id)["run"]
+        assert run["info"]["status"] == "FINISHED"
+        history = _api(uri, "metrics/get-history", run_id=run_id, metric_key="val/loss")["metrics"]
+        assert sorted(m["step"] for m in history) == list(range(5)), "every epoch once"
+    finally:
+        os.killpg(server.pid, signal.SIGKILL)

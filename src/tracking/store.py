@@ -113,6 +113,50 @@ def ensure_sqlite_store(path: Path) -> None:
                 tmp.unlink()
 
 
+class TrackingServerUnavailable(RuntimeError):
+    """The tracking server stopped answering during a run; ``str()`` is the one line the user gets."""
+
+
+# MLflow's own HTTP settings (mlflow.environment_variables), bounded so that a dead server ends a run within about a
+# minute, where MLflow's defaults (7 retries, backoff factor 2, 120 s timeout) wait many minutes per request.
+HTTP_SETTINGS = {
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "3",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "20",
+}
+
+
+def is_server(tracking_uri: str | None) -> bool:
+    return bool(tracking_uri) and str(tracking_uri).startswith(("http://", "https://"))
+
+
+def bound_http_retries(tracking_uri: str | None) -> None:
+    """Against a tracking server, `HTTP_SETTINGS` for this process and its children, where the user set none."""
+    if is_server(tracking_uri):
+        for key, value in HTTP_SETTINGS.items():
+            os.environ.setdefault(key, value)
+
+
+def server_unavailable(exc: BaseException, tracking_uri: str | None) -> TrackingServerUnavailable | None:
+    """The one-line error for ``exc`` if it comes from a tracking server that stopped answering (a refused or
+    timed-out connection anywhere in its chain), else None."""
+    if not is_server(tracking_uri):
+        return None
+    import requests
+
+    seen, e = set(), exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        gone = isinstance(e, requests.exceptions.ConnectionError | requests.exceptions.Timeout)
+        if gone or "Max retries exceeded" in str(e):
+            return TrackingServerUnavailable(
+                f"the tracking server {tracking_uri} stopped answering ({type(e).__name__}); the run and its "
+                "checkpoints are kept: start the server again, then rerun the same command with resume=true"
+            )
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def experiment_location(tracking_uri: str, artifact_location: str | None) -> str | None:
     """Where a new experiment keeps its artifacts. A local path (the config's default, under mlruns/) serves a
     local store only: against a tracking server (http, https) it is left out, so that the server's own artifact
