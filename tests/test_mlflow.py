@@ -49,26 +49,38 @@ def _env(**extra) -> dict:
     return {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("server")
-    port = _free_port()
+def backend_store(tmp: Path) -> str:
+    """The server's backend store: a fresh PostgreSQL database where SWAP_TEST_POSTGRES names a server to make it
+    on (``postgresql+psycopg://user:password@host:port``, as `.ci/postgres.sh` starts one in CI), else sqlite."""
+    base = os.environ.get("SWAP_TEST_POSTGRES")
+    if not base:
+        return f"sqlite:///{tmp}/server.db"
+    import uuid
+
+    import psycopg
+
+    name = f"mlflow_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
+        conn.execute(f"CREATE DATABASE {name}")
+    return f"{base}/{name}"
+
+
+def drop_store(store: str) -> None:
+    """Drop a database `backend_store` made, once its server has stopped (sqlite files go with tmp_path)."""
+    if store.startswith("postgresql"):
+        import psycopg
+
+        base, name = store.rsplit("/", 1)
+        with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
+            conn.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+
+def _start_server(tmp: Path, port: int, store: str) -> subprocess.Popen:
     proc = subprocess.Popen(
-        [
-            str(BIN / "mlflow"),
-            "server",
-            "--backend-store-uri",
-            f"sqlite:///{tmp}/server.db",
-            # Proxied artifacts: clients see mlflow-artifacts:/ and the server writes them here.
-            "--artifacts-destination",
-            str(tmp / "artifacts"),
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-        ],
+        [str(BIN / "mlflow"), "server", "--backend-store-uri", store]
+        # Proxied artifacts: clients see mlflow-artifacts:/ and the server writes them here.
+        + ["--artifacts-destination", str(tmp / "artifacts"), "--host", "127.0.0.1", "--port", str(port)]
+        + ["--workers", "1"],
         # No job runner: MLflow 3 starts huey consumer processes for its GenAI jobs, 16 of them over this module
         # at ~3 s of CPU each, which nothing here uses.
         env=_env(MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false"),
@@ -76,13 +88,22 @@ def server(tmp_path_factory):
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    uri = f"http://127.0.0.1:{port}"
+    _wait_http(f"http://127.0.0.1:{port}/health", proc)
+    return proc
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("server")
+    port = _free_port()
+    store = backend_store(tmp)
+    proc = _start_server(tmp, port, store)
     try:
-        _wait_http(f"{uri}/health", proc)
-        yield uri, tmp
+        yield f"http://127.0.0.1:{port}", tmp
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
+        drop_store(store)
 
 
 @pytest.fixture(scope="module")
@@ -318,20 +339,6 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path):
         assert names == {f"long{k}" for k in range(6)}
 
 
-def _start_server(tmp: Path, port: int) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [str(BIN / "mlflow"), "server", "--backend-store-uri", f"sqlite:///{tmp}/server.db"]
-        + ["--artifacts-destination", str(tmp / "artifacts"), "--host", "127.0.0.1", "--port", str(port)]
-        + ["--workers", "1"],
-        env=_env(MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    _wait_http(f"http://127.0.0.1:{port}/health", proc)
-    return proc
-
-
 @pytest.mark.slow
 def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_completes_it(tmp_path):
     """The server is killed after the first epoch: train.py ends within its bounded retries, with one line and
@@ -353,7 +360,8 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
         f"paths.cache_dir={tmp_path}/cache",
         f"paths.resume_search_dirs=[{tmp_path}]",
     ]
-    server = _start_server(tmp_path, port)
+    store = backend_store(tmp_path)
+    server = _start_server(tmp_path, port, store)
     train = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
@@ -380,7 +388,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
             train.kill()
         if server.poll() is None:
             os.killpg(server.pid, signal.SIGKILL)
-    server = _start_server(tmp_path, port)
+    server = _start_server(tmp_path, port, store)
     try:
         done = subprocess.run([*args, "resume=true"], cwd=REPO, capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-3000:]
@@ -390,3 +398,5 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
         assert sorted(m["step"] for m in history) == list(range(5)), "every epoch once"
     finally:
         os.killpg(server.pid, signal.SIGKILL)
+        server.wait(timeout=30)
+        drop_store(store)
