@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,6 +15,7 @@ import pytest
 import requests
 
 from tests.conftest import REPO
+from tests.servers import backend_store, drop_store, free_port, server_env, start_server, wait_http
 
 # A real mlflow server and real training runs; one test worker takes them all, so that the server and the run
 # trained against it (module fixtures) are made once.
@@ -26,78 +26,12 @@ MODEL = "swap-planner-test"
 RUN_SPECIFIC = ("dirpath", "default_root_dir", "cache_dir", "output_dir", "paths/", "logger/", "resume", "ckpt_path")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_http(url: str, proc, timeout: float = 90) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        assert proc.poll() is None, "the server exited"
-        try:
-            if requests.get(url, timeout=5).status_code == 200:
-                return
-        except requests.RequestException:  # refused, or accepted but not answering yet on a loaded machine
-            pass
-        time.sleep(0.3)
-    raise AssertionError(f"{url} did not answer")
-
-
-def _env(**extra) -> dict:
-    return {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
-
-
-def backend_store(tmp: Path) -> str:
-    """The server's backend store: a fresh PostgreSQL database where SWAP_TEST_POSTGRES names a server to make it
-    on (``postgresql+psycopg://user:password@host:port``, as `.ci/postgres.sh` starts one in CI), else sqlite."""
-    base = os.environ.get("SWAP_TEST_POSTGRES")
-    if not base:
-        return f"sqlite:///{tmp}/server.db"
-    import uuid
-
-    import psycopg
-
-    name = f"mlflow_{uuid.uuid4().hex[:12]}"
-    with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
-        conn.execute(f"CREATE DATABASE {name}")
-    return f"{base}/{name}"
-
-
-def drop_store(store: str) -> None:
-    """Drop a database `backend_store` made, once its server has stopped (sqlite files go with tmp_path)."""
-    if store.startswith("postgresql"):
-        import psycopg
-
-        base, name = store.rsplit("/", 1)
-        with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
-            conn.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
-
-
-def _start_server(tmp: Path, port: int, store: str) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [str(BIN / "mlflow"), "server", "--backend-store-uri", store]
-        # Proxied artifacts: clients see mlflow-artifacts:/ and the server writes them here.
-        + ["--artifacts-destination", str(tmp / "artifacts"), "--host", "127.0.0.1", "--port", str(port)]
-        + ["--workers", "1"],
-        # No job runner: MLflow 3 starts huey consumer processes for its GenAI jobs, 16 of them over this module
-        # at ~3 s of CPU each, which nothing here uses.
-        env=_env(MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    _wait_http(f"http://127.0.0.1:{port}/health", proc)
-    return proc
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("server")
-    port = _free_port()
+    port = free_port()
     store = backend_store(tmp)
-    proc = _start_server(tmp, port, store)
+    proc = start_server(tmp, port, store)
     try:
         yield f"http://127.0.0.1:{port}", tmp
     finally:
@@ -231,7 +165,7 @@ def test_mlflow_models_serve_answers_an_episode(trained):
     from src.policies.lstm import Planner
 
     uri, tmp = trained
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen(
         [
             str(BIN / "mlflow"),
@@ -247,14 +181,14 @@ def test_mlflow_models_serve_answers_an_episode(trained):
             str(port),
         ],
         cwd=tmp,
-        env=_env(MLFLOW_TRACKING_URI=uri),
+        env=server_env(MLFLOW_TRACKING_URI=uri),
         stdout=subprocess.DEVNULL,
         stderr=(tmp / "serve.log").open("w"),
         start_new_session=True,
     )
     try:
         try:
-            _wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
+            wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
         except AssertionError as e:
             raise AssertionError(f"{e}: {(tmp / 'serve.log').read_text()[-3000:]}") from None
         frame = _episode_observations(seed=5)
@@ -328,7 +262,11 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path):
     start = time.time() + 8  # every process imported and waiting before the first insert
     procs = [
         subprocess.Popen(
-            [sys.executable, "-c", _RACE, uri, rid, str(start)], cwd=REPO, env=_env(), stderr=subprocess.PIPE, text=True
+            [sys.executable, "-c", _RACE, uri, rid, str(start)],
+            cwd=REPO,
+            env=server_env(),
+            stderr=subprocess.PIPE,
+            text=True,
         )
         for rid in runs
     ]
@@ -344,7 +282,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
     """The server is killed after the first epoch: train.py ends within its bounded retries, with one line and
     exit 1, never a hang; with the server back, the same command and resume=true finishes the same run, every
     epoch logged once."""
-    port = _free_port()
+    port = free_port()
     uri = f"http://127.0.0.1:{port}"
     args = [
         sys.executable,
@@ -361,7 +299,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
         f"paths.resume_search_dirs=[{tmp_path}]",
     ]
     store = backend_store(tmp_path)
-    server = _start_server(tmp_path, port, store)
+    server = start_server(tmp_path, port, store)
     train = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
@@ -388,7 +326,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
             train.kill()
         if server.poll() is None:
             os.killpg(server.pid, signal.SIGKILL)
-    server = _start_server(tmp_path, port, store)
+    server = start_server(tmp_path, port, store)
     try:
         done = subprocess.run([*args, "resume=true"], cwd=REPO, capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-3000:]

@@ -181,21 +181,37 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("sbatch") is None, reason="needs a SLURM cluster: bash .ci/slurm.sh start (as root)")
-@pytest.mark.usefixtures("seeded_store")
 def test_a_submitit_slurm_sweep_runs_three_jobs_each_tagged_with_its_slurm_job(tmp_path):
-    """Three jobs through a real SLURM controller (.ci/slurm.sh starts one in CI): three FINISHED runs, each
-    tagged with its own SLURM job id and the node it ran on."""
-    proc = _multirun(
-        tmp_path,
-        "slurm",
-        "seed=0,1,2",
-        "hydra/launcher=submitit_slurm",
-        "hydra.launcher.cpus_per_task=1",
-        "hydra.launcher.timeout_min=10",
-        f"hydra.launcher.submitit_folder={tmp_path}/submitit/%j",
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    runs = _runs(tmp_path, "slurm")
+    """Three jobs through a real SLURM controller (.ci/slurm.sh starts one in CI), logging to a real tracking server
+    (PostgreSQL behind it in CI): three FINISHED runs, each tagged with its own SLURM job id and the node it ran on,
+    their checkpoints in the server's artifact store."""
+    from tests.servers import backend_store, drop_store, free_port, start_server
+
+    port, store = free_port(), backend_store(tmp_path)
+    server = start_server(tmp_path, port, store)
+    uri = f"http://127.0.0.1:{port}"
+    try:
+        proc = _multirun(
+            tmp_path,
+            "slurm",
+            "seed=0,1,2",
+            "hydra/launcher=submitit_slurm",
+            "hydra.launcher.cpus_per_task=1",
+            "hydra.launcher.timeout_min=10",
+            f"hydra.launcher.submitit_folder={tmp_path}/submitit/%j",
+            f"logger.tracking_uri={uri}",
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        client = MlflowClient(uri)
+        experiment = client.get_experiment_by_name("slurm")
+        runs = client.search_runs([experiment.experiment_id])
+        assert experiment.artifact_location.startswith("mlflow-artifacts:")
+        for run in runs:  # each run's checkpoint went to the server's artifact store, under the run's id
+            assert list((tmp_path / "artifacts" / experiment.experiment_id / run.info.run_id).rglob("best.ckpt"))
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        server.wait(timeout=30)
+        drop_store(store)
     assert sorted(int(r.data.params["seed"]) for r in runs) == [0, 1, 2]
     assert {r.info.status for r in runs} == {"FINISHED"}
     assert len({r.data.tags["slurm.job_id"] for r in runs}) == 3

@@ -1,0 +1,81 @@
+"""A real ``mlflow server`` on 127.0.0.1 for the tests: its backend store (PostgreSQL where SWAP_TEST_POSTGRES names
+one, as CI's `.ci/postgres.sh` does; sqlite otherwise) and proxied artifacts (``--artifacts-destination``)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import requests
+
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_http(url: str, proc, timeout: float = 90) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, "the server exited"
+        try:
+            if requests.get(url, timeout=5).status_code == 200:
+                return
+        except requests.RequestException:  # refused, or accepted but not answering yet on a loaded machine
+            pass
+        time.sleep(0.3)
+    raise AssertionError(f"{url} did not answer")
+
+
+def server_env(**extra) -> dict:
+    return {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
+
+
+def backend_store(tmp: Path) -> str:
+    """The server's backend store: a fresh PostgreSQL database where SWAP_TEST_POSTGRES names a server to make it
+    on (``postgresql+psycopg://user:password@host:port``, as `.ci/postgres.sh` starts one in CI), else sqlite."""
+    base = os.environ.get("SWAP_TEST_POSTGRES")
+    if not base:
+        return f"sqlite:///{tmp}/server.db"
+    import uuid
+
+    import psycopg
+
+    name = f"mlflow_{uuid.uuid4().hex[:12]}"
+    with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
+        conn.execute(f"CREATE DATABASE {name}")
+    return f"{base}/{name}"
+
+
+def drop_store(store: str) -> None:
+    """Drop a database `backend_store` made, once its server has stopped (sqlite files go with tmp_path)."""
+    if store.startswith("postgresql"):
+        import psycopg
+
+        base, name = store.rsplit("/", 1)
+        with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
+            conn.execute(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
+
+
+def start_server(tmp: Path, port: int, store: str) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [str(BIN / "mlflow"), "server", "--backend-store-uri", store]
+        # Proxied artifacts: clients see mlflow-artifacts:/ and the server writes them here.
+        + ["--artifacts-destination", str(tmp / "artifacts"), "--host", "127.0.0.1", "--port", str(port)]
+        + ["--workers", "1"],
+        # No job runner: MLflow 3 starts huey consumer processes for its GenAI jobs, 16 of them over this module
+        # at ~3 s of CPU each, which nothing here uses.
+        env=server_env(MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    wait_http(f"http://127.0.0.1:{port}/health", proc)
+    return proc
