@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 
 from src.config.checks import check_group_overrides
 from src.config.errors import exit_on_config_error
@@ -23,12 +23,16 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     Raises `ConfigError` before anything is generated or tracked if a value is invalid.
     """
-    from src.training.resume import resume_target
+    from src.training.resume import requeued_checkpoint, resume_target
     from src.training.validation import validate_train_config
 
     # Before Lightning loads (seconds): a bad value, or a ckpt_path / resume=true that cannot be continued, fails
     # at once. run_training repeats both (read-only) checks.
     validate_train_config(cfg)
+    requeued = requeued_checkpoint(cfg)
+    if requeued is not None:  # SLURM runs this job again: it goes on from its own last checkpoint
+        with open_dict(cfg):
+            cfg.ckpt_path = str(requeued)
     resume_target(cfg)
     from src.tracking.store import bound_http_retries, server_unavailable
     from src.training.run import run_training

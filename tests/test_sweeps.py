@@ -7,6 +7,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -217,6 +218,59 @@ def test_a_submitit_slurm_sweep_runs_three_jobs_each_tagged_with_its_slurm_job(t
     assert len({r.data.tags["slurm.job_id"] for r in runs}) == 3
     nodes = subprocess.run(["sinfo", "-h", "-o", "%n"], capture_output=True, text=True, check=True).stdout.split()
     assert {r.data.tags["slurm.node"] for r in runs} <= set(nodes)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("sbatch") is None, reason="needs a SLURM cluster: bash .ci/slurm.sh start (as root)")
+@pytest.mark.usefixtures("seeded_store")
+def test_a_requeued_slurm_job_comes_back_into_its_own_run(tmp_path):
+    """`scontrol requeue` in mid-fit: SLURM stops the job and runs it again, and the job goes on from its own
+    last checkpoint (SLURM_RESTART_COUNT) in the same MLflow run, which ends FINISHED with every epoch once."""
+    args = _multirun_args(
+        tmp_path,
+        "requeue",
+        "hydra/launcher=submitit_slurm",
+        "hydra.launcher.cpus_per_task=1",
+        "hydra.launcher.timeout_min=10",
+        f"hydra.launcher.submitit_folder={tmp_path}/submitit/%j",
+        FAULT,
+        tiny=[*TINY, "trainer.max_epochs=4"],
+    )
+    sweep = subprocess.Popen(
+        args,
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, EPOCH_SLEEP: "2"},
+    )
+    try:
+        last = tmp_path / "sweep" / "0" / "checkpoints" / "last.ckpt"
+        wait_until(last.is_file, sweep, "the job's first checkpoint", timeout=300)
+        (job_id,) = subprocess.run(
+            ["squeue", "-h", "-o", "%i"], capture_output=True, text=True, check=True
+        ).stdout.split()
+        subprocess.run(["scontrol", "requeue", job_id], check=True)
+        # SLURM holds a requeued job back (its begin time; this test took 3.7 min without this line): make it eligible now.
+        for _ in range(120):
+            state = subprocess.run(["squeue", "-h", "-j", job_id, "-o", "%T"], capture_output=True, text=True).stdout
+            if state.strip() == "PENDING":
+                subprocess.run(["scontrol", "update", f"JobId={job_id}", "StartTime=now"], capture_output=True)
+                break
+            time.sleep(0.5)
+        _, stderr = sweep.communicate(timeout=600)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+    assert sweep.returncode == 0, stderr[-3000:]
+    (run,) = _runs(tmp_path, "requeue")
+    assert run.info.status == "FINISHED"
+    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    steps = sorted(m.step for m in client.get_metric_history(run.info.run_id, "val/loss"))
+    assert steps == list(range(4)), "every epoch once"
+    assert run.data.tags["slurm.job_id"] == job_id
+    logs = "".join(f.read_text() for f in (tmp_path / "sweep" / "0").glob("*.log"))
+    assert f"resuming {last}" in logs, "the second start went on from the first one's checkpoint"
 
 
 @pytest.mark.slow

@@ -203,6 +203,15 @@ def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
         )
 
 
+def requeued_checkpoint(cfg: DictConfig) -> Path | None:
+    """The job's own last.ckpt when SLURM runs it again (requeued or preempted: ``SLURM_RESTART_COUNT`` >= 1), so
+    that it goes on in its run directory and MLflow run; None for a first start, or with resume or ckpt_path set."""
+    if int(os.environ.get("SLURM_RESTART_COUNT") or 0) < 1 or cfg.get("resume") or cfg.get("ckpt_path"):
+        return None
+    ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    return ckpt if ckpt.is_file() and (ckpt.parent.parent / RUN_FILE).is_file() else None
+
+
 def resume_target(cfg: DictConfig) -> tuple[Path | None, str | None]:
     """(checkpoint to continue from, its MLflow run id) for resume=true or ckpt_path=..., else (None, None)."""
     if cfg.get("ckpt_path"):
