@@ -15,13 +15,13 @@ import pytest
 import requests
 
 from tests.conftest import REPO
-from tests.servers import backend_store, drop_store, free_port, server_env, start_server, wait_http
+from tests.servers import BIN, backend_store, drop_store, free_port, server_env, start_server, wait_http
 
 # A real mlflow server and real training runs; one test worker takes them all, so that the server and the run
 # trained against it (module fixtures) are made once.
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mlflow-server")]
 
-BIN = Path(sys.executable).parent
+
 MODEL = "swap-planner-test"
 RUN_SPECIFIC = ("dirpath", "default_root_dir", "cache_dir", "output_dir", "paths/", "logger/", "resume", "ckpt_path")
 
