@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+from dataclasses import replace
 from pathlib import Path
 
 import hydra
@@ -55,18 +56,18 @@ def failure_shape(e: DictConfig, planner: Planner) -> dict:
     return {k: (trained.get(k) if v is None else v) for k, v in chosen.items()}
 
 
-def eval_failures(e: DictConfig, shape: dict, failure_p=None, disturb_p=None) -> FailureModel:
-    """``eval.*`` rates in the profile's ``shape`` (`failure_shape`); a swept ``failure_p`` replaces both
-    per-kind rates."""
-    if failure_p is not None:
-        return failure_model(failure_p, disturb_p=e.disturb_p, **shape)
+def eval_failures(e: DictConfig, planner: Planner) -> FailureModel:
+    """``eval.*`` rates in the profile's shape (`failure_shape`): the failure model of every policy's episodes."""
     return failure_model(
-        e.failure_p,
-        e.get("pick_fail_p"),
-        e.get("place_fail_p"),
-        e.disturb_p if disturb_p is None else disturb_p,
-        **shape,
+        e.failure_p, e.get("pick_fail_p"), e.get("place_fail_p"), e.disturb_p, **failure_shape(e, planner)
     )
+
+
+def swept(failures: FailureModel, key: str, value: float) -> FailureModel:
+    """``failures`` at one point of ``eval.sweep.<key>``: a swept ``failure_p`` replaces both per-kind rates."""
+    if key == "failure_p":
+        return replace(failures, pick_fail_p=value, place_fail_p=value)
+    return replace(failures, disturb_p=value)
 
 
 def eval_device(device: str) -> str:
@@ -154,13 +155,13 @@ def run_evaluation(cfg: DictConfig) -> dict:
         env.close()
         raise ConfigError(f"eval.batched=true steps grid episodes as arrays; it does not run on env={env.name}")
     condition = {"failure_p": e.failure_p, "disturb_p": e.disturb_p}
-    shape = failure_shape(e, planner)
+    failures = eval_failures(e, planner)
     results: dict = {
         "condition": {
             "env": env.name,
             **condition,
             # The failure profile, and what it resolved to (the rates are failure_p and disturb_p).
-            "failures": {"profile": e.failures.name, **eval_failures(e, shape).settings()},
+            "failures": {"profile": e.failures.name, **failures.settings()},
             "episodes": e.episodes,
             "max_steps": e.max_steps,
             "seed": e.seed,
@@ -177,7 +178,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
         try:
             try:
                 _evaluate_all(
-                    cfg, env, policies, results, condition, shape, out_dir, run, resumed or Resumed(), sigterm
+                    cfg, env, policies, results, condition, failures, out_dir, run, resumed or Resumed(), sigterm
                 )
             finally:
                 env.close()
@@ -202,7 +203,16 @@ def run_evaluation(cfg: DictConfig) -> dict:
 
 
 def _evaluate_all(
-    cfg, env, policies: dict, results: dict, condition: dict, shape: dict, out_dir: Path, run, resumed: Resumed, sigterm
+    cfg,
+    env,
+    policies: dict,
+    results: dict,
+    condition: dict,
+    failures: FailureModel,
+    out_dir: Path,
+    run,
+    resumed: Resumed,
+    sigterm,
 ):
     """The policies, then the sweeps, into ``results``; the summary rewritten after each, with a SIGTERM held
     until a result, its summary and its metrics are all in. What ``resumed`` had finished is taken as it was:
@@ -224,7 +234,7 @@ def _evaluate_all(
                     policy,
                     env,
                     e.episodes,
-                    eval_failures(e, shape),
+                    failures,
                     e,
                     record=rec,
                     progress=f"{env.name} {name}",
@@ -239,14 +249,14 @@ def _evaluate_all(
                 results[name] = summary
                 _publish(results, out_dir, run, policy_metrics(name, summary))
             log.info("%s: success %.4f", name, summary["success_rate"])
-        run_sweeps(e, shape, policies, env, pool, results, out_dir, run, sigterm)
+        run_sweeps(e, failures, policies, env, pool, results, out_dir, run, sigterm)
     finally:
         if pool is not None:
             pool.close()
 
 
 def run_sweeps(
-    e: DictConfig, shape: dict, policies: dict, env, pool, results: dict, out_dir: Path, run, sigterm
+    e: DictConfig, failures: FailureModel, policies: dict, env, pool, results: dict, out_dir: Path, run, sigterm
 ) -> None:
     """Success against eval.sweep.failure_p / disturb_p for every policy (PDDL included), into
     ``results["sweeps"]``: each point is in the summary (and the MLflow run, stepped by its index) as it finishes."""
@@ -260,11 +270,15 @@ def run_sweeps(
             for index, v in enumerate(values):
                 if index < len(rows):  # finished before an interruption (eval.resume=true)
                     continue
-                fm = (
-                    eval_failures(e, shape, failure_p=v) if key == "failure_p" else eval_failures(e, shape, disturb_p=v)
-                )
                 s = evaluate_condition(
-                    policy, env, e.sweep.episodes, fm, e, progress=f"{name} {key}={v}", name=name, pool=pool
+                    policy,
+                    env,
+                    e.sweep.episodes,
+                    swept(failures, key, v),
+                    e,
+                    progress=f"{name} {key}={v}",
+                    name=name,
+                    pool=pool,
                 )
                 with sigterm.held():
                     rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})

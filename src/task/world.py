@@ -70,11 +70,8 @@ class FailureModel:
     def settings(self) -> dict:
         """The fields as a dict, the widening ones only where set: what a dataset's cache key and an MLflow
         dataset input record, so that keys from before the widening stay as they were."""
-        out = asdict(self)
-        for f in fields(self)[3:]:
-            if out[f.name] == f.default:
-                del out[f.name]
-        return out
+        defaults = FailureModel()
+        return {k: v for k, v in asdict(self).items() if k not in WIDE_FIELDS or v != getattr(defaults, k)}
 
 
 # The widening fields of `FailureModel`, as config keys (data.*, eval.failures.*, the rollout callback).

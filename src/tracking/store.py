@@ -166,7 +166,7 @@ def experiment_location(tracking_uri: str, artifact_location: str | None) -> str
         return None
     if "://" in str(artifact_location) or str(artifact_location).startswith("mlflow-artifacts:"):
         return str(artifact_location)
-    if tracking_uri.startswith(("http://", "https://")):
+    if is_server(tracking_uri):
         return None
     return Path(artifact_location).resolve().as_uri()
 
