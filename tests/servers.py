@@ -38,24 +38,25 @@ def server_env(**extra) -> dict:
     return {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
 
 
-def backend_store(tmp: Path) -> str:
-    """The server's backend store: a fresh PostgreSQL database where SWAP_TEST_POSTGRES names a server to make it
-    on (``postgresql+psycopg://user:password@host:port``, as `.ci/postgres.sh` starts one in CI), else sqlite."""
+def backend_store(tmp: Path, name: str = "mlflow") -> str:
+    """A database (a server's backend store, an optuna study's storage): a fresh PostgreSQL database where
+    SWAP_TEST_POSTGRES names a server to make it on (``postgresql+psycopg://user:password@host:port``, as
+    `.ci/postgres.sh` starts one in CI), else a sqlite file in ``tmp``."""
     base = os.environ.get("SWAP_TEST_POSTGRES")
     if not base:
-        return f"sqlite:///{tmp}/server.db"
+        return f"sqlite:///{tmp}/{name}.db"
     import uuid
 
     import psycopg
 
-    name = f"mlflow_{uuid.uuid4().hex[:12]}"
+    name = f"{name}_{uuid.uuid4().hex[:12]}"
     with psycopg.connect(base.replace("+psycopg", "") + "/postgres", autocommit=True) as conn:
         conn.execute(f"CREATE DATABASE {name}")
     return f"{base}/{name}"
 
 
 def drop_store(store: str) -> None:
-    """Drop a database `backend_store` made, once its server has stopped (sqlite files go with tmp_path)."""
+    """Drop a database `backend_store` made, once no one uses it (sqlite files go with tmp_path)."""
     if store.startswith("postgresql"):
         import psycopg
 

@@ -69,7 +69,8 @@ def test_the_failure_sweep_preset_expands_to_its_five_jobs():
         ("~hydra/launcher", "~hydra/launcher is not allowed"),
         ("hydra/launcher=processes hydra.launcher.n_jobs=abc", "'abc' of type 'str' could not be converted"),
         ("--cfg job", "-m cannot be combined with --cfg"),
-        ("hparams_search=optuna hydra.sweeper.storage=sqlite:///optuna.db", "hydra.sweeper.storage=sqlite"),
+        ("hparams_search=optuna hydra.sweeper.storage=nosuch://x", "hydra.sweeper.storage=nosuch://x cannot be used"),
+        ("hparams_search=optuna hydra.sweeper.n_trials=0", "hydra.sweeper.n_trials=0 is not allowed"),
     ],
 )
 def test_a_bad_sweep_value_runs_nothing_and_is_named_in_one_line(bad, named, tmp_path):
@@ -182,20 +183,26 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("sbatch") is None, reason="needs a SLURM cluster: bash .ci/slurm.sh start (as root)")
-def test_a_submitit_slurm_sweep_runs_three_jobs_each_tagged_with_its_slurm_job(tmp_path):
-    """Three jobs through a real SLURM controller (.ci/slurm.sh starts one in CI), logging to a real tracking server
-    (PostgreSQL behind it in CI): three FINISHED runs, each tagged with its own SLURM job id and the node it ran on,
-    their checkpoints in the server's artifact store."""
+def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
+    """hparams_search=optuna with n_jobs=3 through a real SLURM controller (.ci/slurm.sh starts one in CI): three
+    trials of one study at once, the study in a database (PostgreSQL in CI), each trial a SLURM job logging to a
+    real tracking server (PostgreSQL behind it in CI). Three FINISHED runs, each tagged with its own SLURM job id and
+    the node it ran on, their checkpoints in the server's artifact store, their metrics the study's values."""
+    import optuna
+
     from tests.servers import backend_store, drop_store, free_port, start_server
 
-    port, store = free_port(), backend_store(tmp_path)
+    port, store, storage = free_port(), backend_store(tmp_path), backend_store(tmp_path, "optuna")
     server = start_server(tmp_path, port, store)
     uri = f"http://127.0.0.1:{port}"
     try:
         proc = _multirun(
             tmp_path,
             "slurm",
-            "seed=0,1,2",
+            "hparams_search=optuna",
+            "hydra.sweeper.n_trials=3",
+            "hydra.sweeper.n_jobs=3",
+            f"hydra.sweeper.storage={storage}",
             "hydra/launcher=submitit_slurm",
             "hydra.launcher.cpus_per_task=1",
             "hydra.launcher.timeout_min=10",
@@ -209,11 +216,19 @@ def test_a_submitit_slurm_sweep_runs_three_jobs_each_tagged_with_its_slurm_job(t
         assert experiment.artifact_location.startswith("mlflow-artifacts:")
         for run in runs:  # each run's checkpoint went to the server's artifact store, under the run's id
             assert list((tmp_path / "artifacts" / experiment.experiment_id / run.info.run_id).rglob("best.ckpt"))
+        trials = optuna.load_study(study_name="swap-cubes", storage=storage).trials
     finally:
         os.killpg(server.pid, signal.SIGTERM)
         server.wait(timeout=30)
         drop_store(store)
-    assert sorted(int(r.data.params["seed"]) for r in runs) == [0, 1, 2]
+        drop_store(storage)
+    assert [t.state.name for t in trials] == ["COMPLETE"] * 3
+    by_job = {int(r.data.tags["sweep_job"]): r for r in runs}
+    assert sorted(by_job) == [t.number for t in trials]
+    for trial in trials:
+        run = by_job[trial.number]
+        assert int(run.data.params["data/batch_size"]) == trial.params["data.batch_size"]
+        assert run.data.metrics["val/action_acc"] == pytest.approx(trial.value)
     assert {r.info.status for r in runs} == {"FINISHED"}
     assert len({r.data.tags["slurm.job_id"] for r in runs}) == 3
     nodes = subprocess.run(["sinfo", "-h", "-o", "%n"], capture_output=True, text=True, check=True).stdout.split()
@@ -287,11 +302,66 @@ def test_submitit_local_runs_two_jobs(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_optuna_search_completes_and_reports_the_best_trial(tmp_path):
-    proc = _multirun(tmp_path, "op", "hparams_search=optuna", "hydra.sweeper.n_trials=4")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    runs = _runs(tmp_path, "op")
-    assert len(runs) == 4
+def test_an_optuna_search_killed_after_a_trial_goes_on_to_n_trials_in_its_study(tmp_path):
+    """hparams_search=optuna with a sqlite storage, n_trials=3: kill -9 of the sweep in trial 1's training, after
+    trial 0 finished. The same command again marks trial 1 FAIL (its sweep is gone), runs trials 2 and 3, and stops:
+    three finished trials in the one study, each one FINISHED MLflow run whose metric is the trial's value, and the
+    best of them in optimization_results.yaml."""
+    import optuna
+
+    tiny = [o for o in TINY if not o.startswith("trainer.max_epochs")] + ["trainer.max_epochs=2", FAULT]
+    storage = f"sqlite:///{tmp_path}/optuna.db"
+    args = _multirun_args(
+        tmp_path,
+        "op",
+        "hparams_search=optuna",
+        "hydra.sweeper.n_trials=3",
+        f"hydra.sweeper.storage={storage}",
+        # Where the next train.py looks for runs a dead process left RUNNING (multirun/ by default).
+        f"paths.resume_search_dirs=[{tmp_path / 'sweep'}]",
+        tiny=tiny,
+    )
+    log = tmp_path / "sweep.log"
+
+    def states():
+        try:
+            return [t.state.name for t in optuna.load_study(study_name="swap-cubes", storage=storage).trials]
+        except KeyError:  # the study is not made yet
+            return []
+
+    with log.open("w") as out:
+        proc = subprocess.Popen(
+            args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"}
+        )
+        wait_until(
+            lambda: states() == ["COMPLETE", "RUNNING"] and (tmp_path / "sweep/1/checkpoints/last.ckpt").exists(),
+            proc,
+            "trial 1's first epoch",
+            detail=lambda: log.read_text()[-3000:],
+        )
+        proc.kill()
+        proc.wait(timeout=60)
+    assert states() == ["COMPLETE", "RUNNING"]
+
+    again = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stderr[-3000:]
+    study = optuna.load_study(study_name="swap-cubes", storage=storage)
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "COMPLETE", "COMPLETE"]
+    runs = {r.data.tags["sweep_job"]: r for r in _runs(tmp_path, "op")}
+    assert {k: r.info.status for k, r in runs.items()} == {
+        "0": "FINISHED",
+        "1": "KILLED",
+        "2": "FINISHED",
+        "3": "FINISHED",
+    }
+    for trial in study.trials:  # job numbers are trial numbers
+        run = runs[str(trial.number)]
+        assert float(run.data.params["model/optimizer/lr"]) == pytest.approx(trial.params["model.optimizer.lr"])
+        if trial.state.name == "COMPLETE":
+            assert run.data.metrics["val/action_acc"] == pytest.approx(trial.value)
     best = yaml.safe_load((tmp_path / "sweep" / "optimization_results.yaml").read_text())
-    assert best["best_value"] == pytest.approx(max(r.data.metrics["val/action_acc"] for r in runs))
+    assert best["n_trials"] == 3 and best["best_value"] == pytest.approx(study.best_value)
+    assert best["best_value"] == pytest.approx(
+        max(r.data.metrics["val/action_acc"] for r in runs.values() if r.info.status == "FINISHED")
+    )
     assert set(best["best_params"]) == {"model.optimizer.lr", "data.batch_size", "model.net.hidden_size"}

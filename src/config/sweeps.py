@@ -102,14 +102,39 @@ def _check_launcher(launcher) -> None:
 
 
 def _check_sweeper(sweeper) -> None:
-    """An Optuna storage, which this project's pins cannot open."""
-    if "optuna" in str(sweeper.get("_target_", "")) and sweeper.get("storage"):
-        # optuna 2.10 (hydra-optuna-sweeper 1.3 requires optuna<3) fails to create or open an RDB storage under
-        # SQLAlchemy 2, which MLflow 3 requires: an AssertionError in its schema version check.
+    """The optuna sweeper's counts, directions and storage URL, before a study is opened."""
+    if not str(sweeper.get("_target_", "")).endswith("OptunaStudySweeper"):
+        return
+    for key in ("n_trials", "n_jobs"):
+        value = sweeper.get(key)
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+            raise ConfigError(f"hydra.sweeper.{key}={value} is not allowed; it must be a whole number >= 1")
+    direction = sweeper.get("direction")
+    directions = list(direction) if isinstance(direction, Iterable) and not isinstance(direction, str) else [direction]
+    if not directions or any(d not in ("maximize", "minimize") for d in directions):
         raise ConfigError(
-            f"hydra.sweeper.storage={sweeper.storage} is not allowed; optuna 2.10, the one hydra-optuna-sweeper 1.3 "
-            "supports, cannot use a database storage beside MLflow 3's SQLAlchemy 2: leave it null"
+            f"hydra.sweeper.direction={direction} is not allowed; it must be maximize or minimize, or a list of them"
         )
+    storage = sweeper.get("storage")
+    if storage is None:
+        return
+    import sqlalchemy
+
+    try:
+        url = sqlalchemy.engine.make_url(str(storage))
+        if url.get_backend_name() == "sqlite":
+            url.get_dialect().import_dbapi()
+            if url.database and not Path(url.database).parent.is_dir():
+                raise ValueError(f"no directory {Path(url.database).parent} for the database file")
+        else:  # a database server: reached now, before any job, with the URL's own credentials
+            engine = sqlalchemy.create_engine(url)
+            engine.connect().close()
+            engine.dispose()
+    except Exception as exc:  # SQLAlchemy's ArgumentError, NoSuchModuleError, OperationalError; a driver's ImportError
+        raise ConfigError(
+            f"hydra.sweeper.storage={storage} cannot be used ({_first_line(exc)}); it must be a database URL such as "
+            "sqlite:///optuna.db or postgresql+psycopg://user:password@host:5432/db, or null (in memory)"
+        ) from exc
 
 
 def validate_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:
