@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
+# Offscreen rendering (the camera observer's tests render in-process): MuJoCo picks its GL backend at import.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 import shutil
 from pathlib import Path
 

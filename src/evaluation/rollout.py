@@ -58,7 +58,9 @@ def rollout_episode(policy: Policy, env: Env, seed=None, max_steps: int = 100) -
     Success means the policy said End with the swap complete within the budget. Returns: success, outcome
     (one of `OUTCOMES`), abort (why, or None), steps, injected (failures per kind), disturbances, invalid
     (impossible decisions), physical_failures, first_deviation, wall_s, latencies_ns, and, where the env
-    reports them (the arm), primitive_wall_s per primitive kind and sim_s.
+    reports them (the arm), primitive_wall_s per primitive kind and sim_s; with the arm's camera observer,
+    perception (a record per observation: tries, whether it differed from the state, what could not be read),
+    perception_errors and reobservations.
     """
     t_episode = time.perf_counter()
     obs = env.reset(seed=seed)
@@ -67,6 +69,7 @@ def rollout_episode(policy: Policy, env: Env, seed=None, max_steps: int = 100) -
     events: Counter = Counter()
     disturbances, latencies = 0, []
     primitive_wall: dict[str, list[float]] = {}
+    perception: list[dict] = []
     sim_s = 0.0
     outcome, abort, steps = "timeout", None, 0
     for steps in range(1, max_steps + 1):
@@ -81,6 +84,7 @@ def rollout_episode(policy: Policy, env: Env, seed=None, max_steps: int = 100) -
         if "primitive" in info.extras:
             primitive_wall.setdefault(info.extras["primitive"], []).append(info.extras["wall_s"])
             sim_s += info.extras["sim_s"]
+        perception.extend(info.extras.get("perception", ()))
         if info.abort is not None:
             outcome, abort = "aborted", info.abort
             break
@@ -102,6 +106,12 @@ def rollout_episode(policy: Policy, env: Env, seed=None, max_steps: int = 100) -
     }
     if primitive_wall:
         episode.update(primitive_wall_s=primitive_wall, sim_s=sim_s)
+    if perception:  # the arm's camera observer: one record per observation the planner was given or refused
+        episode.update(
+            perception=perception,
+            perception_errors=sum(r["error"] for r in perception),
+            reobservations=sum(r["looks"] - 1 for r in perception),
+        )
     return episode
 
 

@@ -86,6 +86,15 @@ def _arm_extras(episodes: list[dict]) -> dict:
     }
     for kind in ("pick", "place"):
         extras[f"{kind}_wall_s_median"] = statistics.median(per_kind[kind]) if per_kind.get(kind) else 0.0
+    if any("perception" in e for e in episodes):  # the camera observer
+        observed = [e for e in episodes if "perception" in e]
+        extras.update(
+            observations=int(sum(len(e["perception"]) for e in observed)),
+            perception_errors=int(sum(e["perception_errors"] for e in observed)),
+            reobservations=int(sum(e["reobservations"] for e in observed)),
+            episodes_with_perception_errors=int(sum(e["perception_errors"] > 0 for e in observed)),
+            unreadable_observations=int(sum("unread" in r for e in observed for r in e["perception"])),
+        )
     return extras
 
 

@@ -13,8 +13,8 @@ import time
 import numpy as np
 
 from src.envs.arm.motion import NAN_STATE, OFF_TABLE
-from src.envs.arm.observer import SceneObservation, SceneObserver
-from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action
+from src.envs.arm.observer import CameraObserver, SceneObservation, SceneObserver
+from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action, retract
 from src.envs.arm.scene import GRIPPER_FOR, SUPPORTED_ROBOTS, SwapCubes
 from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
@@ -24,6 +24,9 @@ from src.task.observation import REPORT_KEY, report_of
 from src.task.world import FailureModel, WorldState
 
 log = logging.getLogger(__name__)
+
+# Where the planner's cube cells come from: the simulator's state, or the perception camera's frames.
+OBSERVERS = ("state", "camera")
 
 
 def build_scene(
@@ -100,7 +103,15 @@ class ArmEnv:
         video: dict | None = None,
         failures: FailureModel | None = None,
         render_device: int | None = None,
+        observer: str = "state",
+        perception: dict | None = None,
     ):
+        if observer not in OBSERVERS:
+            raise EnvConfigError(f"env.observer={observer!r} is not allowed; one of: {', '.join(OBSERVERS)}")
+        perception = dict(perception or {})
+        self.looks = int(perception.pop("looks", 3))
+        if self.looks < 1:
+            raise EnvConfigError(f"env.perception.looks={self.looks} is not allowed; it must be >= 1")
         self.video = dict(video or {})
         self.camera = camera
         self.robot = robot
@@ -114,10 +125,15 @@ class ArmEnv:
             controller,
             control_freq,
             horizon,
-            offscreen=self.video.get("episodes", 0) > 0,
+            offscreen=self.video.get("episodes", 0) > 0 or observer == "camera",
             render_device=render_device,
         )
         self.observer = SceneObserver(self.scene)
+        # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,
+        # the primitives and the perception error count read.
+        self.camera = CameraObserver(self.scene, **perception) if observer == "camera" else None
+        self._seen_by_camera: dict | None = None
+        self.detection = None  # the camera's last detection, for the video's overlay
         self.failures = failures or FailureModel()
         self.rng = np.random.default_rng()
         self._seen: SceneObservation | None = None
@@ -140,11 +156,44 @@ class ArmEnv:
         self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
         self._seen = self.observer()
         self._report = Event.OK
+        self._last_picked, self._perception, self._blind = None, [], None
+        if self.camera is not None:
+            self.camera.reset()
+            self._blind = self._look()
         return self._obs()
 
     def _obs(self) -> dict:
-        """What the observer sees, and the executor's report of the last primitive."""
-        return {**self._seen.obs, REPORT_KEY: self._report.label}
+        """What the planner is given: the observer's cells and gripper, and the executor's report."""
+        seen = self._seen_by_camera if self.camera is not None else self._seen.obs
+        return {**seen, REPORT_KEY: self._report.label}
+
+    def _look(self) -> str | None:
+        """Reads the board through the camera, retracting the arm between tries, at most ``looks`` times. Returns
+        why it could not read it (the episode then ends), else None. Each observation's record (tries, whether
+        it differs from the state, what could not be read) goes to the next step's ``extras["perception"]``."""
+        looks, retracted = 0, None
+        while True:
+            looks += 1
+            reading = self.camera.read(self._last_picked)
+            if reading.readable or looks >= self.looks:
+                break
+            retracted = retract(self.scene, holding=reading.gripper_full)
+            if not retracted.success:
+                break
+        self._seen = self.observer()  # the truth, after any retract
+        self.detection = reading.detection
+        record = {"looks": looks, "error": False}
+        if not reading.readable:
+            record["unread"] = reading.detection.why()
+            self._perception.append(record)
+            if retracted is not None and not retracted.success:
+                return f"perception:retract:{retracted.reason}"
+            return f"perception:{reading.detection.why()}"
+        self._seen_by_camera = self.camera.observation(reading)
+        truth = self._seen.obs
+        record["error"] = any(self._seen_by_camera[k] != truth[k] for k in ("cube_a", "cube_b", "gripper_full"))
+        self._perception.append(record)
+        return None
 
     def caption(self) -> list[str]:
         """What a video frame says: the decision being executed and the last event, recoveries included."""
@@ -165,9 +214,13 @@ class ArmEnv:
     def step(self, decision: Decision) -> tuple[dict, StepInfo]:
         self._steps += 1
         self._decision = str(decision)
+        if self._blind is not None:  # the first observation could not be read
+            return self._obs(), StepInfo(event=Event.OK, abort=self._blind, extras=self._perception_extras())
         if decision.action_id == world.END:
             self._report = Event.OK
             return self._obs(), StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
+        if decision.action_id in (world.PICK_A, world.PICK_B):
+            self._last_picked = "A" if decision.action_id == world.PICK_A else "B"
         try:
             return self._execute(decision)
         except Exception as exc:  # a simulator error ends this episode, not the evaluation; the log keeps it
@@ -200,9 +253,20 @@ class ArmEnv:
         disturbed = False
         if abort is None:
             disturbed = self._disturb()
+        if abort is None and self.camera is not None:
+            abort = self._look()
         self._note(event, disturbed)
         self._report = report_of(event, decision.action_id)
-        return self._obs(), StepInfo(event=event, disturbed=disturbed, abort=abort, extras=extras)
+        return self._obs(), StepInfo(
+            event=event, disturbed=disturbed, abort=abort, extras={**extras, **self._perception_extras()}
+        )
+
+    def _perception_extras(self) -> dict:
+        """The records of the camera's observations since the last step (the first step's include reset's)."""
+        if self.camera is None:
+            return {}
+        records, self._perception = self._perception, []
+        return {"perception": records}
 
     def _disturb(self) -> bool:
         """`world.disturb` on the observed state; a moved cube is lifted to its new cell at rest."""

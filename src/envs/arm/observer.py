@@ -1,4 +1,5 @@
-"""What the arm's planner sees: the simulator's state mapped to the planner's observation dict."""
+"""What the arm's planner sees: the simulator's state (`SceneObserver`), or the perception camera's frames
+(`CameraObserver`), mapped to the planner's observation dict."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from src.envs.arm.motion import NAN_STATE, check_health
-from src.envs.arm.primitives import NOT_ON_TABLE, OFF_GRID, TIPPED, held_cube
+from src.envs.arm.perception import BoardCamera, ColorDetector, Detection
+from src.envs.arm.primitives import NOT_ON_TABLE, OFF_GRID, TIPPED, gripper_holds_something, held_cube
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg
 from src.task.world import CUBE_A, CUBE_B, NONE, Cell, WorldState
 
@@ -95,3 +97,64 @@ class SceneObserver:
             "temp": ws.temp if ws is not None else None,
         }
         return SceneObservation(obs=obs, held=held, failure=failure, details=details)
+
+
+@dataclass
+class CameraReading:
+    """The cube cells as the camera read them (None where it could not), why not, and the detection itself."""
+
+    cells: dict[str, Cell | None]
+    gripper_full: bool
+    held: str | None  # the cube the robot takes itself to hold: its fingers are closed on something after a pick
+    detection: Detection
+
+    @property
+    def readable(self) -> bool:
+        return self.detection.readable
+
+
+class CameraObserver:
+    """The cube cells of the planner's observation read from the perception camera (`src.envs.arm.perception`).
+
+    The robot's own state is read from its joints: the gripper is full when its fingers stopped at a cube's
+    width (`gripper_holds_something`), and the held cube is the one it last picked. A held cube keeps the cell
+    it last rested on, as in `SceneObserver`; only the cubes on the table are looked for. TEMP and the start
+    cells are what the task gives the planner. ``detector`` is built by `build_detector` from the
+    ``env.perception`` config.
+    """
+
+    def __init__(self, env: SwapCubes, detector: str = "color", width: int = 192, height: int = 192):
+        self.env = env
+        self.camera = BoardCamera(env, width, height)
+        self.detector = build_detector(detector, env, self.camera.calibration)
+        self._last: dict[str, Cell] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        ws = self.env.world_state
+        self._last = {"A": ws.a, "B": ws.b} if ws is not None else {}
+
+    def read(self, last_picked: str | None) -> CameraReading:
+        full = gripper_holds_something(self.env)
+        held = last_picked if full else None
+        det = self.detector(self.camera.frame(), labels=[x for x in ("A", "B") if x != held])
+        if det.readable:
+            self._last.update(det.cells)
+        return CameraReading(dict(self._last) if det.readable else {}, full, held, det)
+
+    def observation(self, reading: CameraReading) -> dict:
+        """The planner's observation dict from a readable ``reading``."""
+        ws = self.env.world_state
+        return {
+            "cube_a": reading.cells["A"],
+            "cube_b": reading.cells["B"],
+            "gripper_full": reading.gripper_full,
+            "temp": ws.temp,
+        }
+
+
+def build_detector(name: str, env: SwapCubes, calibration):
+    """The detector ``env.perception.detector`` names."""
+    if name == "color":
+        return ColorDetector(env, calibration)
+    raise ValueError(f"env.perception.detector={name!r} is not a detector; allowed: color")

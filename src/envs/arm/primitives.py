@@ -250,6 +250,49 @@ def _place_held(
     return PrimitiveOutcome(reason == OK, reason, drv.steps, injected=injected, cell=landed)
 
 
+# Where `retract` takes the gripper, from the board's centre: towards the robot's base and high, which clears the
+# perception camera's view of the board on the Panda and Baxter (docs/perception.md).
+RETRACT_FROM_BOARD = (-0.20, 0.0, 0.40)
+RETRACT_BUDGET_S = 6.0
+
+
+def retract(env: SwapCubes, *, holding: bool = False, max_steps: int | None = None) -> PrimitiveOutcome:
+    """Lift the gripper to transit height, then take it to `RETRACT_FROM_BOARD`, out of the camera's view. A held
+    cube stays held (``holding``: the gripper stays closed)."""
+    drv = Driver(env, _budget(env, max_steps, RETRACT_BUDGET_S))
+    drv.grip = +1.0 if holding else -1.0
+    table_z = env.table_top_z
+    n = env.grid_size
+    centre = 0.5 * (env.cell_to_world((0, 0))[:2] + env.cell_to_world((n - 1, n - 1))[:2])
+    try:
+        if drv.eef_pos[2] < table_z + SAFE_HEIGHT - 0.02:
+            drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], drv.sp_rot, tol="transit", name="up")
+        dx, dy, dz = RETRACT_FROM_BOARD
+        drv.move(np.r_[centre + [dx, dy], table_z + dz], drv.sp_rot, tol="transit", name="retract")
+    except Abort as abort:
+        return PrimitiveOutcome(False, abort.reason, drv.steps)
+    return PrimitiveOutcome(True, OK, drv.steps)
+
+
+def finger_width(env: SwapCubes) -> float:
+    """The distance between the gripper's finger pads (m): the forward kinematics of its joints, what a real
+    gripper's encoders give."""
+    gripper = env.robots[0].gripper[env.robots[0].arms[0]]
+    pads = [gripper.important_geoms[side][0] for side in ("left_fingerpad", "right_fingerpad")]
+    left, right = (env.sim.data.geom_xpos[env.sim.model.geom_name2id(g)] for g in pads)
+    return float(np.linalg.norm(left - right))
+
+
+# Finger widths that mean a cube is between the fingers, as multiples of its size: measured 1.2 (Panda) and 1.15
+# (Baxter) holding; closed on nothing 0.34 and 0.71; open 1.6 or more (docs/perception.md).
+HOLDING_WIDTH = (0.85, 1.4)
+
+
+def gripper_holds_something(env: SwapCubes) -> bool:
+    lo, hi = HOLDING_WIDTH
+    return lo * 2 * env.cube_half_size <= finger_width(env) <= hi * 2 * env.cube_half_size
+
+
 def execute_action(
     env: SwapCubes,
     action: int,

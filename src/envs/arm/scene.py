@@ -16,7 +16,7 @@ from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.objects import BoxObject
 from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.mjcf_utils import CustomMaterial, new_geom
+from robosuite.utils.mjcf_utils import new_geom
 from robosuite.utils.observables import Observable, sensor
 from robosuite.utils.transform_utils import convert_quat, quat2mat
 from scipy.spatial.transform import Rotation
@@ -63,15 +63,22 @@ SELF_CONTACT_OFF = {"Sawyer": ("robot0_link0_collision",), "Baxter": ("robot0_ba
 # that friction and the gripper stops 4-9 mm short of a grasp pose; at 0.02 it arrives (docs/arm.md, "Baxter").
 JOINT_FRICTIONLOSS = {"Baxter": 0.02}
 
-# The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue), and
+# The drawn board (visual only): cell shades, key-cell markers (A's start red, B's start green, TEMP blue; faint,
+# so that the camera observer's colour detector tells them from the cubes: docs/perception.md), and
 # the camera that frames the board and the gripper for videos.
 BOARD_LIGHT, BOARD_DARK = [0.93, 0.91, 0.86, 1.0], [0.55, 0.52, 0.48, 1.0]
 MARKERS = {
-    "marker_a0": [0.95, 0.25, 0.25, 0.55],
-    "marker_b0": [0.25, 0.85, 0.3, 0.55],
-    "marker_temp": [0.25, 0.45, 0.95, 0.55],
+    "marker_a0": [0.95, 0.25, 0.25, 0.3],
+    "marker_b0": [0.25, 0.85, 0.3, 0.3],
+    "marker_temp": [0.25, 0.45, 0.95, 0.3],
 }
 BOARD_CAMERA = "boardview"
+CUBE_RGBA = {"A": [0.85, 0.08, 0.08, 1.0], "B": [0.08, 0.65, 0.15, 1.0]}
+# The fixed camera the camera observer reads the board through (src/envs/arm/perception.py): steep, from beyond
+# the board's far side, so the arm (reaching in from the near side) hides as little of it as it can.
+PERCEPTION_CAMERA = "perceptionview"
+PERCEPTION_EYE = (0.30, 0.0, 0.75)  # m from the board's centre
+PERCEPTION_FOVY = 40.0  # degrees
 
 # Tolerances used by `_check_success` and the observation encoder.
 REST_LIN_VEL = 0.02  # m/s: below this a cube counts as at rest
@@ -373,21 +380,11 @@ class SwapCubes(ManipulationEnv):
         mujoco_arena.set_origin([0, 0, 0])
         self._draw_board(mujoco_arena)
 
-        tex_attrib = {"type": "cube"}
-        mat_attrib = {"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"}
-        redwood = CustomMaterial(
-            texture="WoodRed", tex_name="redwood", mat_name="redwood_mat", tex_attrib=tex_attrib, mat_attrib=mat_attrib
-        )
-        greenwood = CustomMaterial(
-            texture="WoodGreen",
-            tex_name="greenwood",
-            mat_name="greenwood_mat",
-            tex_attrib=tex_attrib,
-            mat_attrib=mat_attrib,
-        )
+        # Plain saturated colours, not robosuite's wood textures (whose green is half as saturated as the faint
+        # markers): what the camera observer's colour detector separates from the board (docs/perception.md).
         h = [self.cube_half_size] * 3
-        self.cube_a = BoxObject(name="cubeA", size_min=h, size_max=h, rgba=[1, 0, 0, 1], material=redwood)
-        self.cube_b = BoxObject(name="cubeB", size_min=h, size_max=h, rgba=[0, 1, 0, 1], material=greenwood)
+        self.cube_a = BoxObject(name="cubeA", size_min=h, size_max=h, rgba=CUBE_RGBA["A"])
+        self.cube_b = BoxObject(name="cubeB", size_min=h, size_max=h, rgba=CUBE_RGBA["B"])
 
         self.model = ManipulationTask(
             mujoco_arena=mujoco_arena,
@@ -435,6 +432,11 @@ class SwapCubes(ManipulationEnv):
         eye = centre + np.array([0.5, 0.0, 0.55])
         arena.set_camera(
             BOARD_CAMERA, eye, _look_at_quat(eye, centre + np.array([-0.08, 0.0, 0.0])), camera_attribs={"fovy": "45"}
+        )
+        board = np.r_[centre[:2], top]
+        eye = board + np.array(PERCEPTION_EYE)
+        arena.set_camera(
+            PERCEPTION_CAMERA, eye, _look_at_quat(eye, board), camera_attribs={"fovy": str(PERCEPTION_FOVY)}
         )
 
     def _mark_key_cells(self, state: WorldState) -> None:

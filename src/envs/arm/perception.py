@@ -1,0 +1,158 @@
+"""Reading the board from a camera: a fixed camera's frames, its calibration, and the colour detector.
+
+The camera observer (`src.envs.arm.observer.CameraObserver`) renders the perception camera offscreen and asks a
+detector for the cells of the cubes resting on the table. A detector never guesses: a cube it cannot see whole
+(the arm hides it), or sees twice (two candidate blobs), is reported with a reason instead of a cell.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from src.envs.arm.scene import PERCEPTION_CAMERA, SwapCubes
+from src.task.world import Cell
+
+# Why a cube has no cell in a detection.
+OCCLUDED = "occluded"  # only part of it is in view
+UNSEEN = "unseen"  # nothing of it is in view
+AMBIGUOUS = "ambiguous"  # more than one candidate
+OFF_BOARD = "off_board"  # seen, but off the grid
+
+LABELS = ("A", "B")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A pinhole camera as MuJoCo renders it: pixel (u right, v down) of an upright ``width`` x ``height`` frame.
+
+    ``rot``'s columns are the camera's axes in the world (x right, y up; it looks along -z); ``focal`` is in pixels.
+    """
+
+    pos: np.ndarray
+    rot: np.ndarray
+    focal: float
+    width: int
+    height: int
+
+    @classmethod
+    def of_camera(cls, sim, camera: str, width: int, height: int) -> Calibration:
+        cid = sim.model.camera_name2id(camera)
+        focal = 0.5 * height / np.tan(np.radians(sim.model.cam_fovy[cid]) / 2)
+        pos = np.array(sim.data.cam_xpos[cid], dtype=float)
+        rot = np.array(sim.data.cam_xmat[cid], dtype=float).reshape(3, 3)
+        return cls(pos, rot, float(focal), int(width), int(height))
+
+    def project(self, points) -> np.ndarray:
+        """World points (n, 3) -> pixels (n, 2) as (u, v)."""
+        cam = (np.atleast_2d(points) - self.pos) @ self.rot  # camera-frame coordinates
+        u = self.width / 2 + self.focal * cam[:, 0] / -cam[:, 2]
+        v = self.height / 2 - self.focal * cam[:, 1] / -cam[:, 2]
+        return np.stack([u, v], axis=1)
+
+    def to_plane(self, u: float, v: float, z: float) -> np.ndarray:
+        """The world (x, y) where the ray through pixel (u, v) meets the plane at height ``z``."""
+        ray = self.rot @ np.array([(u - self.width / 2) / self.focal, -(v - self.height / 2) / self.focal, -1.0])
+        t = (z - self.pos[2]) / ray[2]
+        return (self.pos + t * ray)[:2]
+
+
+class BoardCamera:
+    """The perception camera's frames (upright RGB, uint8) and the calibration taken when it was built.
+
+    The calibration is the camera's nominal pose: a frame rendered after the camera was moved (domain
+    randomisation) is still read through it, as a robot reads a camera that was knocked after calibration.
+    """
+
+    def __init__(self, scene: SwapCubes, width: int = 192, height: int = 192, camera: str = PERCEPTION_CAMERA):
+        self.scene, self.camera, self.width, self.height = scene, camera, int(width), int(height)
+        scene.sim.forward()
+        self.calibration = Calibration.of_camera(scene.sim, camera, self.width, self.height)
+
+    def frame(self) -> np.ndarray:
+        # MuJoCo's offscreen buffer is bottom-up.
+        return self.scene.sim.render(width=self.width, height=self.height, camera_name=self.camera)[::-1].copy()
+
+
+@dataclass
+class Detection:
+    """Each cube's cell, or why it has none, and the pixel it was seen at (for the video's overlay)."""
+
+    cells: dict[str, Cell | None] = field(default_factory=dict)
+    problems: dict[str, str] = field(default_factory=dict)
+    pixels: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    @property
+    def readable(self) -> bool:
+        return not self.problems
+
+    def why(self) -> str:
+        return ", ".join(f"{reason}:{label}" for label, reason in sorted(self.problems.items()))
+
+
+# HSV bands (OpenCV: hue 0-179, saturation and value 0-255) of the cubes' colours (`CUBE_RGBA`) under the scene's
+# lights: saturation about 215-230, where the faint key-cell markers of the same hues reach about 115.
+HSV_BANDS = {
+    "A": [((0, 160, 50), (10, 255, 255)), ((170, 160, 50), (179, 255, 255))],  # red wraps around hue 0
+    "B": [((45, 160, 40), (85, 255, 255))],
+}
+
+
+class ColorDetector:
+    """Cubes segmented by colour inside the board's outline; a blob's centre mapped to a cell through the camera's
+    calibration, at the height of the cube's middle (the camera sees its top and the face turned towards it).
+
+    A cube needs one blob of at least ``min_area`` of the area its top face covers in the image: a smaller one is
+    partly hidden (`OCCLUDED`); two such blobs are `AMBIGUOUS`.
+    """
+
+    def __init__(self, scene: SwapCubes, calibration: Calibration, min_area: float = 0.6):
+        import cv2
+
+        self.scene, self.calibration = scene, calibration
+        n, top = scene.grid_size, scene.table_top_z
+        self.z = top + scene.cube_half_size  # where a blob's centre is mapped
+        half = 0.5 * scene.cell_size * (n - 1) + scene.cell_size
+        centre = 0.5 * (scene.cell_to_world((0, 0))[:2] + scene.cell_to_world((n - 1, n - 1))[:2])
+        corners = [centre + np.array([sx * half, sy * half]) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
+        outline = calibration.project([[*c, top + 2 * scene.cube_half_size] for c in corners])
+        self.roi = np.zeros((calibration.height, calibration.width), np.uint8)
+        cv2.fillConvexPoly(self.roi, np.rint(outline).astype(np.int32), 255)
+        # The top face's area in pixels at the board's centre.
+        h = scene.cube_half_size
+        face = calibration.project(
+            [[*(centre + [dx, dy]), top + 2 * h] for dx, dy in ((-h, -h), (-h, h), (h, h), (h, -h))]
+        )
+        self.face_area = float(cv2.contourArea(face.astype(np.float32)))
+        self.min_area = min_area * self.face_area
+
+    def mask(self, frame: np.ndarray, label: str) -> np.ndarray:
+        import cv2
+
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+        out = np.zeros(hsv.shape[:2], np.uint8)
+        for lo, hi in HSV_BANDS[label]:
+            out |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8))
+        return out & self.roi
+
+    def __call__(self, frame: np.ndarray, labels=LABELS) -> Detection:
+        import cv2
+
+        det = Detection()
+        for label in labels:
+            n, _, stats, centroids = cv2.connectedComponentsWithStats(self.mask(frame, label), connectivity=8)
+            areas = stats[1:, cv2.CC_STAT_AREA]
+            big = [i + 1 for i in np.flatnonzero(areas >= self.min_area)]
+            if len(big) > 1:
+                det.problems[label] = AMBIGUOUS
+            elif not big:
+                det.problems[label] = OCCLUDED if areas.size and areas.max() > 0.05 * self.face_area else UNSEEN
+            else:
+                u, v = centroids[big[0]]
+                det.pixels[label] = (float(u), float(v))
+                cell = self.scene.world_to_cell(self.calibration.to_plane(u, v, self.z))
+                if cell is None:
+                    det.problems[label] = OFF_BOARD
+                det.cells[label] = cell
+        return det

@@ -1,0 +1,100 @@
+"""The camera observer: the perception camera's frames read into cells by the colour detector, an occluded cube
+reported rather than guessed, and a camera-observed arm episode (rendered offscreen: MUJOCO_GL, egl by default)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from src.envs.arm import primitives as P  # noqa: E402
+from src.envs.arm.env import ArmEnv, build_scene  # noqa: E402
+from src.envs.arm.motion import Driver  # noqa: E402
+from src.envs.arm.perception import AMBIGUOUS, OCCLUDED, UNSEEN, BoardCamera, ColorDetector  # noqa: E402
+from src.envs.base import EnvConfigError  # noqa: E402
+from src.task.decision import Decision  # noqa: E402
+from src.task.world import FailureModel  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def board():
+    """A Panda scene with the perception camera, its arm retracted out of view, and the colour detector."""
+    scene = build_scene("Panda", 10, 0.04, offscreen=True)
+    scene.reset()
+    scene.reset_to((2, 3), (7, 6), (0, 9))
+    assert P.retract(scene).success
+    camera = BoardCamera(scene)
+    yield scene, camera, ColorDetector(scene, camera.calibration)
+    scene.close()
+
+
+def test_the_color_detector_maps_rendered_frames_of_known_layouts_to_their_cells(board):
+    """Random layouts (the start markers left where the episode began, so a marker and a cube of one colour are
+    often both in view): every cube's cell as the layout has it, every corner included."""
+    scene, camera, detect = board
+    rng = np.random.default_rng(0)
+    layouts = [((0, 0), (9, 9)), ((9, 0), (0, 9))]
+    layouts += [tuple((int(c) // 10, int(c) % 10) for c in rng.choice(100, 2, replace=False)) for _ in range(18)]
+    for a, b in layouts:
+        scene.move_cube("A", a)
+        scene.move_cube("B", b)
+        scene.sim.forward()
+        found = detect(camera.frame())
+        assert found.readable, (a, b, found.why())
+        assert found.cells == {"A": a, "B": b}
+
+
+def test_an_occluded_cube_is_reported_not_guessed(board):
+    """The gripper's hand between the camera and cube A, as after a pick or place beside it: the detector gives A no
+    cell and says why, while B, in view, is still read; with the arm retracted A is read again."""
+    scene, camera, detect = board
+    scene.move_cube("A", (5, 4))
+    scene.move_cube("B", (2, 7))
+    scene.sim.forward()
+    # The hand's palm (about 6 cm above the grip site, between the open fingers) on the camera's line of sight to
+    # A's centre, 10 cm above the table: the fingertips hang a few centimetres above the cube's far side.
+    cube, eye = scene.cube_pose("A").pos, camera.calibration.pos
+    palm = cube + (eye - cube) * (scene.table_top_z + 0.10 - cube[2]) / (eye[2] - cube[2])
+    drv = Driver(scene, 600)
+    drv.move(palm - [0, 0, 0.06], drv.sp_rot, tol="approach", name="hide")
+    found = detect(camera.frame())
+    assert found.problems.get("A") in (OCCLUDED, UNSEEN, AMBIGUOUS) and found.cells.get("A") is None, found
+    assert found.cells["B"] == (2, 7) and not found.readable
+    assert P.retract(scene).success
+    assert detect(camera.frame()).cells == {"A": (5, 4), "B": (2, 7)}
+
+
+def test_a_camera_observed_episode_retracts_to_read_the_board_and_swaps(tmp_path):
+    """env.observer=camera: the expert's swap on the Panda with an injected slip. Every observation the planner
+    gets is read from a frame and equals the state's; the arm, over the board after each primitive, retracts to
+    look again, and the records say so."""
+    from src.evaluation.rollout import rollout_episode
+    from src.evaluation.run import build_baseline
+
+    env = ArmEnv(robot="Panda", observer="camera", failures=FailureModel(0.0, 0.0, 0.0))
+    try:
+        obs = env.reset(seed=[0, 1])
+        assert (obs["cube_a"], obs["cube_b"]) == (env.state.a, env.state.b)
+        env.failures = FailureModel(1.0, 0.0, 0.0)
+        obs, info = env.step(Decision("PickA"))  # slips: the gripper is empty again, A back on its cell
+        assert info.event.label == "pick_slip" and obs["gripper_full"] is False
+        records = info.extras["perception"]
+        assert len(records) == 2 and not any(r["error"] for r in records)  # reset's observation, then this one
+        env.failures = FailureModel(0.0, 0.0, 0.0)
+        episode = rollout_episode(build_baseline("expert", 10), env, seed=[0, 1], max_steps=20)
+    finally:
+        env.close()
+    assert episode["success"], episode
+    assert episode["perception_errors"] == 0
+    assert len(episode["perception"]) == episode["steps"]  # reset's and each step's but End's
+    assert episode["reobservations"] == sum(r["looks"] - 1 for r in episode["perception"]) > 0
+
+
+def test_a_bad_observer_or_look_count_is_refused():
+    with pytest.raises(EnvConfigError, match=r"env\.observer='eyes' is not allowed; one of: state, camera"):
+        ArmEnv(observer="eyes")
+    with pytest.raises(EnvConfigError, match=r"env\.perception\.looks=0 is not allowed"):
+        ArmEnv(observer="camera", perception={"looks": 0})
