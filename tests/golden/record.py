@@ -12,9 +12,8 @@ What holds where (docs/reproducibility.md):
 - **On any machine, to a tolerance.** The fixed-seed run's final validation accuracies stay within
   `TRAINING_TOLERANCE` of every record (measured across instruction sets: docs/reproducibility.md).
 
-It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of layout. The
-AVX-512 record was made at commit 4e425b5 (before the architecture change of issue 11); its one value changed since
-is the expert's Wilson upper bound at success 1.0, 0.9999999999999999 -> 1.0 (the rounding fix of issue 13).
+It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of layout.
+Where each record was made: docs/reproducibility.md.
 """
 
 from __future__ import annotations
@@ -42,22 +41,28 @@ TRAIN_OVERRIDES = ("debug=tiny", "seed=3", "data.n_train=3000", "data.n_val=200"
 EVALUATIONS = {"eval_grid": [], "eval_grid_batched": ["eval.batched=true"]}
 EVAL_OVERRIDES = ("eval.episodes=300", "eval.baselines=[expert]", "eval.seed=5")
 # How far the fixed-seed run's final validation accuracies may move across instruction sets: about twice the
-# widest spread of any epoch over five records (0.035 and 0.051: docs/reproducibility.md). Its losses and
+# widest spread of any epoch over seven records (0.035 and 0.051: docs/reproducibility.md). Its losses and
 # sequence accuracy spread wider (0.15 for val/seq_acc), so they are checked on one machine only.
 TRAINING_TOLERANCE = {"val/action_acc": 0.08, "val/arg_acc": 0.08}
 
 
-def cpu_level() -> str:
-    """The widest vector instruction set of this processor that PyTorch's CPU kernels use (x86), or the machine."""
-    flags = ""
+def _cpuinfo() -> tuple[str, set[str]]:
+    """The processor's vendor id and its flags, from /proc/cpuinfo (empty where there is none)."""
+    vendor, flags = "", ""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith(("flags", "Features")):
+            if line.startswith("vendor_id") and not vendor:
+                vendor = line.split(":", 1)[1].strip()
+            if line.startswith(("flags", "Features")) and not flags:
                 flags = line.split(":", 1)[1]
-                break
     except OSError:
         pass
-    flags = set(flags.split())
+    return vendor, set(flags.split())
+
+
+def cpu_level() -> str:
+    """The widest vector instruction set of this processor that PyTorch's CPU kernels use (x86), or the machine."""
+    flags = _cpuinfo()[1]
     if {"avx512f", "avx512bw", "avx512vl", "avx512dq"} <= flags:
         return "avx512"
     if "avx2" in flags:
@@ -67,13 +72,32 @@ def cpu_level() -> str:
     return "base"
 
 
-# ONEDNN_MAX_CPU_ISA values that name exactly one of `cpu_level`'s levels.
-ONEDNN_LEVELS = {"sse41": "sse41", "avx2": "avx2", "avx512_core": "avx512"}
+def cpu_tier() -> str:
+    """`cpu_level`, refined where oneDNN picks finer kernel tiers on AVX-512 (VNNI, BF16, AMX)."""
+    level, flags = cpu_level(), _cpuinfo()[1]
+    if level == "avx512":
+        for flag, tier in (("amx_tile", "avx512_amx"), ("avx512_bf16", "avx512_bf16"), ("avx512_vnni", "avx512_vnni")):
+            if flag in flags:
+                return tier
+    return level
+
+
+# The vendor ids that pick different BLAS paths (MKL dispatches on them).
+VENDORS = {"GenuineIntel": "intel", "AuthenticAMD": "amd"}
+# ONEDNN_MAX_CPU_ISA values that name exactly one of `cpu_tier`'s tiers.
+ONEDNN_LEVELS = {
+    "sse41": "sse41",
+    "avx2": "avx2",
+    "avx512_core": "avx512",
+    "avx512_core_vnni": "avx512_vnni",
+    "avx512_core_bf16": "avx512_bf16",
+    "avx512_core_amx": "avx512_amx",
+}
 
 
 def machine_key(kernels: dict[str, str] | None = None) -> str:
-    """What decides the float rounding of a CPU run: the architecture, the processor's vector level, the ATen
-    kernels PyTorch took (``ATEN_CPU_CAPABILITY`` caps them) and the cap on oneDNN's (``ONEDNN_MAX_CPU_ISA``).
+    """What decides the float rounding of a CPU run: the architecture, the processor's vendor and vector tier, the
+    ATen kernels PyTorch took (``ATEN_CPU_CAPABILITY`` caps them) and the cap on oneDNN's (``ONEDNN_MAX_CPU_ISA``).
 
     ``kernels``: environment variables the runs get on top of this process's (see `record`); their ATen level is
     read from a process started with them, since this one's torch has already chosen its own."""
@@ -88,10 +112,11 @@ def machine_key(kernels: dict[str, str] | None = None) -> str:
         env = os.environ
         aten = torch.backends.cpu.get_cpu_capability().lower()
     onednn = env.get("ONEDNN_MAX_CPU_ISA", "max").lower()
-    # A cap at the processor's own level caps nothing: oneDNN takes the same kernels as with no cap.
-    if ONEDNN_LEVELS.get(onednn) == cpu_level():
+    # A cap at the processor's own tier caps nothing: oneDNN takes the same kernels as with no cap.
+    if ONEDNN_LEVELS.get(onednn) == cpu_tier():
         onednn = "max"
-    return f"{platform.machine()}-{cpu_level()}-aten_{aten}-onednn_{onednn}"
+    vendor = VENDORS.get(_cpuinfo()[0], "other")
+    return f"{platform.machine()}-{vendor}-{cpu_tier()}-aten_{aten}-onednn_{onednn}"
 
 
 def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
