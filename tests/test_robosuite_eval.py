@@ -99,3 +99,37 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
     with_video = [r for r in runs if r.data.params.get("eval.workers") == "2"]
     arts = {a.path for a in client.list_artifacts(with_video[0].info.run_id)}
     assert {"episode_000.mp4", "episode_000_final.png", "summary.json", "sweep_failure_p.png"} <= arts
+
+
+@pytest.mark.slow
+def test_evaluate_with_the_camera_observer_reports_what_the_camera_read(tiny_checkpoint, tmp_path):
+    """evaluate.py env=robosuite env.observer=camera: the summary counts the observations, the perception errors
+    and the reobservations, episodes.jsonl keeps each observation's record, and the video is drawn."""
+    summary = _evaluate(
+        tmp_path,
+        "cam",
+        f"checkpoint={tiny_checkpoint}",
+        "env=robosuite",
+        "env.observer=camera",
+        "eval.episodes=1",
+        "eval.failure_p=0.0",
+        "eval.baselines=[expert]",
+        "eval.max_steps=12",
+        "eval.workers=1",
+        "env.video.episodes=1",
+        "env.video.policy=expert",
+        "env.video.every=10",
+        "env.video.width=160",
+        "env.video.height=120",
+    )
+    assert summary["condition"]["observer"] == "camera"
+    expert = summary["expert"]
+    assert expert["success_rate"] == 1.0 and expert["perception_errors"] == 0, expert
+    assert expert["observations"] >= 6 and expert["reobservations"] > 0
+    rows = [json.loads(x) for x in (tmp_path / "cam" / "episodes.jsonl").read_text().splitlines()]
+    by_policy = {r["policy"]: r for r in rows}
+    assert len(by_policy["expert"]["perception"]) == expert["observations"]
+    assert sum(r["looks"] - 1 for r in by_policy["expert"]["perception"]) == expert["reobservations"]
+    assert {"perception", "perception_errors", "reobservations"} <= set(by_policy["lstm"])
+    frames = imageio.mimread(tmp_path / "cam" / "episode_000.mp4", memtest=False)
+    assert len(frames) > 5 and frames[0].shape == (120, 160, 3)

@@ -32,9 +32,10 @@ class FrameRecorder:
     MuJoCo's offscreen buffer is bottom-up, so frames are flipped to upright here.
     """
 
-    def __init__(self, scene, camera: str, width: int, height: int, every: int = 2, caption=None):
+    def __init__(self, scene, camera: str, width: int, height: int, every: int = 2, caption=None, overlay=None):
         self.scene, self.camera, self.size, self.every = scene, camera, (width, height), every
         self.caption = caption  # () -> lines of text drawn on each frame
+        self.overlay = overlay  # frame -> the frame with marks drawn on it (the camera observer's cells)
         self.frames: list[np.ndarray] = []
         self._n = 0
         self._step = scene.step
@@ -50,6 +51,8 @@ class FrameRecorder:
     def snapshot(self) -> np.ndarray:
         w, h = self.size
         frame = self.scene.sim.render(width=w, height=h, camera_name=self.camera)[::-1].copy()
+        if self.overlay is not None:
+            frame = self.overlay(frame)
         return self._captioned(frame) if self.caption is not None else frame
 
     def _captioned(self, frame: np.ndarray) -> np.ndarray:
@@ -106,6 +109,7 @@ def video_watch(env, out_dir: Path):
             video["height"],
             video["every"],
             caption=getattr(env, "caption", None),
+            overlay=getattr(env, "overlay", None),
         )
         try:
             yield

@@ -166,6 +166,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
             "max_steps": e.max_steps,
             "seed": e.seed,
             **({"robot": env.robot} if hasattr(env, "robot") else {}),
+            **({"observer": env.observer_kind} if hasattr(env, "observer_kind") else {}),
         },
     }
     try:

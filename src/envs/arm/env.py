@@ -113,6 +113,7 @@ class ArmEnv:
         if self.looks < 1:
             raise EnvConfigError(f"env.perception.looks={self.looks} is not allowed; it must be >= 1")
         self.video = dict(video or {})
+        self.observer_kind = observer
         self.camera = camera
         self.robot = robot
         self.grid_size = int(grid_size)
@@ -131,7 +132,7 @@ class ArmEnv:
         self.observer = SceneObserver(self.scene)
         # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,
         # the primitives and the perception error count read.
-        self.camera = CameraObserver(self.scene, **perception) if observer == "camera" else None
+        self.camera_observer = CameraObserver(self.scene, **perception) if observer == "camera" else None
         self._seen_by_camera: dict | None = None
         self.detection = None  # the camera's last detection, for the video's overlay
         self.failures = failures or FailureModel()
@@ -157,14 +158,16 @@ class ArmEnv:
         self._seen = self.observer()
         self._report = Event.OK
         self._last_picked, self._perception, self._blind = None, [], None
-        if self.camera is not None:
-            self.camera.reset()
+        if self.camera_observer is not None:
+            self.camera_observer.reset()
+            # Until the camera reads the board: the start layout, which the task gives the planner.
+            self._seen_by_camera = {"cube_a": start.a, "cube_b": start.b, "gripper_full": False, "temp": start.temp}
             self._blind = self._look()
         return self._obs()
 
     def _obs(self) -> dict:
         """What the planner is given: the observer's cells and gripper, and the executor's report."""
-        seen = self._seen_by_camera if self.camera is not None else self._seen.obs
+        seen = self._seen_by_camera if self.camera_observer is not None else self._seen.obs
         return {**seen, REPORT_KEY: self._report.label}
 
     def _look(self) -> str | None:
@@ -174,7 +177,7 @@ class ArmEnv:
         looks, retracted = 0, None
         while True:
             looks += 1
-            reading = self.camera.read(self._last_picked)
+            reading = self.camera_observer.read(self._last_picked)
             if reading.readable or looks >= self.looks:
                 break
             retracted = retract(self.scene, holding=reading.gripper_full)
@@ -189,15 +192,43 @@ class ArmEnv:
             if retracted is not None and not retracted.success:
                 return f"perception:retract:{retracted.reason}"
             return f"perception:{reading.detection.why()}"
-        self._seen_by_camera = self.camera.observation(reading)
+        self._seen_by_camera = self.camera_observer.observation(reading)
         truth = self._seen.obs
         record["error"] = any(self._seen_by_camera[k] != truth[k] for k in ("cube_a", "cube_b", "gripper_full"))
         self._perception.append(record)
         return None
 
     def caption(self) -> list[str]:
-        """What a video frame says: the decision being executed and the last event, recoveries included."""
-        return [f"step {self._steps}: {self._decision}", f"last event: {self._last}"]
+        """What a video frame says: the decision being executed and the last event, recoveries included; with
+        the camera observer, what it read."""
+        lines = [f"step {self._steps}: {self._decision}", f"last event: {self._last}"]
+        if self.camera_observer is not None and self.detection is not None:
+            read = self.detection.why() or ", ".join(f"{k} {v}" for k, v in sorted(self.detection.cells.items()))
+            lines.append(f"camera: {read}")
+        return lines
+
+    def overlay(self, frame):
+        """The camera observer's cells drawn on a video frame: a ring in the cube's colour on the cell the planner
+        was given, crossed out in black where it is not the cube's true cell."""
+        if self.camera_observer is None or self._seen_by_camera is None:
+            return frame
+        import cv2
+
+        from src.envs.arm.perception import Calibration
+
+        h, w = frame.shape[:2]
+        calibration = Calibration.of_camera(self.scene.sim, self.camera, w, h)
+        radius = max(3, int(0.012 * w))
+        for key, colour in (("cube_a", (230, 30, 30)), ("cube_b", (30, 200, 60))):
+            cell = self._seen_by_camera[key]
+            centre = self.scene.cell_to_world(cell)
+            centre[2] = self.scene.table_top_z
+            u, v = (int(round(x)) for x in calibration.project([centre])[0])
+            cv2.circle(frame, (u, v), radius, colour, max(1, radius // 3), cv2.LINE_AA)
+            if cell != self._seen.obs[key]:
+                cv2.line(frame, (u - radius, v - radius), (u + radius, v + radius), (0, 0, 0), 2, cv2.LINE_AA)
+                cv2.line(frame, (u - radius, v + radius), (u + radius, v - radius), (0, 0, 0), 2, cv2.LINE_AA)
+        return frame
 
     def _note(self, event: Event, disturbed: bool) -> None:
         if event in (Event.PICK_SLIP, Event.MISPLACE):
@@ -219,8 +250,6 @@ class ArmEnv:
         if decision.action_id == world.END:
             self._report = Event.OK
             return self._obs(), StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
-        if decision.action_id in (world.PICK_A, world.PICK_B):
-            self._last_picked = "A" if decision.action_id == world.PICK_A else "B"
         try:
             return self._execute(decision)
         except Exception as exc:  # a simulator error ends this episode, not the evaluation; the log keeps it
@@ -234,6 +263,9 @@ class ArmEnv:
         outcome = execute_action(
             self.scene, decision.action_id, decision.place, failures=self.failures, rng=self.rng, state=self.state
         )
+        if decision.action_id in (world.PICK_A, world.PICK_B) and outcome.reason not in PRECONDITION_FAILURES:
+            # What the robot knows of its own actions: the cube it last closed its fingers on.
+            self._last_picked = "A" if decision.action_id == world.PICK_A else "B"
         extras = {
             "primitive": "place" if decision.action_id == world.PLACE else "pick",
             "wall_s": time.perf_counter() - t0,
@@ -253,7 +285,7 @@ class ArmEnv:
         disturbed = False
         if abort is None:
             disturbed = self._disturb()
-        if abort is None and self.camera is not None:
+        if abort is None and self.camera_observer is not None:
             abort = self._look()
         self._note(event, disturbed)
         self._report = report_of(event, decision.action_id)
@@ -263,7 +295,7 @@ class ArmEnv:
 
     def _perception_extras(self) -> dict:
         """The records of the camera's observations since the last step (the first step's include reset's)."""
-        if self.camera is None:
+        if self.camera_observer is None:
             return {}
         records, self._perception = self._perception, []
         return {"perception": records}

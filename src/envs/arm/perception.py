@@ -156,3 +156,70 @@ class ColorDetector:
                     det.problems[label] = OFF_BOARD
                 det.cells[label] = cell
         return det
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """How far `FrameRandomizer` moves each thing from its nominal value (uniform draws in +-these)."""
+
+    light_scale: float = 0.4  # each light's diffuse intensity times 1 +- this
+    light_shift: float = 0.3  # m, each light's position
+    camera_shift: float = 0.005  # m, per axis
+    camera_turn_deg: float = 2.0  # about a random axis
+    cube_hue: float = 0.03  # of the hue circle (0.03: 11 degrees)
+    cube_saturation: float = 0.2  # times 1 - U(0, this)
+    cube_value: float = 0.3  # times 1 +- this (capped at 1)
+    board_scale: float = 0.12  # each board shade times 1 +- this
+
+
+class FrameRandomizer:
+    """Domain randomisation of what the perception camera sees: the lights' intensity and position, the camera's
+    pose (a few mm and degrees, while the detector keeps the nominal calibration), the cubes' colours and the
+    board's shades. `apply` draws one setting from ``rng``; `restore` puts every value back."""
+
+    def __init__(self, scene: SwapCubes, spread: Randomization | None = None, camera: str = PERCEPTION_CAMERA):
+        m = scene.sim.model
+        self.scene, self.spread, self.model = scene, spread or Randomization(), m
+        self.cam = m.camera_name2id(camera)
+        self.cubes = [m.geom_name2id(g) for obj in (scene.cube_a, scene.cube_b) for g in obj.visual_geoms]
+        self.board = [i for i in range(m.ngeom) if (m.geom_id2name(i) or "").startswith("board_")]
+        self.nominal = {
+            "light_diffuse": m.light_diffuse.copy(),
+            "light_pos": m.light_pos.copy(),
+            "cam_pos": m.cam_pos.copy(),
+            "cam_quat": m.cam_quat.copy(),
+            "geom_rgba": m.geom_rgba.copy(),
+        }
+
+    def apply(self, rng: np.random.Generator) -> None:
+        import colorsys
+
+        from scipy.spatial.transform import Rotation
+
+        m, s, nom = self.model, self.spread, self.nominal
+        self.restore()
+        scale = rng.uniform(1 - s.light_scale, 1 + s.light_scale, (m.nlight, 1))
+        m.light_diffuse[:] = np.clip(nom["light_diffuse"] * scale, 0, 1)
+        m.light_pos[:] = nom["light_pos"] + rng.uniform(-s.light_shift, s.light_shift, nom["light_pos"].shape)
+        m.cam_pos[self.cam] = nom["cam_pos"][self.cam] + rng.uniform(-s.camera_shift, s.camera_shift, 3)
+        axis = rng.normal(size=3)
+        turn = Rotation.from_rotvec(axis / np.linalg.norm(axis) * np.radians(rng.uniform(0, s.camera_turn_deg)))
+        w, x, y, z = nom["cam_quat"][self.cam]
+        turned = (turn * Rotation.from_quat([x, y, z, w])).as_quat()  # scipy: (x, y, z, w); MuJoCo: (w, x, y, z)
+        m.cam_quat[self.cam] = [turned[3], *turned[:3]]
+        for g in self.cubes:
+            h, sat, v = colorsys.rgb_to_hsv(*nom["geom_rgba"][g][:3])
+            h = (h + rng.uniform(-s.cube_hue, s.cube_hue)) % 1.0
+            sat *= 1 - rng.uniform(0, s.cube_saturation)
+            v = min(1.0, v * rng.uniform(1 - s.cube_value, 1 + s.cube_value))
+            m.geom_rgba[g][:3] = colorsys.hsv_to_rgb(h, sat, v)
+        for g in self.board:
+            shade = nom["geom_rgba"][g][:3] * rng.uniform(1 - s.board_scale, 1 + s.board_scale)
+            m.geom_rgba[g][:3] = np.clip(shade, 0, 1)
+        self.scene.sim.forward()
+
+    def restore(self) -> None:
+        m = self.model
+        for key, value in self.nominal.items():
+            getattr(m, key)[:] = value
+        self.scene.sim.forward()

@@ -439,7 +439,8 @@ class SwapCubes(ManipulationEnv):
             PERCEPTION_CAMERA, eye, _look_at_quat(eye, board), camera_attribs={"fovy": str(PERCEPTION_FOVY)}
         )
 
-    def _mark_key_cells(self, state: WorldState) -> None:
+    def mark_key_cells(self, state: WorldState) -> None:
+        """Move the drawn markers of A's start, B's start and TEMP to ``state``'s cells."""
         for name, cell in (("marker_a0", state.a0), ("marker_b0", state.b0), ("marker_temp", state.temp)):
             gid = self.sim.model.geom_name2id(name)
             self.sim.model.geom_pos[gid][:2] = self.cell_to_world(cell)[:2]
@@ -494,7 +495,7 @@ class SwapCubes(ManipulationEnv):
         else:
             state = sample_initial_state(self.grid_size, self._cell_rng)
         self.world_state = state
-        self._mark_key_cells(state)
+        self.mark_key_cells(state)
         for obj, cell in ((self.cube_a, state.a), (self.cube_b, state.b)):
             self._put_cube(obj, cell)
         # The primitives choose wrist yaws relative to the reset pose, so their turns do not accumulate over an

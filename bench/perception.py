@@ -1,0 +1,129 @@
+"""Per-frame accuracy of the camera observer's detector, and its time per observation:
+``python -m bench.perception [--robot Panda] [--frames 2000] [--occluded 200] [--seed 1]``.
+
+Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
+cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
+(``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours; ``randomised_camera_fixed``: the same but
+the camera's pose),
+and with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
+wrong cell). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
+The layouts come from ``--seed`` (the tests use seed 0). docs/perception.md reports what this prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def _layout(rng: np.random.Generator, n: int):
+    from src.task.world import sample_initial_state
+
+    start = sample_initial_state(n, rng)
+    cells = [(int(c) // n, int(c) % n) for c in rng.choice(n * n, 2, replace=False)]
+    a = start.a if rng.random() < 0.5 else cells[0]
+    b = start.b if rng.random() < 0.5 and start.b != a else (cells[1] if cells[1] != a else cells[0])
+    return start, a, b
+
+
+def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = False) -> dict:
+    from src.envs.arm import primitives as P
+    from src.envs.arm.env import build_scene
+    from src.envs.arm.motion import Abort, Driver
+    from src.envs.arm.perception import BoardCamera, ColorDetector, FrameRandomizer, Randomization
+
+    scene = build_scene(robot, 10, 0.04, offscreen=True)
+    scene.reset()
+    assert P.retract(scene).success
+    camera = BoardCamera(scene)
+    detect = ColorDetector(scene, camera.calibration)
+    randomizer = FrameRandomizer(scene)
+    # The same, the camera left where it was calibrated: what lights and colours alone do.
+    appearance = FrameRandomizer(scene, Randomization(camera_shift=0.0, camera_turn_deg=0.0))
+    rng = np.random.default_rng(seed)
+    out = {}
+
+    def tally(name, count, prepare):
+        right = unread = wrong = 0
+        render_s = detect_s = 0.0
+        for _ in range(count):
+            start, a, b = _layout(rng, scene.grid_size)
+            scene.mark_key_cells(start)
+            scene.move_cube("A", a)
+            scene.move_cube("B", b)
+            prepare(a)
+            t0 = time.perf_counter()
+            frame = camera.frame()
+            t1 = time.perf_counter()
+            found = detect(frame)
+            detect_s += time.perf_counter() - t1
+            render_s += t1 - t0
+            truth = {"A": a, "B": b}
+            if found.readable:
+                right += found.cells == truth
+                wrong += found.cells != truth
+                if found.cells != truth and verbose:
+                    print(f"  {name}: {truth} read as {found.cells}", flush=True)
+            else:  # a cube it did name must be right
+                unread += 1
+                named_wrong = any(c is not None and c != truth[k] for k, c in found.cells.items())
+                wrong += named_wrong
+                if named_wrong and verbose:
+                    print(f"  {name}: {truth} read as {found.cells}, {found.why()}", flush=True)
+        out[name] = dict(
+            frames=count,
+            right=right,
+            unread=unread,
+            wrong=wrong,
+            render_ms=1e3 * render_s / count,
+            detect_ms=1e3 * detect_s / count,
+        )
+        print(name, out[name], flush=True)
+
+    def retracted(_):
+        randomizer.restore()
+        return None
+
+    def randomised(_):
+        randomizer.apply(rng)
+        return None
+
+    def recoloured(_):
+        appearance.apply(rng)
+        return None
+
+    def hand_over(a):
+        randomizer.restore()
+        cube, eye = scene.cell_to_world(a), camera.calibration.pos
+        palm = cube + (eye - cube) * (scene.table_top_z + 0.10 - cube[2]) / (eye[2] - cube[2])
+        try:
+            Driver(scene, 400).move(palm - [0, 0, 0.06], Driver(scene, 1).sp_rot, tol="transit", name="hide")
+        except Abort:
+            pass
+        return None
+
+    tally("nominal", frames, retracted)
+    tally("randomised", frames, randomised)
+    tally("randomised_camera_fixed", frames, recoloured)
+    randomizer.restore()
+    tally("occluded", occluded, hand_over)
+    scene.close()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robot", default="Panda")
+    p.add_argument("--frames", type=int, default=2000)
+    p.add_argument("--occluded", type=int, default=200)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--verbose", action="store_true", help="print each wrong frame")
+    args = p.parse_args(argv)
+    measure(args.robot, args.frames, args.occluded, args.seed, args.verbose)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
