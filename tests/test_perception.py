@@ -98,3 +98,25 @@ def test_a_bad_observer_or_look_count_is_refused():
         ArmEnv(observer="eyes")
     with pytest.raises(EnvConfigError, match=r"env\.perception\.looks=0 is not allowed"):
         ArmEnv(observer="camera", perception={"looks": 0})
+
+
+def test_a_bad_perception_setting_is_one_line_and_exit_2(tiny_checkpoint, tmp_path):
+    """Through evaluate.py: an unknown detector and a frame size out of range, each one line, exit 2, no MLflow
+    run."""
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    for bad, named in (
+        ("env.perception.detector=sonar", "env.perception.detector='sonar' is not allowed; one of: color"),
+        ("env.perception.width=8", "env.perception.width=8 is not allowed; give pixels from 32 to 4096"),
+    ):
+        proc = subprocess.run(
+            [sys.executable, "evaluate.py", f"checkpoint={tiny_checkpoint}", "env=robosuite", "env.observer=camera",
+             bad, f"hydra.run.dir={tmp_path / 'out'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}"],
+            cwd=REPO, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        lines = [x for x in proc.stderr.splitlines() if x.strip()]
+        assert proc.returncode == 2 and lines == [f"error: {named}"], proc.stderr[-2000:]
+        assert not (tmp_path / "mlruns").exists()

@@ -137,6 +137,7 @@ class OptunaStudySweeper(Sweeper):
     def sweep(self, arguments: list[str]) -> None:
         import optuna
         from optuna.trial import TrialState
+        from sqlalchemy.engine import make_url
 
         swept, fixed = search_space([f"{k}={v}" for k, v in self.params.items()] + list(arguments))
         study = optuna.create_study(
@@ -162,8 +163,9 @@ class OptunaStudySweeper(Sweeper):
             running = sum(t.state == TrialState.RUNNING for t in trials)  # other sweeps' trials in flight
             return self.n_trials - finished - running
 
+        where = make_url(self.storage).render_as_string(hide_password=True) if self.storage else "memory"
         log.info(
-            f"Study {study.study_name} in {self.storage or 'memory'}: {len(study.trials)} trials so far, "
+            f"Study {study.study_name} in {where}: {len(study.trials)} trials so far, "
             f"{max(to_go(), 0)} to go of n_trials={self.n_trials}"
         )
         launched = 0

@@ -120,8 +120,10 @@ def _check_sweeper(sweeper) -> None:
         return
     import sqlalchemy
 
+    shown = storage
     try:
         url = sqlalchemy.engine.make_url(str(storage))
+        shown = url.render_as_string(hide_password=True)  # the line may land in a shared log
         if url.get_backend_name() == "sqlite":
             url.get_dialect().import_dbapi()
             if url.database and not Path(url.database).parent.is_dir():
@@ -132,7 +134,7 @@ def _check_sweeper(sweeper) -> None:
             engine.dispose()
     except Exception as exc:  # SQLAlchemy's ArgumentError, NoSuchModuleError, OperationalError; a driver's ImportError
         raise ConfigError(
-            f"hydra.sweeper.storage={storage} cannot be used ({_first_line(exc)}); it must be a database URL such as "
+            f"hydra.sweeper.storage={shown} cannot be used ({_first_line(exc)}); it must be a database URL such as "
             "sqlite:///optuna.db or postgresql+psycopg://user:password@host:5432/db, or null (in memory)"
         ) from exc
 

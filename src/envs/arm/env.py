@@ -109,9 +109,9 @@ class ArmEnv:
         if observer not in OBSERVERS:
             raise EnvConfigError(f"env.observer={observer!r} is not allowed; one of: {', '.join(OBSERVERS)}")
         perception = dict(perception or {})
-        self.looks = int(perception.pop("looks", 3))
-        if self.looks < 1:
-            raise EnvConfigError(f"env.perception.looks={self.looks} is not allowed; it must be >= 1")
+        self.looks = perception.pop("looks", 3)
+        if isinstance(self.looks, bool) or not isinstance(self.looks, int) or self.looks < 1:
+            raise EnvConfigError(f"env.perception.looks={self.looks!r} is not allowed; it must be a whole number >= 1")
         self.video = dict(video or {})
         self.observer_kind = observer
         self.camera = camera

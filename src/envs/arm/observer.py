@@ -11,6 +11,7 @@ from src.envs.arm.motion import NAN_STATE, check_health
 from src.envs.arm.perception import BoardCamera, ColorDetector, Detection
 from src.envs.arm.primitives import NOT_ON_TABLE, OFF_GRID, TIPPED, gripper_holds_something, held_cube
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg
+from src.envs.base import EnvConfigError
 from src.task.world import CUBE_A, CUBE_B, NONE, Cell, WorldState
 
 
@@ -124,6 +125,9 @@ class CameraObserver:
     """
 
     def __init__(self, env: SwapCubes, detector: str = "color", width: int = 192, height: int = 192):
+        for key, value in (("width", width), ("height", height)):
+            if isinstance(value, bool) or not isinstance(value, int) or not 32 <= value <= 4096:
+                raise EnvConfigError(f"env.perception.{key}={value!r} is not allowed; give pixels from 32 to 4096")
         self.env = env
         self.camera = BoardCamera(env, width, height)
         self.detector = build_detector(detector, env, self.camera.calibration)
@@ -153,8 +157,11 @@ class CameraObserver:
         }
 
 
+DETECTORS = ("color",)
+
+
 def build_detector(name: str, env: SwapCubes, calibration):
     """The detector ``env.perception.detector`` names."""
     if name == "color":
         return ColorDetector(env, calibration)
-    raise ValueError(f"env.perception.detector={name!r} is not a detector; allowed: color")
+    raise EnvConfigError(f"env.perception.detector={name!r} is not allowed; one of: {', '.join(DETECTORS)}")
