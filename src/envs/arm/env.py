@@ -174,27 +174,33 @@ class ArmEnv:
         """Reads the board through the camera, retracting the arm between tries, at most ``looks`` times. Returns
         why it could not read it (the episode then ends), else None. Each observation's record (tries, whether
         it differs from the state, what could not be read) goes to the next step's ``extras["perception"]``."""
-        looks, retracted = 0, None
+        looks, record = 0, {}
         while True:
             looks += 1
             reading = self.camera_observer.read(self._last_picked)
             if reading.readable or looks >= self.looks:
                 break
             retracted = retract(self.scene, holding=reading.gripper_full)
+            if retracted.reason.startswith((NAN_STATE, OFF_TABLE)):
+                self._perception.append({"looks": looks, "error": False, "unread": reading.detection.why()})
+                return f"physics:{retracted.reason}"
             if not retracted.success:
-                break
+                # Short of the retract pose (Baxter, holding a cube top-down, stops 1-20 cm short): what matters is
+                # whether the camera now sees the board, so it looks again.
+                record["retract"] = retracted.reason.split(" ")[0]
         self._seen = self.observer()  # the truth, after any retract
         self.detection = reading.detection
-        record = {"looks": looks, "error": False}
+        record = {"looks": looks, "error": False, **record}
         if not reading.readable:
             record["unread"] = reading.detection.why()
             self._perception.append(record)
-            if retracted is not None and not retracted.success:
-                return f"perception:retract:{retracted.reason}"
             return f"perception:{reading.detection.why()}"
         self._seen_by_camera = self.camera_observer.observation(reading)
         truth = self._seen.obs
-        record["error"] = any(self._seen_by_camera[k] != truth[k] for k in ("cube_a", "cube_b", "gripper_full"))
+        wrong = [k for k in ("cube_a", "cube_b", "gripper_full") if self._seen_by_camera[k] != truth[k]]
+        record["error"] = bool(wrong)
+        if wrong:  # what the camera gave, beside the state's
+            record["wrong"] = {k: [self._seen_by_camera[k], truth[k]] for k in wrong}
         self._perception.append(record)
         return None
 
@@ -222,7 +228,7 @@ class ArmEnv:
         for key, colour in (("cube_a", (230, 30, 30)), ("cube_b", (30, 200, 60))):
             cell = self._seen_by_camera[key]
             centre = self.scene.cell_to_world(cell)
-            centre[2] = self.scene.table_top_z
+            centre[2] = self.scene.table_top_z + 2 * self.scene.cube_half_size  # on the cube's top
             u, v = (int(round(x)) for x in calibration.project([centre])[0])
             cv2.circle(frame, (u, v), radius, colour, max(1, radius // 3), cv2.LINE_AA)
             if cell != self._seen.obs[key]:

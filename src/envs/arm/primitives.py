@@ -253,12 +253,13 @@ def _place_held(
 # Where `retract` takes the gripper, from the board's centre: towards the robot's base and high, which clears the
 # perception camera's view of the board on the Panda and Baxter (docs/perception.md).
 RETRACT_FROM_BOARD = (-0.20, 0.0, 0.40)
-RETRACT_BUDGET_S = 6.0
+RETRACT_BUDGET_S = 6.0  # a stalled retract ends early (`Driver.move`): the camera then looks again
 
 
 def retract(env: SwapCubes, *, holding: bool = False, max_steps: int | None = None) -> PrimitiveOutcome:
     """Lift the gripper to transit height, then take it to `RETRACT_FROM_BOARD`, out of the camera's view. A held
-    cube stays held (``holding``: the gripper stays closed)."""
+    cube stays held (``holding``: the gripper stays closed). An arm that cannot get all the way there stops where it
+    stalled (the outcome says ``unreached``); the caller looks again from there."""
     drv = Driver(env, _budget(env, max_steps, RETRACT_BUDGET_S))
     drv.grip = +1.0 if holding else -1.0
     table_z = env.table_top_z
