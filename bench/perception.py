@@ -1,5 +1,5 @@
 """Per-frame accuracy of the camera observer's detector, and its time per observation:
-``python -m bench.perception [--robot Panda] [--frames 2000] [--occluded 200] [--seed 1]``.
+``python -m bench.perception [--robot Panda] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]``.
 
 Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
 cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
@@ -28,7 +28,7 @@ def _layout(rng: np.random.Generator, n: int):
     return start, a, b
 
 
-def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = False) -> dict:
+def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = False, appearance: int = 500) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
     from src.envs.arm.motion import Abort, Driver
@@ -41,11 +41,13 @@ def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = F
     detect = ColorDetector(scene, camera.calibration)
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
-    appearance = FrameRandomizer(scene, Randomization(camera_shift=0.0, camera_turn_deg=0.0))
+    recolour = FrameRandomizer(scene, Randomization(camera_shift=0.0, camera_turn_deg=0.0))
     rng = np.random.default_rng(seed)
     out = {}
 
     def tally(name, count, prepare):
+        if count <= 0:
+            return
         right = unread = wrong = 0
         render_s = detect_s = 0.0
         for _ in range(count):
@@ -60,7 +62,8 @@ def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = F
             found = detect(frame)
             detect_s += time.perf_counter() - t1
             render_s += t1 - t0
-            truth = {"A": a, "B": b}
+            # Where the cubes rest now: the arm's moves in `hand_over` can push one.
+            truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in ("A", "B")}
             if found.readable:
                 right += found.cells == truth
                 wrong += found.cells != truth
@@ -91,7 +94,7 @@ def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = F
         return None
 
     def recoloured(_):
-        appearance.apply(rng)
+        recolour.apply(rng)
         return None
 
     def hand_over(a):
@@ -106,7 +109,7 @@ def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = F
 
     tally("nominal", frames, retracted)
     tally("randomised", frames, randomised)
-    tally("randomised_camera_fixed", frames, recoloured)
+    tally("randomised_camera_fixed", appearance, recoloured)
     randomizer.restore()
     tally("occluded", occluded, hand_over)
     scene.close()
@@ -118,10 +121,11 @@ def main(argv=None) -> int:
     p.add_argument("--robot", default="Panda")
     p.add_argument("--frames", type=int, default=2000)
     p.add_argument("--occluded", type=int, default=200)
+    p.add_argument("--appearance", type=int, default=500, help="frames randomised in all but the camera's pose")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--verbose", action="store_true", help="print each wrong frame")
     args = p.parse_args(argv)
-    measure(args.robot, args.frames, args.occluded, args.seed, args.verbose)
+    measure(args.robot, args.frames, args.occluded, args.seed, args.verbose, args.appearance)
     return 0
 
 
