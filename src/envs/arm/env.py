@@ -135,6 +135,7 @@ class ArmEnv:
         self.camera_observer = CameraObserver(self.scene, **perception) if observer == "camera" else None
         self._seen_by_camera: dict | None = None
         self.detection = None  # the camera's last detection, for the video's overlay
+        self._video_calibration: dict = {}
         self.failures = failures or FailureModel()
         self.rng = np.random.default_rng()
         self._seen: SceneObservation | None = None
@@ -223,7 +224,9 @@ class ArmEnv:
         from src.envs.arm.perception import Calibration
 
         h, w = frame.shape[:2]
-        calibration = Calibration.of_camera(self.scene.sim, self.camera, w, h)
+        if (w, h) not in self._video_calibration:  # the video camera is fixed: once per frame size
+            self._video_calibration[(w, h)] = Calibration.of_camera(self.scene.sim, self.camera, w, h)
+        calibration = self._video_calibration[(w, h)]
         radius = max(3, int(0.012 * w))
         for key, colour in (("cube_a", (230, 30, 30)), ("cube_b", (30, 200, 60))):
             cell = self._seen_by_camera[key]

@@ -114,7 +114,7 @@ class ColorDetector:
         n, top = scene.grid_size, scene.table_top_z
         self.z = top + scene.cube_half_size  # where a blob's centre is mapped
         half = 0.5 * scene.cell_size * (n - 1) + scene.cell_size
-        centre = 0.5 * (scene.cell_to_world((0, 0))[:2] + scene.cell_to_world((n - 1, n - 1))[:2])
+        centre = scene.board_centre
         corners = [centre + np.array([sx * half, sy * half]) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
         outline = calibration.project([[*c, top + 2 * scene.cube_half_size] for c in corners])
         self.roi = np.zeros((calibration.height, calibration.width), np.uint8)

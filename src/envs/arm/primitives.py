@@ -263,8 +263,7 @@ def retract(env: SwapCubes, *, holding: bool = False, max_steps: int | None = No
     drv = Driver(env, _budget(env, max_steps, RETRACT_BUDGET_S))
     drv.grip = +1.0 if holding else -1.0
     table_z = env.table_top_z
-    n = env.grid_size
-    centre = 0.5 * (env.cell_to_world((0, 0))[:2] + env.cell_to_world((n - 1, n - 1))[:2])
+    centre = env.board_centre
     try:
         if drv.eef_pos[2] < table_z + SAFE_HEIGHT - 0.02:
             drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], drv.sp_rot, tol="transit", name="up")

@@ -277,6 +277,11 @@ class SwapCubes(ManipulationEnv):
         xy = self.grid_origin + self.cell_size * np.array([x, y], dtype=float)
         return np.array([xy[0], xy[1], self.table_top_z + self.cube_half_size])
 
+    @property
+    def board_centre(self) -> np.ndarray:
+        """World (x, y) of the board's centre."""
+        return 0.5 * (self.cell_to_world((0, 0))[:2] + self.cell_to_world((self.grid_size - 1,) * 2)[:2])
+
     def world_to_cell(self, xy) -> Cell | None:
         """The cell whose centre is nearest to world ``xy`` (the first two entries are used); None off the grid."""
         rel = (np.asarray(xy, dtype=float)[:2] - self.grid_origin) / self.cell_size
