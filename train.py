@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
 from src.config.checks import check_group_overrides
 from src.config.errors import exit_on_config_error
@@ -23,40 +23,18 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     Raises `ConfigError` before anything is generated or tracked if a value is invalid.
     """
-    from src.training.resume import requeued_checkpoint, resume_target
-    from src.training.validation import validate_train_config
+    from src.training.entry import train as train_recipe
+    from src.training.recipes import PLANNER
 
-    # Before Lightning loads (seconds): a bad value, or a ckpt_path / resume=true that cannot be continued, fails
-    # at once. run_training repeats both (read-only) checks.
-    validate_train_config(cfg)
-    requeued = requeued_checkpoint(cfg)
-    if requeued is not None:  # SLURM runs this job again: it goes on from its own last checkpoint
-        with open_dict(cfg):
-            cfg.ckpt_path = str(requeued)
-    resume_target(cfg)
-    from src.tracking.store import bound_http_retries, server_unavailable
-    from src.training.run import run_training
-
-    tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
-    bound_http_retries(tracking_uri)
-    try:
-        return run_training(cfg)
-    except Exception as exc:
-        gone = server_unavailable(exc, tracking_uri)
-        if gone is None:
-            raise
-        raise gone from exc
+    return train_recipe(cfg, PLANNER)
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    from src.tracking.store import TrackingServerUnavailable
+    from src.training.entry import run_job
+    from src.training.recipes import PLANNER
 
-    try:
-        metrics = exit_on_config_error(train, cfg)
-    except TrackingServerUnavailable as err:  # not the user's mistake (exit 1), and nothing to add to the line
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(1)
+    metrics = run_job(cfg, PLANNER)
     # The value an optimising sweeper (hparams_search=optuna) maximises.
     objective = cfg.get("optimized_metric")
     return metrics.get(objective) if objective else None
@@ -64,9 +42,9 @@ def main(cfg: DictConfig) -> float | None:
 
 def validate_sweep_jobs(argv: list[str]) -> None:
     """Every job of a sweep, checked before the first starts (a bad value is reported, nothing runs)."""
-    from src.training.validation import validate_train_config
+    from src.training.recipes import PLANNER
 
-    validate_sweep(argv, CONF_DIR, "train", validate_train_config)
+    validate_sweep(argv, CONF_DIR, "train", PLANNER.validate)
 
 
 if __name__ == "__main__":

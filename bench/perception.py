@@ -1,5 +1,6 @@
 """Per-frame accuracy of the camera observer's detector, and its time per observation:
-``python -m bench.perception [--robot Panda] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]``.
+``python -m bench.perception [--robot Panda] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
+[--detector color|learned --checkpoint <train_perception.py best.ckpt>]``.
 
 Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
 cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
@@ -18,27 +19,29 @@ import time
 import numpy as np
 
 
-def _layout(rng: np.random.Generator, n: int):
-    from src.task.world import sample_initial_state
-
-    start = sample_initial_state(n, rng)
-    cells = [(int(c) // n, int(c) % n) for c in rng.choice(n * n, 2, replace=False)]
-    a = start.a if rng.random() < 0.5 else cells[0]
-    b = start.b if rng.random() < 0.5 and start.b != a else (cells[1] if cells[1] != a else cells[0])
-    return start, a, b
-
-
-def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = False, appearance: int = 500) -> dict:
+def measure(
+    robot: str,
+    frames: int,
+    occluded: int,
+    seed: int,
+    verbose: bool = False,
+    appearance: int = 500,
+    detector: str = "color",
+    checkpoint: str | None = None,
+    min_confidence: float = 0.9,
+) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
+    from src.envs.arm.frames import random_layout
     from src.envs.arm.motion import Abort, Driver
-    from src.envs.arm.perception import BoardCamera, ColorDetector, FrameRandomizer, Randomization
+    from src.envs.arm.observer import build_detector
+    from src.envs.arm.perception import BoardCamera, FrameRandomizer, Randomization
 
     scene = build_scene(robot, 10, 0.04, offscreen=True)
     scene.reset()
     assert P.retract(scene).success
     camera = BoardCamera(scene)
-    detect = ColorDetector(scene, camera.calibration)
+    detect = build_detector(detector, scene, camera.calibration, checkpoint, min_confidence)
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
     recolour = FrameRandomizer(scene, Randomization(camera_shift=0.0, camera_turn_deg=0.0))
@@ -51,7 +54,7 @@ def measure(robot: str, frames: int, occluded: int, seed: int, verbose: bool = F
         right = unread = wrong = 0
         render_s = detect_s = 0.0
         for _ in range(count):
-            start, a, b = _layout(rng, scene.grid_size)
+            start, a, b = random_layout(rng, scene.grid_size)
             scene.mark_key_cells(start)
             scene.move_cube("A", a)
             scene.move_cube("B", b)
@@ -124,8 +127,21 @@ def main(argv=None) -> int:
     p.add_argument("--appearance", type=int, default=500, help="frames randomised in all but the camera's pose")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--verbose", action="store_true", help="print each wrong frame")
+    p.add_argument("--detector", default="color", choices=["color", "learned"])
+    p.add_argument("--checkpoint", help="the learned detector's: a train_perception.py best.ckpt or runs:/<id>")
+    p.add_argument("--min-confidence", type=float, default=0.9, help="the learned detector's")
     args = p.parse_args(argv)
-    measure(args.robot, args.frames, args.occluded, args.seed, args.verbose, args.appearance)
+    measure(
+        args.robot,
+        args.frames,
+        args.occluded,
+        args.seed,
+        args.verbose,
+        args.appearance,
+        args.detector,
+        args.checkpoint,
+        args.min_confidence,
+    )
     return 0
 
 

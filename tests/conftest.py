@@ -23,11 +23,12 @@ register_resolvers()
 REPO = Path(__file__).resolve().parents[1]
 
 
-def compose_train(overrides: list[str], tmp_path: Path) -> DictConfig:
-    """compose() the training config with outputs, cache and MLflow store under ``tmp_path``."""
+def compose_train(overrides: list[str], tmp_path: Path, config_name: str = "train") -> DictConfig:
+    """compose() the training config (``train_perception``: the board encoder's) with outputs, cache and MLflow
+    store under ``tmp_path``."""
     GlobalHydra.instance().clear()
     with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(config_name="train", overrides=overrides, return_hydra_config=True)
+        cfg = compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
     HydraConfig.instance().set_config(cfg)
     with open_dict(cfg):
         cfg.paths.output_dir = str(tmp_path / "out")

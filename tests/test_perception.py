@@ -101,20 +101,24 @@ def test_a_bad_observer_or_look_count_is_refused():
 
 
 def test_a_bad_perception_setting_is_one_line_and_exit_2(tiny_checkpoint, tmp_path):
-    """Through evaluate.py: an unknown detector and a frame size out of range, each one error line, exit 2, no
-    MLflow run."""
+    """Through evaluate.py: an unknown detector, a frame size out of range and the learned detector without its
+    checkpoint, each one error line, exit 2, no MLflow run."""
     import subprocess
     import sys
 
     from tests.conftest import REPO
 
     for bad, named in (
-        ("env.perception.detector=sonar", "env.perception.detector='sonar' is not allowed; one of: color"),
-        ("env.perception.width=8", "env.perception.width=8 is not allowed; give pixels from 32 to 4096"),
+        (["env.perception.detector=sonar"], "env.perception.detector='sonar' is not allowed; one of: color, learned"),
+        (["env.perception.width=8"], "env.perception.width=8 is not allowed; give pixels from 32 to 4096"),
+        (
+            ["env/perception=learned"],
+            "env.perception.checkpoint is not set; give the best.ckpt (or runs:/<id>) of a train_perception.py run",
+        ),
     ):
         proc = subprocess.run(
             [sys.executable, "evaluate.py", f"checkpoint={tiny_checkpoint}", "env=robosuite", "env.observer=camera",
-             bad, f"hydra.run.dir={tmp_path / 'out'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}"],
+             *bad, f"hydra.run.dir={tmp_path / 'out'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}"],
             cwd=REPO, capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         lines = [x for x in proc.stderr.splitlines() if x.strip()]

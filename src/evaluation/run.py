@@ -167,6 +167,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
             "seed": e.seed,
             **({"robot": env.robot} if hasattr(env, "robot") else {}),
             **({"observer": env.observer_kind} if hasattr(env, "observer_kind") else {}),
+            **({"detector": env.detector_kind} if getattr(env, "detector_kind", None) else {}),
         },
     }
     try:

@@ -115,10 +115,12 @@ def finish_training_run(
     best: str,
     out_dir: Path,
     log_model: Callable[[Path], None],
+    figures: bool = True,
+    model_tag: str = "planner_model",
 ) -> None:
     """Everything a finished training run promises, then FINISHED: fit time, the data splits as datasets, the
-    paper's figures, the best checkpoint, and the model ``log_model(best)`` logs (once: it is skipped when the
-    run's ``planner_model`` tag says a killed earlier attempt already logged it). Each step is skipped when a
+    paper's figures (with ``figures``: the planner's), the best checkpoint, and the model ``log_model(best)`` logs (once: it is skipped when the
+    run's ``model_tag`` tag says a killed earlier attempt already logged it). Each step is skipped when a
     killed earlier attempt already did it, so re-finishing adds nothing twice."""
     import logging
 
@@ -129,12 +131,13 @@ def finish_training_run(
         client.set_tag(run_id, f"data.cache.{split}", status)
     log_splits(client, run_id, datamodule.datasets)
     try:
-        paper_figures(client, run_id, out_dir / "figures", formats=("png",))
+        if figures:
+            paper_figures(client, run_id, out_dir / "figures", formats=("png",))
     except ValueError as exc:  # no validation history (e.g. trainer.limit_val_batches=0): nothing to draw
         logging.getLogger(__name__).warning("no paper figures: %s", exc)
     if best:
         log_file_as(client, run_id, Path(best), "checkpoints", BEST_CHECKPOINT)
-        if "planner_model" not in run.data.tags:
+        if model_tag not in run.data.tags:
             log_model(Path(best))
     client.set_terminated(run_id, "FINISHED")
 

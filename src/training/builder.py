@@ -1,4 +1,5 @@
-"""The one builder of a training run's parts from its config: encoder, datamodule and LightningModule.
+"""The one builder of a training run's parts from its config: encoder, datamodule and LightningModule (the
+planner's, `build`), or datamodule and LightningModule (the learned board encoder's, `build_board_encoder`).
 
 `train.py`, `bench/` and the tests all build through `build`, so that what is measured and tested is what trains.
 """
@@ -10,6 +11,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.data.datamodule import SwapDataModule
 from src.data.encoding import Encoder
+from src.data.frames import TEST_SPLITS, FrameDataModule
+from src.models.board_encoder import BoardEncoderModule
 from src.models.lit_module import TeacherForcingModule
 
 
@@ -36,3 +39,18 @@ def build(cfg: DictConfig) -> tuple[Encoder, SwapDataModule, TeacherForcingModul
         _convert_="all",
     )
     return encoder, datamodule, module
+
+
+def build_board_encoder(cfg: DictConfig) -> tuple[FrameDataModule, BoardEncoderModule]:
+    """(datamodule, module) of a composed ``train_perception`` config (the learned detector's encoder); the
+    datamodule is not set up (no frame is rendered or read yet)."""
+    datamodule = hydra.utils.instantiate(cfg.data)
+    settings = datamodule.source.settings()
+    net_config = OmegaConf.to_container(cfg.model.net, resolve=True)
+    net_config.update(grid_size=settings["grid_size"], size=settings["size"])
+    net = hydra.utils.instantiate(net_config)
+    net_config["target"] = net_config.pop("_target_")
+    module = hydra.utils.instantiate(
+        cfg.model, net=net, net_config=net_config, test_splits=list(TEST_SPLITS), _convert_="all"
+    )
+    return datamodule, module

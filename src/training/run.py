@@ -24,9 +24,8 @@ from src.tracking.runs import (
     open_training_logger,
 )
 from src.tracking.store import start_system_metrics
-from src.training.builder import build
+from src.training.recipes import PLANNER, Recipe
 from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
-from src.training.validation import validate_train_config
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +36,7 @@ def set_threads(threads: int | None) -> int:
     return n
 
 
-def run_training(cfg: DictConfig) -> dict[str, float]:
+def run_training(cfg: DictConfig, recipe: Recipe = PLANNER) -> dict[str, float]:
     """Validate, then data -> model -> Trainer -> fit -> test -> MLflow; return the final metrics.
 
     Everything that can be wrong with the config is checked before any data or run exists. A resumed run
@@ -45,10 +44,10 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
     metric history, as an uninterrupted run would. The MLflow run is FINISHED only once the test metrics and
     the best checkpoint are in it; a kill before that leaves it resumable.
     """
-    validate_train_config(cfg)
+    recipe.validate(cfg)
     with SigtermInterrupts() as sigterm:
         try:
-            return _run(cfg, sigterm)
+            return _run(cfg, sigterm, recipe)
         except (KeyboardInterrupt, SystemExit) as exc:
             # Lightning turns an interrupt in its test loop into exit(1); a SIGTERM exits 128 + 15 wherever it lands.
             if sigterm.received:
@@ -56,7 +55,7 @@ def run_training(cfg: DictConfig) -> dict[str, float]:
             raise
 
 
-def _run(cfg: DictConfig, sigterm: SigtermInterrupts) -> dict[str, float]:
+def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[str, float]:
     resume_ckpt, resume_run_id = resume_target(cfg)
     mark_orphans_killed(cfg)
     key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
@@ -83,7 +82,7 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts) -> dict[str, float]:
             "wait for it to end, or start a new run"
         )
     try:
-        _, datamodule, model = build(cfg)
+        datamodule, model = recipe.build(cfg)
         datamodule.setup()  # data generated or read, and checked, before any MLflow run exists
 
         logger = open_training_logger(cfg, resume_run_id, out_dir)
@@ -109,7 +108,9 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts) -> dict[str, float]:
         if logger is not None and cfg.logger.get("system_metrics"):
             monitor = start_system_metrics(logger.run_id, cfg.logger.tracking_uri, resumed=resume_run_id is not None)
         try:
-            return _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor)
+            return _fit_and_test(
+                cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, recipe
+            )
         except BaseException as exc:
             if monitor is not None:
                 monitor.finish()
@@ -132,7 +133,7 @@ def interrupted(exc: BaseException) -> bool:
     )
 
 
-def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor) -> dict:
+def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, recipe) -> dict:
     """Fit, test the best checkpoint on the test and long splits, upload it, and close the run FINISHED.
 
     A resumed run whose epochs were all done (killed while testing) fits nothing and goes straight to the test.
@@ -176,33 +177,10 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
             datamodule,
             best,
             Path(trainer.default_root_dir),
-            lambda path: log_model(cfg, logger.run_id, path, metrics),
+            lambda path: recipe.log_model(cfg, logger.run_id, path, metrics),
+            figures=recipe.figures,
+            model_tag=recipe.model_tag,
         )
         metrics["run_id"] = logger.run_id
-    log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in ("val", "test", "long")})
+    log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in set(datamodule.splits) - {"train"}})
     return metrics
-
-
-def log_model(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:
-    """The planner as the run's pyfunc model; with ``logger.register_model=<name>``, a new version of that
-    registered model, tagged with the val metrics and the closed-loop success it was selected on."""
-    import mlflow
-
-    from src import REPO_ROOT
-    from src.policies.serving import log_planner_model
-
-    name = cfg.logger.get("register_model")
-    mlflow.set_tracking_uri(cfg.logger.tracking_uri)
-    mlflow.set_registry_uri(cfg.logger.tracking_uri)
-    client = mlflow.MlflowClient(cfg.logger.tracking_uri, registry_uri=cfg.logger.tracking_uri)
-    # The fluent run context is how MLflow 3 links a logged model to its run; leaving it marks the run
-    # FINISHED, so everything else happens inside it.
-    with mlflow.start_run(run_id=run_id):
-        info = log_planner_model(
-            best, REPO_ROOT / "src", registered_model_name=name, max_steps=int(cfg.data.long_max_len)
-        )
-        if name and info.registered_model_version is not None:
-            for key, value in metrics.items():
-                if key.startswith(("val/", "rollout/", "test/", "long/")):
-                    client.set_model_version_tag(name, str(info.registered_model_version), key, f"{value:.6g}")
-        client.set_tag(run_id, "planner_model", info.model_uri)

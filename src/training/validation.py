@@ -77,6 +77,19 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_choice(cfg, "model.net.init", list(INITS))
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
+    _check_run(cfg)
+    scheduler = get_key(cfg, "scheduler") if "scheduler" in cfg else None
+    if scheduler is not None and not isinstance(scheduler, DictConfig):
+        raise ConfigError(f"scheduler={scheduler!r} is not allowed; choose scheduler=none or scheduler=cosine")
+    if scheduler and "_target_" not in scheduler:  # e.g. experiment=robust scheduler=none: eta_min alone
+        raise ConfigError(
+            f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
+            "(e.g. ~scheduler.eta_min), or choose scheduler=cosine"
+        )
+
+
+def _check_run(cfg: DictConfig) -> None:
+    """The keys every training run has: epochs, accelerator, seed, threads, learning rate, cache, logger."""
     check_int(cfg, "trainer.max_epochs", 1)
     _check_accelerator(cfg)
     seed = check_int(cfg, "seed", 0)
@@ -90,14 +103,43 @@ def validate_train_config(cfg: DictConfig) -> None:
     check_writable_dir("paths.cache_dir", get_key(cfg, "paths.cache_dir"))
     if cfg.get("logger") is not None:
         check_logger(cfg)
-    scheduler = get_key(cfg, "scheduler") if "scheduler" in cfg else None
-    if scheduler is not None and not isinstance(scheduler, DictConfig):
-        raise ConfigError(f"scheduler={scheduler!r} is not allowed; choose scheduler=none or scheduler=cosine")
-    if scheduler and "_target_" not in scheduler:  # e.g. experiment=robust scheduler=none: eta_min alone
+
+
+def validate_perception_config(cfg: DictConfig) -> None:
+    """Raise `ConfigError` for the first invalid key of a ``train_perception`` config (the learned encoder)."""
+    from src.envs.arm import SUPPORTED_ROBOTS
+
+    for key in ("data.n_train", "data.n_val", "data.n_test", "data.n_arm", "data.batch_size", "data.eval_batch_size"):
+        check_int(cfg, key, 1)
+    robots = get_key(cfg, "data.source.robots")
+    if (
+        isinstance(robots, str)
+        or not OmegaConf.is_list(robots)
+        or not robots
+        or any(r not in SUPPORTED_ROBOTS for r in robots)
+    ):
         raise ConfigError(
-            f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
-            "(e.g. ~scheduler.eta_min), or choose scheduler=cosine"
+            f"data.source.robots={robots!r} is not allowed; give a list of robots from: {', '.join(SUPPORTED_ROBOTS)}"
         )
+    for key in ("data.source.randomized_p", "data.source.arm_p"):
+        check_prob(cfg, key)
+    grid = check_int(cfg, "data.source.grid_size", 3)
+    if grid > MAX_GRID_SIZE:
+        raise ConfigError(f"data.source.grid_size={grid} is not allowed; it must be an integer in [3, {MAX_GRID_SIZE}]")
+    render = check_int(cfg, "data.source.render_size", 32)
+    size = check_int(cfg, "data.source.size", 32)
+    if size > render or render > 4096:
+        raise ConfigError(
+            f"data.source.size={size} with data.source.render_size={render} is not allowed; frames are rendered at "
+            "render_size (32 to 4096 pixels) and stored at size, from 32 to render_size"
+        )
+    check_int(cfg, "data.source.workers", 1)
+    for key in ("model.net.channels", "model.net.maps"):
+        check_int(cfg, key, 1)
+    conf = get_key(cfg, "model.min_confidence")
+    if isinstance(conf, bool) or not isinstance(conf, int | float) or not 0 < conf <= 1:
+        raise ConfigError(f"model.min_confidence={conf!r} is not allowed; it must be a number in (0, 1]")
+    _check_run(cfg)
 
 
 def _check_accelerator(cfg: DictConfig) -> None:

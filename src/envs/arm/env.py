@@ -12,10 +12,11 @@ import time
 
 import numpy as np
 
+from src.envs.arm import SUPPORTED_ROBOTS
 from src.envs.arm.motion import NAN_STATE, OFF_TABLE
 from src.envs.arm.observer import CameraObserver, SceneObservation, SceneObserver
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action, retract
-from src.envs.arm.scene import GRIPPER_FOR, SUPPORTED_ROBOTS, SwapCubes
+from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
 from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
 from src.task.decision import Decision
@@ -114,6 +115,7 @@ class ArmEnv:
             raise EnvConfigError(f"env.perception.looks={self.looks!r} is not allowed; it must be a whole number >= 1")
         self.video = dict(video or {})
         self.observer_kind = observer
+        self.detector_kind = perception.get("detector", "color") if observer == "camera" else None
         self.camera = camera
         self.robot = robot
         self.grid_size = int(grid_size)

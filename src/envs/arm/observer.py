@@ -124,13 +124,21 @@ class CameraObserver:
     ``env.perception`` config.
     """
 
-    def __init__(self, env: SwapCubes, detector: str = "color", width: int = 192, height: int = 192):
+    def __init__(
+        self,
+        env: SwapCubes,
+        detector: str = "color",
+        width: int = 192,
+        height: int = 192,
+        checkpoint: str | None = None,
+        min_confidence: float = 0.9,
+    ):
         for key, value in (("width", width), ("height", height)):
             if isinstance(value, bool) or not isinstance(value, int) or not 32 <= value <= 4096:
                 raise EnvConfigError(f"env.perception.{key}={value!r} is not allowed; give pixels from 32 to 4096")
         self.env = env
         self.camera = BoardCamera(env, width, height)
-        self.detector = build_detector(detector, env, self.camera.calibration)
+        self.detector = build_detector(detector, env, self.camera.calibration, checkpoint, min_confidence)
         self._last: dict[str, Cell] = {}
         self.reset()
 
@@ -157,11 +165,15 @@ class CameraObserver:
         }
 
 
-DETECTORS = ("color",)
+DETECTORS = ("color", "learned")
 
 
-def build_detector(name: str, env: SwapCubes, calibration):
-    """The detector ``env.perception.detector`` names."""
+def build_detector(name: str, env: SwapCubes, calibration, checkpoint: str | None = None, min_confidence: float = 0.9):
+    """The detector ``env.perception.detector`` names; ``checkpoint`` and ``min_confidence`` are the learned one's."""
     if name == "color":
         return ColorDetector(env, calibration)
+    if name == "learned":
+        from src.envs.arm.learned import LearnedDetector
+
+        return LearnedDetector(env, calibration, checkpoint, min_confidence)
     raise EnvConfigError(f"env.perception.detector={name!r} is not allowed; one of: {', '.join(DETECTORS)}")

@@ -49,8 +49,6 @@ REACH = {
     "Kinova3": (0.22, 0.62),
     "Baxter": (0.40, 0.91),
 }
-# The robots that swap the cubes (50/50 episodes each, README); robosuite builds others, which do not (docs/arm.md).
-SUPPORTED_ROBOTS = ("Panda", "Baxter", "UR5e", "Kinova3", "Sawyer")
 # The gripper each robot swaps with under env.gripper=default: UR5e's Robotiq85 does not close in robosuite 1.5,
 # and Kinova3's three-finger hand did not hold a 3 cm cube (docs/arm.md).
 GRIPPER_FOR = {"UR5e": "PandaGripper", "Kinova3": "PandaGripper"}
@@ -574,16 +572,21 @@ class SwapCubes(ManipulationEnv):
         """Both cubes rest within ``success_tol`` (xy) of the other's start cell."""
         return self._check_success()
 
-    def move_cube(self, cube, cell: Cell) -> None:
-        """Put a resting cube on ``cell`` at rest, as a person would (a disturbance); the arm is not stepped."""
-        self._put_cube(self.cube_object(cube), cell)
+    def move_cube(self, cube, cell: Cell, offset=(0.0, 0.0), yaw_deg: float = 0.0) -> None:
+        """Put a resting cube on ``cell`` at rest, as a person would (a disturbance); the arm is not stepped.
+        ``offset`` (m, x and y from the cell's centre) and ``yaw_deg`` place it as a placed cube may come to rest."""
+        self._put_cube(self.cube_object(cube), cell, offset, yaw_deg)
         self.sim.forward()
 
-    def _put_cube(self, obj: BoxObject, cell: Cell) -> None:
-        """Square on the cell's centre, at rest, a hair above the table so the first contact is gentle."""
+    def _put_cube(self, obj: BoxObject, cell: Cell, offset=(0.0, 0.0), yaw_deg: float = 0.0) -> None:
+        """On the cell's centre (square to it by default), at rest, a hair above the table so the first contact
+        is gentle."""
         pos = self.cell_to_world(cell)
+        pos[:2] += np.asarray(offset, dtype=float)
         pos[2] += 0.001
-        self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([pos, [1.0, 0.0, 0.0, 0.0]]))  # wxyz
+        half = np.radians(yaw_deg) / 2
+        quat = [np.cos(half), 0.0, 0.0, np.sin(half)]  # wxyz, about z
+        self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([pos, quat]))
         self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
 
     def _check_success(self):

@@ -1,0 +1,291 @@
+"""Rendered frames of the board labelled by the simulator: the learned detector's data, and the frames
+`bench.perception` measures both detectors on (docs/perception.md, "Frames").
+
+A frame is a random layout (two distinct cells, the key-cell markers at a random episode's start cells, a cube on
+its own marker half the time; each cube turned and nudged within its cell as a placed cube rests) rendered by the
+perception camera. In some one cube is out of view, as when the gripper holds it. Some frames are randomised (`FrameRandomizer`: lights, the camera's pose, the cubes' and board's
+colours); in some the arm stands over the board in one of a set of poses the arm reached by its own controller. A
+cube's label is its cell's index (``x * grid_size + y``), or `HIDDEN` when less than `VISIBLE_MIN` of what the camera
+sees of it with the arm away is still in view (from MuJoCo's segmentation render): a cube the camera cannot read.
+
+`render_frames` is seeded, and splits its work into fixed chunks of `CHUNK` frames, each with its own seed, so that
+its output does not depend on how many processes render them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+# A cube is readable while this share of its pixels (with the arm away) is in view: the colour detector's
+# ``min_area`` (`ColorDetector`).
+VISIBLE_MIN = 0.6
+CHUNK = 100  # frames per seeded chunk
+ARM_POSES = 16  # arm poses over the board, reached once per process (the same in every process)
+ARM_POSE_SEED = 7
+JOINT_JITTER = 0.05  # rad, added to a stored pose's joints in each frame
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """What determines a set of frames (with ``n`` and the seed): the scene and how the frames vary."""
+
+    robot: str = "Panda"
+    grid_size: int = 10
+    cell_size: float = 0.04
+    render_size: int = 192  # the camera observer's frame (env.perception.width / height)
+    size: int = 96  # stored frames are this many pixels a side (area-averaged from the render)
+    randomized_p: float = 0.5  # share of frames under `FrameRandomizer`
+    arm_p: float = 0.3  # share of frames with the arm over the board
+    lifted_p: float = 0.1  # share of frames with one cube out of view (as when the gripper holds it), labelled hidden
+    nudge: float = 0.004  # m: a cube's offset from its cell's centre, per axis
+    turn_deg: float = 45.0  # a cube's yaw
+
+    def settings(self) -> dict:
+        return asdict(self)
+
+
+def hidden_label(grid_size: int) -> int:
+    """The label of a cube the camera cannot read."""
+    return grid_size * grid_size
+
+
+def random_layout(rng: np.random.Generator, n: int):
+    """(start state, A's cell, B's cell): the key cells of a random episode, and two distinct cells for the cubes,
+    each its own start cell half the time."""
+    from src.task.world import sample_initial_state
+
+    start = sample_initial_state(n, rng)
+    cells = [(int(c) // n, int(c) % n) for c in rng.choice(n * n, 2, replace=False)]
+    a = start.a if rng.random() < 0.5 else cells[0]
+    b = start.b if rng.random() < 0.5 and start.b != a else (cells[1] if cells[1] != a else cells[0])
+    return start, a, b
+
+
+def scene_key(spec: FrameSpec) -> tuple:
+    """What a `FrameRenderer`'s scene depends on; the rest of a spec is how its frames vary."""
+    return spec.robot, spec.grid_size, spec.cell_size, spec.render_size
+
+
+class FrameRenderer:
+    """One offscreen scene that renders labelled frames of the `FrameSpec`\ s with its `scene_key`.
+
+    A process renders with one scene at a time: robosuite's offscreen contexts do not make themselves current, so a
+    second scene's frames in the same process can come from the first one's camera (measured: a chunk of Baxter
+    frames that showed the floor).
+    """
+
+    def __init__(self, spec: FrameSpec):
+        from src.envs.arm import primitives as P
+        from src.envs.arm.env import build_scene
+        from src.envs.arm.perception import BoardCamera, FrameRandomizer
+
+        self.spec = spec
+        self.scene = build_scene(spec.robot, spec.grid_size, spec.cell_size, offscreen=True)
+        self.scene.reset()
+        P.retract(self.scene)
+        self.camera = BoardCamera(self.scene, spec.render_size, spec.render_size)
+        self.randomizer = FrameRandomizer(self.scene)
+        self.joints = list(self.scene.robots[0].robot_joints)
+        self.away = self._joint_positions()
+        # Every frame starts from this state, so that a frame does not depend on what the scene rendered before.
+        self.rest = np.array(self.scene.sim.data.qpos), np.array(self.scene.sim.data.qvel)
+        self.cube_geoms = {
+            label: {self.scene.sim.model.geom_name2id(g) for g in obj.visual_geoms}
+            for label, obj in (("A", self.scene.cube_a), ("B", self.scene.cube_b))
+        }
+        self.key = scene_key(spec)
+        self._poses: list[np.ndarray] | None = None  # recorded when a spec first asks for the arm in view
+
+    @property
+    def poses(self) -> list[np.ndarray]:
+        if self._poses is None:
+            self._poses = self._arm_poses()
+            self._restore()
+        return self._poses
+
+    def _restore(self) -> None:
+        qpos, qvel = self.rest
+        self.scene.sim.data.qpos[:] = qpos
+        self.scene.sim.data.qvel[:] = qvel
+        self.scene.sim.forward()
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def _joint_positions(self) -> np.ndarray:
+        return np.array([self.scene.sim.data.get_joint_qpos(j) for j in self.joints], dtype=float)
+
+    def _set_joints(self, q: np.ndarray) -> None:
+        for j, v in zip(self.joints, q, strict=True):
+            self.scene.sim.data.set_joint_qpos(j, v)
+        self.scene.sim.forward()
+
+    def _arm_poses(self) -> list[np.ndarray]:
+        """Joint positions of the hand over random cells, between 3 and 20 cm above the cubes' tops, reached by
+        the arm's controller from the retracted pose (poses it could not reach are skipped)."""
+        from src.envs.arm import primitives as P
+        from src.envs.arm.motion import Abort, Driver
+
+        scene, rng = self.scene, np.random.default_rng(ARM_POSE_SEED)
+        n, top = scene.grid_size, scene.table_top_z + 2 * scene.cube_half_size
+        poses = []
+        for _ in range(ARM_POSES):
+            cell = (int(rng.integers(n)), int(rng.integers(n)))
+            target = np.r_[scene.cell_to_world(cell)[:2] + rng.uniform(-0.02, 0.02, 2), top + rng.uniform(0.03, 0.2)]
+            drv = Driver(scene, 300)
+            try:
+                drv.move(target, drv.sp_rot, tol="transit", name="pose")
+            except Abort:
+                pass
+            if scene.world_to_cell(drv.eef_pos) is not None:  # over the board
+                poses.append(self._joint_positions())
+        P.retract(scene)
+        self._set_joints(self.away)
+        return poses
+
+    def _seen(self) -> dict[str, int]:
+        """Pixels of each cube in the camera's segmentation render."""
+        from src.envs.arm.scene import PERCEPTION_CAMERA
+
+        size = self.spec.render_size
+        seg = self.scene.sim.render(width=size, height=size, camera_name=PERCEPTION_CAMERA, segmentation=True)
+        geoms = seg[..., 1][seg[..., 0] == 5]  # mjOBJ_GEOM
+        return {label: int(np.isin(geoms, list(ids)).sum()) for label, ids in self.cube_geoms.items()}
+
+    def _place(self, spec: FrameSpec, label: str, cell, rng: np.random.Generator) -> None:
+        s = spec
+        self.scene.move_cube(
+            label, cell, offset=rng.uniform(-s.nudge, s.nudge, 2), yaw_deg=rng.uniform(-s.turn_deg, s.turn_deg)
+        )
+
+    def render(self, spec: FrameSpec, n: int, seed) -> dict[str, np.ndarray]:
+        """``n`` frames of ``spec`` (of this renderer's `scene_key`) from ``seed``: images (n, size, size, 3) uint8,
+        labels (n, 2) int16 (A, B), randomized and arm (n,) bool, lifted (n,) int8 (the cube out of view, 0 or 1; -1: none)."""
+        import cv2
+
+        if scene_key(spec) != self.key:
+            raise ValueError(f"this renderer's scene is {self.key}, not {scene_key(spec)}")
+        s, scene = spec, self.scene
+        rng = np.random.default_rng(seed)
+        images = np.zeros((n, s.size, s.size, 3), np.uint8)
+        labels = np.zeros((n, 2), np.int16)
+        randomized = rng.random(n) < s.randomized_p
+        arm = rng.random(n) < s.arm_p
+        lifted = np.where(rng.random(n) < s.lifted_p, rng.integers(0, 2, n), -1)  # the cube out of view, or -1
+        poses = self.poses if arm.any() else []
+        arm &= bool(poses)
+        for i in range(n):
+            self._restore()
+            start, a, b = random_layout(rng, s.grid_size)
+            scene.mark_key_cells(start)
+            self._place(s, "A", a, rng)
+            self._place(s, "B", b, rng)
+            if lifted[i] >= 0:  # far off the table, under the floor: nothing of it in view, and on no cell
+                obj = scene.cube_object(("A", "B")[lifted[i]])
+                scene.sim.data.set_joint_qpos(obj.joints[0], np.array([5.0, 5.0, -1.0, 1.0, 0.0, 0.0, 0.0]))
+                scene.sim.forward()
+            if randomized[i]:
+                self.randomizer.apply(rng)
+            else:
+                self.randomizer.restore()
+            pose = poses[int(rng.integers(len(poses)))] if poses else None
+            jitter = rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(self.joints))
+            if arm[i]:
+                self._set_joints(self.away)
+                alone = self._seen()
+                self._set_joints(pose + jitter)
+                seen = self._seen()
+            frame = self.camera.frame()
+            images[i] = cv2.resize(frame, (s.size, s.size), interpolation=cv2.INTER_AREA)
+            for k, label in enumerate(("A", "B")):
+                cell = scene.world_to_cell(scene.cube_pose(label).pos)
+                hidden = arm[i] and (alone[label] == 0 or seen[label] < VISIBLE_MIN * alone[label])
+                labels[i, k] = hidden_label(s.grid_size) if hidden or cell is None else cell[0] * s.grid_size + cell[1]
+            if arm[i]:
+                self._set_joints(self.away)
+        self.randomizer.restore()
+        return {
+            "images": images,
+            "labels": labels,
+            "randomized": randomized,
+            "arm": arm,
+            "lifted": lifted.astype(np.int8),
+        }
+
+
+_RENDERER: FrameRenderer | None = None  # this process's one scene (see `FrameRenderer`)
+
+
+def _renderer(spec: FrameSpec) -> FrameRenderer:
+    global _RENDERER
+    if _RENDERER is None or _RENDERER.key != scene_key(spec):
+        close_renderers()
+        _RENDERER = FrameRenderer(spec)
+    return _RENDERER
+
+
+def _render_chunk(job) -> dict[str, np.ndarray]:
+    spec, n, seed = job
+    return _renderer(spec).render(spec, n, seed)
+
+
+def close_renderers() -> None:
+    """Close the scene this process keeps for `render_frames`."""
+    global _RENDERER
+    if _RENDERER is not None:
+        _RENDERER.close()
+        _RENDERER = None
+
+
+def render_frames(specs: list[FrameSpec], n: int, seed, workers: int = 1, chunk: int = CHUNK) -> dict[str, np.ndarray]:
+    """``n`` labelled frames from ``seed`` (an int or a list of ints), chunk k of ``chunk`` frames from
+    ``specs[k % len(specs)]``, in ``workers`` processes; the same arrays for any number of workers.
+
+    The chunks of one spec are rendered together, by processes that hold its scene alone (`FrameRenderer`): here,
+    or in a pool of ``workers`` started for that spec.
+    """
+    import multiprocessing as mp
+
+    entropy = list(seed) if isinstance(seed, list | tuple) else [seed]
+    counts = [min(chunk, n - start) for start in range(0, n, chunk)]
+    jobs = [(specs[k % len(specs)], c, np.random.SeedSequence([*entropy, k])) for k, c in enumerate(counts)]
+    parts: dict[int, dict] = {}
+    for s in range(len(specs)):
+        mine = list(range(s, len(jobs), len(specs)))
+        if workers <= 1 or len(mine) == 1:
+            parts.update((k, _render_chunk(jobs[k])) for k in mine)  # the scene stays open until `close_renderers`
+        else:
+            # spawn: a forked MuJoCo/EGL context is not safe to use in the child.
+            with mp.get_context("spawn").Pool(min(workers, len(mine))) as pool:
+                parts.update(zip(mine, pool.map(_render_chunk, [jobs[k] for k in mine], chunksize=1), strict=True))
+    ordered = [parts[k] for k in range(len(jobs))]
+    out = {key: np.concatenate([p[key] for p in ordered]) for key in ordered[0]}
+    out["robot"] = np.concatenate([np.full(c, specs[k % len(specs)].robot) for k, c in enumerate(counts)])
+    return out
+
+
+class FrameSource:
+    """The frames the learned encoder trains on (``data.source`` of ``train_perception.py``): `render_frames` of
+    one `FrameSpec` per robot. ``source(n, seed, randomized_p=..., arm_p=...)`` gives a split's arrays;
+    `settings` is what determines them (the cache key), ``workers`` is not."""
+
+    def __init__(self, robots=("Panda",), workers: int = 1, **spec):
+        self.robots = [str(r) for r in robots]
+        self.spec = FrameSpec(**spec)
+        self.workers = int(workers)
+
+    def close(self) -> None:
+        close_renderers()
+
+    def settings(self) -> dict:
+        settings = self.spec.settings()
+        settings.pop("robot")
+        return {"robots": self.robots, **settings}
+
+    def __call__(self, n: int, seed, **mix) -> dict[str, np.ndarray]:
+        from dataclasses import replace
+
+        specs = [replace(self.spec, robot=r, **mix) for r in self.robots]
+        return render_frames(specs, n, seed, self.workers)

@@ -1,0 +1,94 @@
+"""The learned detector (``env/perception=learned``): the board encoder that ``train_perception.py`` trains
+(`src.models.board_encoder`), read from its checkpoint, behind the same `Detection` as the colour detector."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from src.envs.arm.perception import AMBIGUOUS, LABELS, OCCLUDED, Calibration, Detection
+from src.envs.arm.scene import SwapCubes
+from src.envs.base import EnvConfigError
+from src.models.board_encoder import HIDDEN, UNREAD, UNSURE, BoardEncoderNet, read_cells
+
+# The encoder's refusals in the detectors' words.
+REASONS = {HIDDEN: OCCLUDED, UNSURE: AMBIGUOUS}
+
+
+def load_encoder(path: str | Path) -> BoardEncoderNet:
+    """The network of a ``train_perception.py`` checkpoint, in eval mode; `EnvConfigError` for a file that is not
+    one (missing, unreadable, or another model's)."""
+    import torch
+
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        config = dict(ckpt["hyper_parameters"]["net_config"])
+        target = config.pop("target")
+        if target != f"{BoardEncoderNet.__module__}.{BoardEncoderNet.__name__}":
+            raise ValueError(f"it holds a {target}")
+        net = BoardEncoderNet(**config)
+        net.load_state_dict({k.removeprefix("net."): v for k, v in ckpt["state_dict"].items()})
+    except Exception as exc:  # torch and the dict lookups raise several types for a file that is not one
+        raise EnvConfigError(
+            f"env.perception.checkpoint={str(path)!r} is not allowed: not a train_perception.py checkpoint "
+            f"({type(exc).__name__}: {exc}); give the best.ckpt of a train_perception.py run"
+        ) from exc
+    return net.eval()
+
+
+class LearnedDetector:
+    """Each cube's cell from the board encoder's classes: its own cell, or a refusal (the hidden class won:
+    `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`)."""
+
+    def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str | None, min_confidence: float):
+        import torch
+
+        from src.policies.checkpoint import CheckpointError, resolve_checkpoint
+
+        if not checkpoint:
+            raise EnvConfigError(
+                "env.perception.checkpoint is not set; give the best.ckpt (or runs:/<id>) of a train_perception.py run"
+            )
+        if (
+            isinstance(min_confidence, bool)
+            or not isinstance(min_confidence, int | float)
+            or not 0 < min_confidence <= 1
+        ):
+            raise EnvConfigError(
+                f"env.perception.min_confidence={min_confidence!r} is not allowed; it must be a number in (0, 1]"
+            )
+        try:
+            path = resolve_checkpoint(checkpoint)
+        except CheckpointError as exc:
+            raise EnvConfigError(f"env.perception.checkpoint: {exc}") from exc
+        self.net = load_encoder(path)
+        if self.net.grid_size != scene.grid_size:
+            raise EnvConfigError(
+                f"env.perception.checkpoint={str(checkpoint)!r} reads a {self.net.grid_size}x{self.net.grid_size} board,"
+                f" not this {scene.grid_size}x{scene.grid_size} one; train one with data.source.grid_size"
+            )
+        self.scene, self.calibration, self.min_confidence = scene, calibration, float(min_confidence)
+        self._torch = torch
+
+    def __call__(self, frame: np.ndarray, labels=LABELS) -> Detection:
+        import cv2
+
+        size = self.net.size
+        small = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+        with self._torch.no_grad():
+            logits = self.net(self._torch.from_numpy(small[None]))
+        cells, why = read_cells(logits, self.min_confidence)
+        n, det = self.scene.grid_size, Detection()
+        for k, label in enumerate(LABELS):
+            if label not in labels:
+                continue
+            index = int(cells[0, k])
+            if index == UNREAD:
+                det.problems[label] = REASONS[why[0][k]]
+                continue
+            cell = (index // n, index % n)
+            det.cells[label] = cell
+            u, v = self.calibration.project(self.scene.cell_to_world(cell))[0]
+            det.pixels[label] = (float(u), float(v))
+        return det

@@ -1,0 +1,158 @@
+"""The learned detector's pieces: the seeded frame generator, train_perception.py end to end on a tiny config (its
+MLflow run, curves, datasets and logged model), the detector built from that checkpoint, and bad input refused."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from src.envs.arm.frames import FrameSpec, hidden_label, render_frames  # noqa: E402
+from tests.conftest import REPO, compose_train  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+
+def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hidden():
+    """Chunks of Panda and Baxter frames: the same seed gives the same frames and labels in one process or in
+    pools of two; another seed other frames. With the arm away every cube's label is the cell the colour detector
+    reads in the stored frame (each robot's scene in its own process: two scenes in one process once gave frames
+    of the floor). With the arm over the board some cube is labelled hidden, and a lifted cube always is."""
+    from src.envs.arm.env import build_scene
+    from src.envs.arm.perception import PERCEPTION_CAMERA, Calibration, ColorDetector
+
+    specs = [FrameSpec(robot=r, arm_p=0.0, lifted_p=0.0, randomized_p=0.0) for r in ("Panda", "Baxter")]
+    one = render_frames(specs, 80, [3, 1], workers=1, chunk=20)
+    two = render_frames(specs, 80, [3, 1], workers=2, chunk=20)
+    for key in ("images", "labels", "randomized", "arm", "robot"):
+        np.testing.assert_array_equal(one[key], two[key])
+    other = render_frames(specs[:1], 20, [3, 2], workers=1, chunk=20)
+    assert not np.array_equal(one["labels"][:20], other["labels"])
+    assert one["images"].shape == (80, 96, 96, 3) and one["images"].dtype == np.uint8
+    assert list(one["robot"][::20]) == ["Panda", "Baxter", "Panda", "Baxter"]
+    assert (one["labels"][:, 0] != one["labels"][:, 1]).all()  # two distinct cells
+    for robot in ("Panda", "Baxter"):
+        scene = build_scene(robot, 10, 0.04, offscreen=True)
+        try:
+            scene.reset()
+            scene.sim.forward()
+            detect = ColorDetector(scene, Calibration.of_camera(scene.sim, PERCEPTION_CAMERA, 96, 96))
+            mine = one["robot"] == robot
+            for image, label in zip(one["images"][mine], one["labels"][mine], strict=True):
+                found = detect(image)
+                assert found.readable and [found.cells["A"], found.cells["B"]] == [divmod(int(x), 10) for x in label]
+        finally:
+            scene.close()
+
+    hidden = hidden_label(10)
+    over = render_frames([FrameSpec(arm_p=1.0, lifted_p=0.5, randomized_p=0.5)], 30, [3, 3], workers=1)
+    assert over["arm"].all() and 5 < over["randomized"].sum() < 25
+    assert (over["labels"] == hidden).any() and (over["labels"] < hidden).any()
+    assert (over["labels"] == hidden).all(axis=1).sum() < 30
+    lifted = np.flatnonzero(over["lifted"] >= 0)
+    assert 5 < len(lifted) < 25 and (over["labels"][lifted, over["lifted"][lifted]] == hidden).all()
+
+
+def _tiny_run(tmp_path, *extra):
+    return subprocess.run(
+        [sys.executable, "train_perception.py", "debug=tiny_perception", f"hydra.run.dir={tmp_path / 'out'}",
+         f"paths.cache_dir={tmp_path / 'cache'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}", *extra],
+        cwd=REPO, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny_encoder(tmp_path_factory):
+    """A finished tiny train_perception.py run: (its directory, the MLflow client, the run)."""
+    import mlflow
+
+    tmp = tmp_path_factory.mktemp("tiny_encoder")
+    proc = _tiny_run(tmp)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    client = mlflow.MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
+    (experiment,) = [e for e in client.search_experiments() if e.name == "swap-cubes-perception"]
+    (run,) = client.search_runs([experiment.experiment_id])
+    return tmp, client, run
+
+
+def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
+    """One epoch on 64 rendered frames: a FINISHED run with its config, the val curve, each test split's scores,
+    the five splits as dataset inputs (cached), the best checkpoint and the encoder as a logged PyTorch model that
+    maps frames to each cube's classes (100 cells and hidden)."""
+    import mlflow
+    import torch
+
+    tmp, client, run = tiny_encoder
+    assert run.info.status == "FINISHED"
+    assert run.data.params["model/min_confidence"] == "0.9"
+    for split in ("val", "nominal", "randomised", "arm"):
+        for key in ("frame_acc", "cube_acc", "wrong", "unread", "loss"):
+            assert 0.0 <= run.data.metrics[f"{split}/{key}"] <= (np.inf if key == "loss" else 1.0)
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "val/frame_acc")] == [0]
+    inputs = {d.dataset.name: d for d in run.inputs.dataset_inputs}
+    assert sorted(inputs) == sorted(["train", "val", "nominal", "randomised", "arm"])
+    assert all(run.data.tags[f"data.cache.{s}"] == "built" for s in inputs)
+    assert len(list((tmp / "cache").glob("*.npz"))) == 5
+    artifacts = [a.path for a in client.list_artifacts(run.info.run_id, "checkpoints")]
+    assert artifacts == ["checkpoints/best.ckpt"]
+    mlflow.set_tracking_uri(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
+    model = mlflow.pytorch.load_model(run.data.tags["encoder_model"])
+    logits = model(torch.zeros((3, 96, 96, 3), dtype=torch.uint8))
+    assert tuple(logits.shape) == (3, 2, 101)
+
+
+def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder):
+    """The camera observer's detector built from the run's best.ckpt: each cube it is asked for has a cell on the
+    board or a reason, never both, and only the cubes asked for; a checkpoint of another model is one line."""
+    from src.envs.arm import primitives as P
+    from src.envs.arm.env import build_scene
+    from src.envs.arm.observer import build_detector
+    from src.envs.arm.perception import AMBIGUOUS, OCCLUDED, BoardCamera
+    from src.envs.base import EnvConfigError
+
+    tmp, _, _ = tiny_encoder
+    best = tmp / "out" / "checkpoints" / "best.ckpt"
+    scene = build_scene("Panda", 10, 0.04, offscreen=True)
+    try:
+        scene.reset()
+        assert P.retract(scene).success
+        camera = BoardCamera(scene)
+        detect = build_detector("learned", scene, camera.calibration, str(best), 0.01)
+        found = detect(camera.frame())
+        for label in ("A", "B"):
+            assert (label in found.cells) != (label in found.problems), found
+            assert found.problems.get(label, OCCLUDED) in (OCCLUDED, AMBIGUOUS)
+        assert set(detect(camera.frame(), labels=["B"]).cells) | set(detect(camera.frame(), labels=["B"]).problems) == {
+            "B"
+        }
+        planner = REPO / "tests" / "golden" / "checkpoint.ckpt"
+        with pytest.raises(EnvConfigError, match=r"is not allowed: not a train_perception\.py checkpoint"):
+            build_detector("learned", scene, camera.calibration, str(planner), 0.9)
+    finally:
+        scene.close()
+
+
+def test_a_bad_train_perception_value_is_one_line_and_exit_2(tmp_path):
+    """A robot that is not one, frames larger than their render and a confidence of 0: each is refused before
+    any frame is rendered or run is opened (in-process), and through the command in one line with exit 2."""
+    from src.config.errors import ConfigError
+    from src.training.validation import validate_perception_config
+
+    for bad, named in (
+        ("data.source.robots=[Robbie]", "data.source.robots=['Robbie'] is not allowed; give a list of robots from"),
+        ("data.source.size=256", "data.source.size=256 with data.source.render_size=192 is not allowed"),
+        ("model.min_confidence=0", "model.min_confidence=0 is not allowed; it must be a number in (0, 1]"),
+    ):
+        with pytest.raises(ConfigError, match=named.replace("[", r"\[").replace("(", r"\(")):
+            validate_perception_config(compose_train([bad], tmp_path, config_name="train_perception"))
+    proc = _tiny_run(tmp_path, "data.source.robots=[Robbie]")
+    lines = [x for x in proc.stderr.splitlines() if x.strip()]
+    assert proc.returncode == 2 and lines == [
+        "error: data.source.robots=['Robbie'] is not allowed; give a list of robots from: "
+        "Panda, Baxter, UR5e, Kinova3, Sawyer"
+    ], proc.stderr[-2000:]
+    assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()

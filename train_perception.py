@@ -1,0 +1,32 @@
+"""Train the camera observer's learned board encoder: ``python train_perception.py [overrides]``; then evaluate
+with ``env.observer=camera env/perception=learned env.perception.checkpoint=<best.ckpt>``. docs/perception.md."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from src.config.checks import check_group_overrides
+from src.config.errors import exit_on_config_error
+from src.config.resolvers import register_resolvers
+
+CONF_DIR = Path(__file__).resolve().parent / "conf"
+register_resolvers()
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="train_perception")
+def main(cfg: DictConfig) -> float | None:
+    from src.training.entry import run_job
+    from src.training.recipes import BOARD_ENCODER
+
+    metrics = run_job(cfg, BOARD_ENCODER)
+    objective = cfg.get("optimized_metric")
+    return metrics.get(objective) if objective else None
+
+
+if __name__ == "__main__":
+    exit_on_config_error(check_group_overrides, sys.argv[1:], CONF_DIR)
+    main()
