@@ -260,7 +260,7 @@ def test_every_bad_input_is_refused_before_anything_exists(override, key, tmp_pa
     from src.config.checks import check_group_overrides
     from src.config.errors import ConfigError
 
-    def must_not_run(cfg):
+    def must_not_run(cfg, *_):
         raise AssertionError(f"{override} passed the checks and would train")
 
     monkeypatch.setattr(src.training.run, "run_training", must_not_run)

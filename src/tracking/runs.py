@@ -119,9 +119,9 @@ def finish_training_run(
     model_tag: str = "planner_model",
 ) -> None:
     """Everything a finished training run promises, then FINISHED: fit time, the data splits as datasets, the
-    paper's figures (with ``figures``: the planner's), the best checkpoint, and the model ``log_model(best)`` logs (once: it is skipped when the
-    run's ``model_tag`` tag says a killed earlier attempt already logged it). Each step is skipped when a
-    killed earlier attempt already did it, so re-finishing adds nothing twice."""
+    paper's figures (with ``figures``: the planner's), the best checkpoint, and the model ``log_model(best)`` logs
+    (once: it is skipped when the run's ``model_tag`` tag says a killed earlier attempt already logged it). Each
+    step is skipped when a killed earlier attempt already did it, so re-finishing adds nothing twice."""
     import logging
 
     run = client.get_run(run_id)

@@ -1,12 +1,13 @@
-"""Rendered frames of the board labelled by the simulator: the learned detector's data, and the frames
-`bench.perception` measures both detectors on (docs/perception.md, "Frames").
+"""Rendered frames of the board labelled by the simulator: the learned detector's data (docs/perception.md, "The
+learned detector"). `random_layout` is also how `bench.perception` lays out the frames it measures detectors on.
 
 A frame is a random layout (two distinct cells, the key-cell markers at a random episode's start cells, a cube on
 its own marker half the time; each cube turned and nudged within its cell as a placed cube rests) rendered by the
-perception camera. In some one cube is out of view, as when the gripper holds it. Some frames are randomised (`FrameRandomizer`: lights, the camera's pose, the cubes' and board's
-colours); in some the arm stands over the board in one of a set of poses the arm reached by its own controller. A
-cube's label is its cell's index (``x * grid_size + y``), or `HIDDEN` when less than `VISIBLE_MIN` of what the camera
-sees of it with the arm away is still in view (from MuJoCo's segmentation render): a cube the camera cannot read.
+perception camera. Some frames are randomised (`FrameRandomizer`: lights, the camera's pose, the cubes' and board's
+colours); in some the arm stands over the board in one of a set of poses its own controller reached; in some one
+cube is out of view, as when the gripper holds it. A cube's label is its cell's index (``x * grid_size + y``), or
+`hidden_label` when it is on no cell or less than `VISIBLE_MIN` of what the camera sees of it with the arm away is
+still in view (from MuJoCo's segmentation render): a cube the camera cannot read.
 
 `render_frames` is seeded, and splits its work into fixed chunks of `CHUNK` frames, each with its own seed, so that
 its output does not depend on how many processes render them.

@@ -39,7 +39,8 @@ def load_encoder(path: str | Path) -> BoardEncoderNet:
 
 class LearnedDetector:
     """Each cube's cell from the board encoder's classes: its own cell, or a refusal (the hidden class won:
-    `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`)."""
+    `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`). It takes the camera's
+    ``calibration`` as every detector does (`build_detector`), and does not use it: it learned the camera."""
 
     def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str | None, min_confidence: float):
         import torch
@@ -68,7 +69,7 @@ class LearnedDetector:
                 f"env.perception.checkpoint={str(checkpoint)!r} reads a {self.net.grid_size}x{self.net.grid_size} board,"
                 f" not this {scene.grid_size}x{scene.grid_size} one; train one with data.source.grid_size"
             )
-        self.scene, self.calibration, self.min_confidence = scene, calibration, float(min_confidence)
+        self.scene, self.min_confidence = scene, float(min_confidence)
         self._torch = torch
 
     def __call__(self, frame: np.ndarray, labels=LABELS) -> Detection:
@@ -87,8 +88,5 @@ class LearnedDetector:
             if index == UNREAD:
                 det.problems[label] = REASONS[why[0][k]]
                 continue
-            cell = (index // n, index % n)
-            det.cells[label] = cell
-            u, v = self.calibration.project(self.scene.cell_to_world(cell))[0]
-            det.pixels[label] = (float(u), float(v))
+            det.cells[label] = (index // n, index % n)
         return det
