@@ -82,14 +82,12 @@ class FrameRenderer:
         from src.envs.arm.env import build_scene
         from src.envs.arm.perception import BoardCamera, FrameRandomizer
 
-        self.spec = spec
         self.scene = build_scene(spec.robot, spec.grid_size, spec.cell_size, offscreen=True)
         self.scene.reset()
         P.retract(self.scene)
         self.camera = BoardCamera(self.scene, spec.render_size, spec.render_size)
         self.randomizer = FrameRandomizer(self.scene)
         self.joints = list(self.scene.robots[0].robot_joints)
-        self.away = self._joint_positions()
         # Every frame starts from this state, so that a frame does not depend on what the scene rendered before.
         self.rest = np.array(self.scene.sim.data.qpos), np.array(self.scene.sim.data.qvel)
         self.cube_geoms = {
@@ -103,7 +101,6 @@ class FrameRenderer:
     def poses(self) -> list[np.ndarray]:
         if self._poses is None:
             self._poses = self._arm_poses()
-            self._restore()
         return self._poses
 
     def _restore(self) -> None:
@@ -125,8 +122,8 @@ class FrameRenderer:
 
     def _arm_poses(self) -> list[np.ndarray]:
         """Joint positions of the hand over random cells, between 3 and 20 cm above the cubes' tops, reached by
-        the arm's controller from the retracted pose (poses it could not reach are skipped)."""
-        from src.envs.arm import primitives as P
+        the arm's controller from the retracted pose (poses it could not reach are skipped); the scene is left as
+        each frame starts it."""
         from src.envs.arm.motion import Abort, Driver
 
         scene, rng = self.scene, np.random.default_rng(ARM_POSE_SEED)
@@ -142,24 +139,21 @@ class FrameRenderer:
                 pass
             if scene.world_to_cell(drv.eef_pos) is not None:  # over the board
                 poses.append(self._joint_positions())
-        P.retract(scene)
-        self._set_joints(self.away)
+        self._restore()
         return poses
 
     def _seen(self) -> dict[str, int]:
         """Pixels of each cube in the camera's segmentation render."""
         from src.envs.arm.scene import PERCEPTION_CAMERA
 
-        size = self.spec.render_size
+        size = self.camera.width
         seg = self.scene.sim.render(width=size, height=size, camera_name=PERCEPTION_CAMERA, segmentation=True)
         geoms = seg[..., 1][seg[..., 0] == 5]  # mjOBJ_GEOM
         return {label: int(np.isin(geoms, list(ids)).sum()) for label, ids in self.cube_geoms.items()}
 
     def _place(self, spec: FrameSpec, label: str, cell, rng: np.random.Generator) -> None:
-        s = spec
-        self.scene.move_cube(
-            label, cell, offset=rng.uniform(-s.nudge, s.nudge, 2), yaw_deg=rng.uniform(-s.turn_deg, s.turn_deg)
-        )
+        offset = rng.uniform(-spec.nudge, spec.nudge, 2)
+        self.scene.move_cube(label, cell, offset=offset, yaw_deg=rng.uniform(-spec.turn_deg, spec.turn_deg))
 
     def render(self, spec: FrameSpec, n: int, seed) -> dict[str, np.ndarray]:
         """``n`` frames of ``spec`` (of this renderer's `scene_key`) from ``seed``: images (n, size, size, 3) uint8,
@@ -193,8 +187,7 @@ class FrameRenderer:
                 self.randomizer.restore()
             pose = poses[int(rng.integers(len(poses)))] if poses else None
             jitter = rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(self.joints))
-            if arm[i]:
-                self._set_joints(self.away)
+            if arm[i]:  # the arm is away (`_restore`): what the camera sees of each cube without it
                 alone = self._seen()
                 self._set_joints(pose + jitter)
                 seen = self._seen()
@@ -204,8 +197,6 @@ class FrameRenderer:
                 cell = scene.world_to_cell(scene.cube_pose(label).pos)
                 hidden = arm[i] and (alone[label] == 0 or seen[label] < VISIBLE_MIN * alone[label])
                 labels[i, k] = hidden_label(s.grid_size) if hidden or cell is None else cell[0] * s.grid_size + cell[1]
-            if arm[i]:
-                self._set_joints(self.away)
         self.randomizer.restore()
         return {
             "images": images,

@@ -43,7 +43,6 @@ class LearnedDetector:
     ``calibration`` as every detector does (`build_detector`), and does not use it: it learned the camera."""
 
     def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str | None, min_confidence: float):
-        import torch
 
         from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 
@@ -70,15 +69,15 @@ class LearnedDetector:
                 f" not this {scene.grid_size}x{scene.grid_size} one; train one with data.source.grid_size"
             )
         self.scene, self.min_confidence = scene, float(min_confidence)
-        self._torch = torch
 
     def __call__(self, frame: np.ndarray, labels=LABELS) -> Detection:
         import cv2
+        import torch
 
         size = self.net.size
         small = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
-        with self._torch.no_grad():
-            logits = self.net(self._torch.from_numpy(small[None]))
+        with torch.no_grad():
+            logits = self.net(torch.from_numpy(small[None]))
         cells, why = read_cells(logits, self.min_confidence)
         n, det = self.scene.grid_size, Detection()
         for k, label in enumerate(LABELS):

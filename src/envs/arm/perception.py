@@ -77,11 +77,10 @@ class BoardCamera:
 
 @dataclass
 class Detection:
-    """Each cube's cell, or why it has none, and the pixel it was seen at (for the video's overlay)."""
+    """Each cube's cell, or why it has none."""
 
     cells: dict[str, Cell | None] = field(default_factory=dict)
     problems: dict[str, str] = field(default_factory=dict)
-    pixels: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     @property
     def readable(self) -> bool:
@@ -150,7 +149,6 @@ class ColorDetector:
                 det.problems[label] = OCCLUDED if areas.size and areas.max() > 0.05 * self.face_area else UNSEEN
             else:
                 u, v = centroids[big[0]]
-                det.pixels[label] = (float(u), float(v))
                 cell = self.scene.world_to_cell(self.calibration.to_plane(u, v, self.z))
                 if cell is None:
                     det.problems[label] = OFF_BOARD
