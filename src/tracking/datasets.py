@@ -39,12 +39,17 @@ def log_splits(client, run_id: str, splits: dict[str, dict]) -> list[str]:
     return [i.dataset.name for i in inputs]
 
 
+# How each backend store words the unique-key failure of a dataset insert: sqlite, PostgreSQL, MySQL.
+_DUPLICATE_KEY = ("UNIQUE constraint failed", "duplicate key value violates unique constraint", "Duplicate entry")
+
+
 def _log_inputs(client, run_id: str, inputs: list, attempts: int = 5) -> None:
     """``client.log_inputs``, retried when another process inserted the same dataset first.
 
-    MLflow's sqlite store looks a dataset up by (experiment, name, digest) and inserts it when missing; two
+    MLflow's SQL store looks a dataset up by (experiment, name, digest) and inserts it when missing; two
     sweep jobs logging one split (the long split is the same for every failure_p) can both miss it, and the
-    second insert fails on the unique key. On the retry the lookup finds the other's row and links to it.
+    second insert fails on the unique key, on a sqlite file as on a server over PostgreSQL. On the retry the
+    lookup finds the other's row and links to it.
     """
     import time
 
@@ -55,6 +60,8 @@ def _log_inputs(client, run_id: str, inputs: list, attempts: int = 5) -> None:
             client.log_inputs(run_id, datasets=inputs)
             return
         except MlflowException as exc:
-            if "UNIQUE constraint failed: datasets" not in str(exc) or attempt == attempts - 1:
+            text = str(exc)
+            duplicate = "datasets" in text and any(m in text for m in _DUPLICATE_KEY)
+            if not duplicate or attempt == attempts - 1:
                 raise
             time.sleep(0.05 * (attempt + 1))
