@@ -102,7 +102,7 @@ def test_a_bad_observer_or_look_count_is_refused():
 
 def test_a_bad_perception_setting_is_one_line_and_exit_2(tiny_checkpoint, tmp_path):
     """Through evaluate.py: an unknown detector, a frame size out of range and the learned detector without its
-    checkpoint, each one error line, exit 2, no MLflow run."""
+    checkpoint, each one error line, exit 2, no MLflow run, before the scene's and the planner's libraries load."""
     import subprocess
     import sys
 
@@ -122,7 +122,6 @@ def test_a_bad_perception_setting_is_one_line_and_exit_2(tiny_checkpoint, tmp_pa
             cwd=REPO, capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         lines = [x for x in proc.stderr.splitlines() if x.strip()]
-        assert proc.returncode == 2 and lines[-1] == f"error: {named}", proc.stderr[-2000:]
-        # Before it only robosuite's own import log (its robots and controllers), never a traceback.
-        assert all(x.startswith("[robosuite ") for x in lines[:-1]), proc.stderr[-2000:]
+        # The one line alone: refused before robosuite (whose import logs its robots) or torch loads.
+        assert proc.returncode == 2 and lines == [f"error: {named}"], proc.stderr[-2000:]
         assert not (tmp_path / "mlruns").exists()

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from numbers import Integral, Real
 
-from omegaconf import DictConfig, ListConfig
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from src.config.checks import check_failure_shape, check_int, check_logger, check_prob
 from src.config.errors import ConfigError
+from src.envs.arm.settings import check_observer
+from src.envs.base import EnvConfigError
+from src.policies.checkpoint_path import CheckpointError, local_checkpoint
 
 BASELINES = ("expert", "pddl")
 DEVICES = ("auto", "cpu", "cuda")
@@ -15,7 +18,9 @@ NOT_POLICY_KEYS = ("condition", "sweeps", "mlflow_run_id")  # summary.json's oth
 
 
 def validate_eval_config(cfg: DictConfig) -> None:
-    """Raise `ConfigError` for the first invalid ``eval.*`` key."""
+    """Raise `ConfigError` for the first invalid ``eval.*`` key, checkpoint path that is no file, or
+    ``env.observer`` / ``env.perception`` key of the arm (the env's other keys need its scene: they are checked as
+    it is built)."""
     e = cfg.eval
     for key in ("failure_p", "pick_fail_p", "place_fail_p", "disturb_p"):
         check_prob(cfg, f"eval.{key}")
@@ -67,3 +72,16 @@ def validate_eval_config(cfg: DictConfig) -> None:
     clash = sorted(set(e.get("compare_checkpoints") or {}) & taken)
     if clash:
         raise ConfigError(f"eval.compare_checkpoints labels {clash} are taken; use other labels than {sorted(taken)}")
+    for ref in [cfg.get("checkpoint"), *(e.get("compare_checkpoints") or {}).values()]:
+        try:
+            if ref:  # unset: load_planner says so
+                local_checkpoint(ref)
+        except CheckpointError as exc:
+            raise ConfigError(f"checkpoint={str(ref)!r}: {exc}") from exc
+    env = cfg.get("env") or {}
+    if "observer" in env:  # env=robosuite
+        perception = env.get("perception")
+        try:
+            check_observer(env.observer, OmegaConf.to_container(perception, resolve=True) if perception else None)
+        except EnvConfigError as exc:
+            raise ConfigError(str(exc)) from exc

@@ -9,10 +9,7 @@ import torch
 from src.data.encoding import Encoder, encoder_from_config
 from src.models.networks import RecurrentNet
 from src.models.spec import LEGACY_SPEC_KEY, SPEC_KEY, format_problem
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot serve as a planner (missing, unreadable, foreign, or mismatching)."""
+from src.policies.checkpoint_path import CheckpointError, local_checkpoint
 
 
 def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path:
@@ -46,10 +43,7 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
         if not found:
             raise CheckpointError(f"{ref!r}: the run has no best*.ckpt artifact")
         return found[0]
-    path = Path(ref).expanduser()
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(ref)!r} does not exist or is not a file; pass a .ckpt file")
-    return path
+    return local_checkpoint(ref)
 
 
 def _download_registered_model(ref: str, tracking_uri: str | None) -> Path:

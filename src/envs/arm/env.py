@@ -17,6 +17,7 @@ from src.envs.arm.motion import NAN_STATE, OFF_TABLE
 from src.envs.arm.observer import CameraObserver, SceneObservation, SceneObserver
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action, retract
 from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
+from src.envs.arm.settings import check_observer
 from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
 from src.task.decision import Decision
@@ -26,10 +27,8 @@ from src.task.world import FailureModel, WorldState
 
 log = logging.getLogger(__name__)
 
+
 # Where the planner's cube cells come from: the simulator's state, or the perception camera's frames.
-OBSERVERS = ("state", "camera")
-
-
 def build_scene(
     robot: str,
     grid_size: int,
@@ -107,12 +106,9 @@ class ArmEnv:
         observer: str = "state",
         perception: dict | None = None,
     ):
-        if observer not in OBSERVERS:
-            raise EnvConfigError(f"env.observer={observer!r} is not allowed; one of: {', '.join(OBSERVERS)}")
+        check_observer(observer, perception)
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
-        if isinstance(self.looks, bool) or not isinstance(self.looks, int) or self.looks < 1:
-            raise EnvConfigError(f"env.perception.looks={self.looks!r} is not allowed; it must be a whole number >= 1")
         self.video = dict(video or {})
         self.observer_kind = observer
         self.detector_kind = perception.get("detector", "color") if observer == "camera" else None

@@ -42,22 +42,9 @@ class LearnedDetector:
     `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`). It takes the camera's
     ``calibration`` as every detector does (`build_detector`), and does not use it: it learned the camera."""
 
-    def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str | None, min_confidence: float):
-
+    def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str, min_confidence: float):
         from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 
-        if not checkpoint:
-            raise EnvConfigError(
-                "env.perception.checkpoint is not set; give the best.ckpt (or runs:/<id>) of a train_perception.py run"
-            )
-        if (
-            isinstance(min_confidence, bool)
-            or not isinstance(min_confidence, int | float)
-            or not 0 < min_confidence <= 1
-        ):
-            raise EnvConfigError(
-                f"env.perception.min_confidence={min_confidence!r} is not allowed; it must be a number in (0, 1]"
-            )
         try:
             path = resolve_checkpoint(checkpoint)
         except CheckpointError as exc:

@@ -11,7 +11,7 @@ from src.envs.arm.motion import NAN_STATE, check_health
 from src.envs.arm.perception import BoardCamera, ColorDetector, Detection
 from src.envs.arm.primitives import NOT_ON_TABLE, OFF_GRID, TIPPED, gripper_holds_something, held_cube
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg
-from src.envs.base import EnvConfigError
+from src.envs.arm.settings import check_detector
 from src.task.world import CUBE_A, CUBE_B, NONE, Cell, WorldState
 
 
@@ -121,7 +121,7 @@ class CameraObserver:
     width (`gripper_holds_something`), and the held cube is the one it last picked. A held cube keeps the cell
     it last rested on, as in `SceneObserver`; only the cubes on the table are looked for. TEMP and the start
     cells are what the task gives the planner. ``detector`` is built by `build_detector` from the
-    ``env.perception`` config.
+    ``env.perception`` config, which `ArmEnv` checked (`check_observer`).
     """
 
     def __init__(
@@ -133,9 +133,6 @@ class CameraObserver:
         checkpoint: str | None = None,
         min_confidence: float = 0.9,
     ):
-        for key, value in (("width", width), ("height", height)):
-            if isinstance(value, bool) or not isinstance(value, int) or not 32 <= value <= 4096:
-                raise EnvConfigError(f"env.perception.{key}={value!r} is not allowed; give pixels from 32 to 4096")
         self.env = env
         self.camera = BoardCamera(env, width, height)
         self.detector = build_detector(detector, env, self.camera.calibration, checkpoint, min_confidence)
@@ -165,15 +162,11 @@ class CameraObserver:
         }
 
 
-DETECTORS = ("color", "learned")
-
-
 def build_detector(name: str, env: SwapCubes, calibration, checkpoint: str | None = None, min_confidence: float = 0.9):
     """The detector ``env.perception.detector`` names; ``checkpoint`` and ``min_confidence`` are the learned one's."""
+    check_detector(name, checkpoint, min_confidence)
     if name == "color":
         return ColorDetector(env, calibration)
-    if name == "learned":
-        from src.envs.arm.learned import LearnedDetector
+    from src.envs.arm.learned import LearnedDetector
 
-        return LearnedDetector(env, calibration, checkpoint, min_confidence)
-    raise EnvConfigError(f"env.perception.detector={name!r} is not allowed; one of: {', '.join(DETECTORS)}")
+    return LearnedDetector(env, calibration, checkpoint, min_confidence)

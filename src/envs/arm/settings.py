@@ -1,0 +1,47 @@
+"""The arm env's observer settings (``env.observer``, ``env.perception``), checked without loading robosuite or
+torch: by `ArmEnv` and `build_detector` as they build, and by evaluate.py before anything loads, so that a
+mistyped setting is one line in about a second rather than after the imports and the scene."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from src.envs.base import EnvConfigError
+
+OBSERVERS = ("state", "camera")
+DETECTORS = ("color", "learned")
+
+
+def check_detector(name, checkpoint=None, min_confidence=0.9) -> None:
+    """``env.perception.detector`` and the learned detector's ``checkpoint`` (set) and ``min_confidence``."""
+    if name not in DETECTORS:
+        raise EnvConfigError(f"env.perception.detector={name!r} is not allowed; one of: {', '.join(DETECTORS)}")
+    if name != "learned":
+        return
+    if not checkpoint:
+        raise EnvConfigError(
+            "env.perception.checkpoint is not set; give the best.ckpt (or runs:/<id>) of a train_perception.py run"
+        )
+    if isinstance(min_confidence, bool) or not isinstance(min_confidence, int | float) or not 0 < min_confidence <= 1:
+        raise EnvConfigError(
+            f"env.perception.min_confidence={min_confidence!r} is not allowed; it must be a number in (0, 1]"
+        )
+
+
+def check_observer(observer, perception: Mapping | None) -> None:
+    """``env.observer`` and, for the camera, every ``env.perception`` key the camera observer reads."""
+    if observer not in OBSERVERS:
+        raise EnvConfigError(f"env.observer={observer!r} is not allowed; one of: {', '.join(OBSERVERS)}")
+    perception = perception or {}
+    looks = perception.get("looks", 3)
+    if isinstance(looks, bool) or not isinstance(looks, int) or looks < 1:
+        raise EnvConfigError(f"env.perception.looks={looks!r} is not allowed; it must be a whole number >= 1")
+    if observer != "camera":
+        return
+    for key in ("width", "height"):
+        value = perception.get(key, 192)
+        if isinstance(value, bool) or not isinstance(value, int) or not 32 <= value <= 4096:
+            raise EnvConfigError(f"env.perception.{key}={value!r} is not allowed; give pixels from 32 to 4096")
+    check_detector(
+        perception.get("detector", "color"), perception.get("checkpoint"), perception.get("min_confidence", 0.9)
+    )
