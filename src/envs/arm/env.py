@@ -28,7 +28,6 @@ from src.task.world import FailureModel, WorldState
 log = logging.getLogger(__name__)
 
 
-# Where the planner's cube cells come from: the simulator's state, or the perception camera's frames.
 def build_scene(
     robot: str,
     grid_size: int,

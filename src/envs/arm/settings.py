@@ -8,6 +8,7 @@ from collections.abc import Mapping
 
 from src.envs.base import EnvConfigError
 
+# Where the planner's cube cells come from: the simulator's state, or the perception camera's frames.
 OBSERVERS = ("state", "camera")
 DETECTORS = ("color", "learned")
 
