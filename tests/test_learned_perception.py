@@ -23,6 +23,7 @@ def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hid
     reads in the stored frame (each robot's scene in its own process: two scenes in one process once gave frames
     of the floor). With the arm over the board some cube is labelled hidden, and a lifted cube always is."""
     from src.envs.arm.env import build_scene
+    from src.envs.arm.frames import close_renderers
     from src.envs.arm.perception import PERCEPTION_CAMERA, Calibration, ColorDetector
 
     specs = [FrameSpec(robot=r, arm_p=0.0, lifted_p=0.0, randomized_p=0.0) for r in ("Panda", "Baxter")]
@@ -35,6 +36,9 @@ def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hid
     assert one["images"].shape == (80, 96, 96, 3) and one["images"].dtype == np.uint8
     assert list(one["robot"][::20]) == ["Panda", "Baxter", "Panda", "Baxter"]
     assert (one["labels"][:, 0] != one["labels"][:, 1]).all()  # two distinct cells
+    # robosuite makes a scene's GL context current only when it creates it: the renderer kept here would draw
+    # through the scenes built below (once, frames with no cube in view). One scene at a time in this process.
+    close_renderers()
     for robot in ("Panda", "Baxter"):
         scene = build_scene(robot, 10, 0.04, offscreen=True)
         try:
