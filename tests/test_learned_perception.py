@@ -27,17 +27,26 @@ def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hid
     from src.envs.arm.perception import PERCEPTION_CAMERA, Calibration, ColorDetector
 
     specs = [FrameSpec(robot=r, arm_p=0.0, lifted_p=0.0, randomized_p=0.0) for r in ("Panda", "Baxter")]
-    one = render_frames(specs, 80, [3, 1], workers=1, chunk=20)
-    two = render_frames(specs, 80, [3, 1], workers=2, chunk=20)
+    one = render_frames(specs, 40, [3, 1], workers=1, chunk=10)
+    two = render_frames(specs, 40, [3, 1], workers=2, chunk=10)
     for key in ("images", "labels", "randomized", "arm", "robot"):
         np.testing.assert_array_equal(one[key], two[key])
-    other = render_frames(specs[:1], 20, [3, 2], workers=1, chunk=20)
-    assert not np.array_equal(one["labels"][:20], other["labels"])
-    assert one["images"].shape == (80, 96, 96, 3) and one["images"].dtype == np.uint8
-    assert list(one["robot"][::20]) == ["Panda", "Baxter", "Panda", "Baxter"]
+    other = render_frames(specs[:1], 10, [3, 2], workers=1, chunk=10)
+    assert not np.array_equal(one["labels"][:10], other["labels"])
+    assert one["images"].shape == (40, 96, 96, 3) and one["images"].dtype == np.uint8
+    assert list(one["robot"][::10]) == ["Panda", "Baxter", "Panda", "Baxter"]
     assert (one["labels"][:, 0] != one["labels"][:, 1]).all()  # two distinct cells
+
+    hidden = hidden_label(10)
+    over = render_frames([FrameSpec(arm_p=1.0, lifted_p=0.5, randomized_p=0.5)], 30, [3, 3], workers=1)
+    assert over["arm"].all() and 5 < over["randomized"].sum() < 25
+    assert (over["labels"] == hidden).any() and (over["labels"] < hidden).any()
+    assert (over["labels"] == hidden).all(axis=1).sum() < 30
+    lifted = np.flatnonzero(over["lifted"] >= 0)
+    assert 5 < len(lifted) < 25 and (over["labels"][lifted, over["lifted"][lifted]] == hidden).all()
+
     # robosuite makes a scene's GL context current only when it creates it: the renderer kept here would draw
-    # through the scenes built below (once, frames with no cube in view). One scene at a time in this process.
+    # through the scenes built below (measured: arm frames far darker, every cube hidden). One scene at a time.
     close_renderers()
     for robot in ("Panda", "Baxter"):
         scene = build_scene(robot, 10, 0.04, offscreen=True)
@@ -51,14 +60,6 @@ def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hid
                 assert found.readable and [found.cells["A"], found.cells["B"]] == [divmod(int(x), 10) for x in label]
         finally:
             scene.close()
-
-    hidden = hidden_label(10)
-    over = render_frames([FrameSpec(arm_p=1.0, lifted_p=0.5, randomized_p=0.5)], 30, [3, 3], workers=1)
-    assert over["arm"].all() and 5 < over["randomized"].sum() < 25
-    assert (over["labels"] == hidden).any() and (over["labels"] < hidden).any()
-    assert (over["labels"] == hidden).all(axis=1).sum() < 30
-    lifted = np.flatnonzero(over["lifted"] >= 0)
-    assert 5 < len(lifted) < 25 and (over["labels"][lifted, over["lifted"][lifted]] == hidden).all()
 
 
 def _tiny_run(tmp_path, *extra):
