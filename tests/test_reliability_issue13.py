@@ -101,14 +101,14 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
     The killed process runs what train.py runs to make its store (`ensure_experiment`), without train.py's
     seconds of imports before it; then what train.py runs (`run_training`, in-process) logs a run into the last
     store."""
-    create = (
-        "import sys; from src.tracking.store import ensure_experiment; ensure_experiment(sys.argv[1], 'kill-db', None)"
-    )
+    # With train.py's artifact location (conf/logger/mlflow.yaml): MLflow's default is ./mlruns under the working
+    # directory, here the checkout, where a test's artifacts must not land.
+    create = "import sys; from src.tracking.store import ensure_experiment; ensure_experiment(sys.argv[1], 'kill-db', sys.argv[2])"
     for i, delay in enumerate((0.3, 0.8, 1.5, 2.5)):
         tmp = tmp_path / str(i)
         db = tmp / "mlruns" / "mlflow.db"
         proc = subprocess.Popen(
-            [sys.executable, "-c", create, f"sqlite:///{db}"],
+            [sys.executable, "-c", create, f"sqlite:///{db}", str(db.parent / "artifacts")],
             cwd=REPO,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
