@@ -141,6 +141,43 @@ def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder)
         scene.close()
 
 
+def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, tmp_path):
+    """kill -9 once the first epoch's last.ckpt is written, then the same command with resume=true: one MLflow run,
+    FINISHED, every epoch's val curve point once, its test scores and its logged encoder. On the fixture's frames
+    (the cache) and store, so that no frame is rendered again."""
+    import time
+
+    tmp, client, _ = tiny_encoder
+    out = tmp_path / "out"
+    args = [
+        "trainer.max_epochs=4",
+        f"paths.cache_dir={tmp / 'cache'}",
+        f"paths.mlruns_dir={tmp / 'mlruns'}",
+        f"paths.resume_search_dirs=[{tmp_path}]",
+    ]
+    first = subprocess.Popen(
+        [sys.executable, "train_perception.py", "debug=tiny_perception", f"hydra.run.dir={out}", *args],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 300
+    while not (out / "checkpoints" / "last.ckpt").exists():  # Lightning writes it whole (fsspec's transaction)
+        assert first.poll() is None and time.monotonic() < deadline, "no last.ckpt before the run ended"
+        time.sleep(0.05)
+    assert first.poll() is None, "the run ended before it could be killed"
+    first.kill()
+    first.wait()
+    done = _tiny_run(tmp_path, *args, "resume=true")
+    assert done.returncode == 0, done.stderr[-3000:]
+    (experiment,) = [e for e in client.search_experiments() if e.name == "swap-cubes-perception"]
+    (run,) = client.search_runs([experiment.experiment_id], f"tags.output_dir = '{out}'")
+    assert run.info.status == "FINISHED" and "resumed_by" in run.data.tags
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "val/frame_acc")] == [0, 1, 2, 3]
+    assert {"nominal/frame_acc", "randomised/frame_acc", "arm/frame_acc"} <= set(run.data.metrics)
+    assert run.data.tags["encoder_model"].startswith("models:/")
+
+
 def test_a_bad_train_perception_value_is_one_line_and_exit_2(tmp_path):
     """A robot that is not one, frames larger than their render and a confidence of 0: each is refused before
     any frame is rendered or run is opened (in-process), and through the command in one line with exit 2."""

@@ -22,7 +22,7 @@ def train(cfg: DictConfig, recipe: Recipe) -> dict[str, float]:
     if requeued is not None:  # SLURM runs this job again: it goes on from its own last checkpoint
         with open_dict(cfg):
             cfg.ckpt_path = str(requeued)
-    resume_target(cfg)
+    resume_target(cfg, recipe.check_checkpoint)
     from src.tracking.store import bound_http_retries, server_unavailable
     from src.training.run import run_training
 

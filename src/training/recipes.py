@@ -20,6 +20,8 @@ class Recipe:
     validate: Callable[[DictConfig], None]  # raises ConfigError for the first bad key
     build: Callable[[DictConfig], tuple]  # (datamodule, LightningModule), not set up
     log_model: Callable[[DictConfig, str, Path, dict], None]  # (cfg, run id, best checkpoint, metrics)
+    # Raises CheckpointError for a file this recipe's run cannot continue from (resume, ckpt_path, a requeue).
+    check_checkpoint: Callable[[Path], None]
     figures: bool = True  # the paper's figures (the planner's curves)
     model_tag: str = "planner_model"  # the run's tag that holds the logged model's URI
 
@@ -35,6 +37,12 @@ def _build_planner(cfg: DictConfig) -> tuple:
 
     _, datamodule, module = build(cfg)
     return datamodule, module
+
+
+def _check_planner_checkpoint(path: Path) -> None:
+    from src.policies.checkpoint import load_checkpoint
+
+    load_checkpoint(path)
 
 
 def _log_planner(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:
@@ -74,6 +82,20 @@ def _build_board_encoder(cfg: DictConfig) -> tuple:
     return build_board_encoder(cfg)
 
 
+def _check_board_encoder_checkpoint(path: Path) -> None:
+    from src.envs.arm.learned import load_encoder
+    from src.envs.base import EnvConfigError
+    from src.policies.checkpoint_path import CheckpointError
+
+    try:
+        load_encoder(path)
+    except EnvConfigError as exc:
+        cause = exc.__cause__
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is not a train_perception.py checkpoint ({type(cause).__name__}: {cause})"
+        ) from exc
+
+
 def _log_board_encoder(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> None:
     """The encoder's network as the run's PyTorch model (frames in, logits out); with
     ``logger.register_model=<name>``, a new version of that registered model."""
@@ -104,7 +126,12 @@ def _log_board_encoder(cfg: DictConfig, run_id: str, best: Path, metrics: dict) 
         client.set_tag(run_id, "encoder_model", info.model_uri)
 
 
-PLANNER = Recipe(_validate_planner, _build_planner, _log_planner)
+PLANNER = Recipe(_validate_planner, _build_planner, _log_planner, _check_planner_checkpoint)
 BOARD_ENCODER = Recipe(
-    _validate_board_encoder, _build_board_encoder, _log_board_encoder, figures=False, model_tag="encoder_model"
+    _validate_board_encoder,
+    _build_board_encoder,
+    _log_board_encoder,
+    _check_board_encoder_checkpoint,
+    figures=False,
+    model_tag="encoder_model",
 )

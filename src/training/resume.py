@@ -12,12 +12,13 @@ import hashlib
 import json
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
 from src.config.errors import ConfigError
-from src.policies.checkpoint import CheckpointError, load_checkpoint, policy_spec
+from src.policies.checkpoint_path import CheckpointError
 
 log = logging.getLogger(__name__)
 
@@ -212,8 +213,10 @@ def requeued_checkpoint(cfg: DictConfig) -> Path | None:
     return ckpt if ckpt.is_file() and (ckpt.parent.parent / RUN_FILE).is_file() else None
 
 
-def resume_target(cfg: DictConfig) -> tuple[Path | None, str | None]:
-    """(checkpoint to continue from, its MLflow run id) for resume=true or ckpt_path=..., else (None, None)."""
+def resume_target(cfg: DictConfig, check_checkpoint: Callable[[Path], None]) -> tuple[Path | None, str | None]:
+    """(checkpoint to continue from, its MLflow run id) for resume=true or ckpt_path=..., else (None, None).
+    ``check_checkpoint`` (the recipe's) raises `CheckpointError` for a file its run cannot continue from; the run id
+    is the run directory's (`RUN_FILE`), whichever model the run trains."""
     if cfg.get("ckpt_path"):
         ckpt = Path(str(cfg.ckpt_path))
         if not ckpt.is_file():
@@ -224,7 +227,8 @@ def resume_target(cfg: DictConfig) -> tuple[Path | None, str | None]:
     else:
         return None, None
     try:
-        meta = policy_spec(load_checkpoint(ckpt))
+        check_checkpoint(ckpt)
     except CheckpointError as exc:
         raise ConfigError(f"ckpt_path: {exc}") from exc
-    return ckpt, meta.get("mlflow_run_id")
+    info = _read_run_file(ckpt.parent.parent / RUN_FILE) or {}
+    return ckpt, info.get("mlflow_run_id")

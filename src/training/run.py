@@ -56,7 +56,7 @@ def run_training(cfg: DictConfig, recipe: Recipe = PLANNER) -> dict[str, float]:
 
 
 def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[str, float]:
-    resume_ckpt, resume_run_id = resume_target(cfg)
+    resume_ckpt, resume_run_id = resume_target(cfg, recipe.check_checkpoint)
     mark_orphans_killed(cfg)
     key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
     threads = set_threads(cfg.get("threads"))
