@@ -350,32 +350,41 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
     import time
 
     common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
-    out = tmp_path / "o"
-    command = _evaluate_args(out, tmp_path / "mlruns", *common)
-    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    jsonl = out / "episodes.jsonl"
-    deadline = time.time() + 240
-    while not (jsonl.exists() and len(jsonl.read_text().splitlines()) >= 100):
-        assert proc.poll() is None and time.time() < deadline, "evaluate.py ended before it could be stopped"
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 143, err[-3000:]
-    kept = len(jsonl.read_text().splitlines())
-    assert 100 <= kept < 1000, kept
+    for attempt in range(3):
+        base = tmp_path / f"try{attempt}"
+        out, mlruns = base / "o", base / "mlruns"
+        proc = subprocess.Popen(
+            _evaluate_args(out, mlruns, *common), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
+        jsonl = out / "episodes.jsonl"
+        deadline = time.time() + 240
+        while not (jsonl.exists() and len(jsonl.read_text().splitlines()) >= 100):
+            assert proc.poll() is None and time.time() < deadline, "evaluate.py ended before it could be stopped"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 143, err[-3000:]
+        kept = len(jsonl.read_text().splitlines())
+        assert kept >= 100, kept
+        if kept < 1000:
+            break
+        # The SIGTERM took effect after the LSTM's last episode, not the mid-policy stop this test is about: the 900
+        # episodes after the 100th take about 2 s, and in one suite run on a busy 2-core machine it came that late.
+    else:
+        pytest.fail("three evaluations ran past their LSTM episodes before SIGTERM reached them")
 
-    again = _evaluate_args(tmp_path / "again", tmp_path / "mlruns", *common, "eval.resume=true")
-    search = f"paths.resume_search_dirs=[{tmp_path}]"
+    again = _evaluate_args(base / "again", mlruns, *common, "eval.resume=true")
+    search = f"paths.resume_search_dirs=[{base}]"
     resumed = subprocess.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert not (tmp_path / "again" / "episodes.jsonl").exists(), "the episodes went on in the interrupted directory"
+    assert not (base / "again" / "episodes.jsonl").exists(), "the episodes went on in the interrupted directory"
     reference = run_evaluation(compose_eval([*common, "eval.workers=1"], tmp_path / "ref"))
     assert _untimed_rows(jsonl) == _untimed_rows(tmp_path / "ref" / "out" / "episodes.jsonl")
     got = json.loads((out / "summary.json").read_text())
     for policy in ("lstm", "expert"):
         untimed = {k: v for k, v in got[policy].items() if not k.startswith("latency")}
         assert untimed == {k: v for k, v in reference[policy].items() if not k.startswith("latency")}, policy
-    client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
+    client = MlflowClient(f"sqlite:///{mlruns}/mlflow.db")
     (run,) = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id])
     assert run.info.status == "FINISHED" and run.data.metrics["lstm/success_rate"] == got["lstm"]["success_rate"]
 
