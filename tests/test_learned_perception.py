@@ -70,6 +70,10 @@ def _tiny_run(tmp_path, *extra):
     )  # fmt: skip
 
 
+# The tests of the one tiny run go to one test worker, which makes it once (`make test`'s --dist loadgroup).
+ON_THE_TINY_RUN = pytest.mark.xdist_group("tiny-encoder")
+
+
 @pytest.fixture(scope="module")
 def tiny_encoder(tmp_path_factory):
     """A finished tiny train_perception.py run: (its directory, the MLflow client, the run)."""
@@ -84,6 +88,7 @@ def tiny_encoder(tmp_path_factory):
     return tmp, client, run
 
 
+@ON_THE_TINY_RUN
 def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     """One epoch on 64 rendered frames: a FINISHED run with its config, the val curve, each test split's scores,
     the five splits as dataset inputs (cached), the best checkpoint and the encoder as a logged PyTorch model that
@@ -110,6 +115,7 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     assert tuple(logits.shape) == (3, 2, 101)
 
 
+@ON_THE_TINY_RUN
 def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder):
     """The camera observer's detector built from the run's best.ckpt: each cube it is asked for has a cell on the
     board or a reason, never both, and only the cubes asked for; a checkpoint of another model is one line."""
@@ -141,6 +147,7 @@ def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder)
         scene.close()
 
 
+@ON_THE_TINY_RUN
 def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, tmp_path):
     """kill -9 once the first epoch's last.ckpt is written, then the same command with resume=true: one MLflow run,
     FINISHED, every epoch's val curve point once, its test scores and its logged encoder. On the fixture's frames
