@@ -62,12 +62,13 @@ def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hid
             scene.close()
 
 
+def _tiny_command(tmp_path, *extra) -> list[str]:
+    return [sys.executable, "train_perception.py", "debug=tiny_perception", f"hydra.run.dir={tmp_path / 'out'}",
+            f"paths.cache_dir={tmp_path / 'cache'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}", *extra]  # fmt: skip
+
+
 def _tiny_run(tmp_path, *extra):
-    return subprocess.run(
-        [sys.executable, "train_perception.py", "debug=tiny_perception", f"hydra.run.dir={tmp_path / 'out'}",
-         f"paths.cache_dir={tmp_path / 'cache'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}", *extra],
-        cwd=REPO, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+    return subprocess.run(_tiny_command(tmp_path, *extra), cwd=REPO, capture_output=True, text=True, timeout=600)
 
 
 # The tests of the one tiny run go to one test worker, which makes it once (`make test`'s --dist loadgroup).
@@ -163,10 +164,7 @@ def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, t
         f"paths.resume_search_dirs=[{tmp_path}]",
     ]
     first = subprocess.Popen(
-        [sys.executable, "train_perception.py", "debug=tiny_perception", f"hydra.run.dir={out}", *args],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        _tiny_command(tmp_path, *args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     deadline = time.monotonic() + 300
     while not (out / "checkpoints" / "last.ckpt").exists():  # Lightning writes it whole (fsspec's transaction)
