@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -114,6 +115,13 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     model = mlflow.pytorch.load_model(run.data.tags["encoder_model"])
     logits = model(torch.zeros((3, 96, 96, 3), dtype=torch.uint8))
     assert tuple(logits.shape) == (3, 2, 101)
+    # Its requirements are named, pinned to this environment, not inferred from whatever `src` imports.
+    from importlib.metadata import version
+
+    listed = Path(mlflow.pyfunc.get_model_dependencies(run.data.tags["encoder_model"])).read_text().split()
+    names = {r.split("==")[0] for r in listed}
+    assert names == {"mlflow", "torch", "cloudpickle", "lightning", "numpy"}, listed
+    assert {f"lightning=={version('lightning')}", f"numpy=={version('numpy')}"} <= set(listed)
 
 
 @ON_THE_TINY_RUN

@@ -122,8 +122,22 @@ def _log_board_encoder(cfg: DictConfig, run_id: str, best: Path, metrics: dict) 
             input_example=example,
             code_paths=[str(REPO_ROOT / "src")],
             registered_model_name=name,
+            # Named, not inferred: MLflow's inference loads the model in a subprocess (~9 s a run) and lists
+            # whatever `src` imports (pandas, rich, scipy...). Loading needs torch, and lightning for the class.
+            pip_requirements=encoder_requirements(),
         )
         client.set_tag(run_id, "encoder_model", info.model_uri)
+
+
+def encoder_requirements() -> list[str]:
+    """The logged encoder's pip requirements, pinned to this environment: MLflow's defaults for a PyTorch model
+    (torch, cloudpickle) and what `src.models.board_encoder` imports."""
+    from importlib.metadata import version
+
+    import mlflow.pytorch
+
+    return [*mlflow.pytorch.get_default_pip_requirements(), f"lightning=={version('lightning')}",
+            f"numpy=={version('numpy')}"]  # fmt: skip
 
 
 PLANNER = Recipe(_validate_planner, _build_planner, _log_planner, _check_planner_checkpoint)
