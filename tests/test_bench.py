@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 
 from bench.__main__ import BENCHES
@@ -58,3 +60,49 @@ def test_a_row_outside_its_bench_groups_is_refused():
     with pytest.raises(ValueError, match="not one of"):
         record("planner", "latency", "1 us")
     assert record.rows == [Row("grid", "eps", "1/s")]
+
+
+def test_the_suite_cpu_hook_logs_every_python_process_under_the_command(tmp_path):
+    """bench.suite_cpu: the command and the process it starts each write one line at exit, with their parent, argv,
+    CPU time and the heavy libraries they had loaded."""
+    from bench.suite_cpu import read_log, run_logged
+
+    log = tmp_path / "processes.jsonl"
+    code = "import subprocess, sys; subprocess.run([sys.executable, '-c', 'import torch'], check=True)"
+    proc = run_logged([sys.executable, "-c", code], log)
+    assert proc.returncode == 0
+    records = {r["pid"]: r for r in read_log(log)}
+    assert len(records) == 2 and proc.pid in records
+    (child,) = [r for pid, r in records.items() if pid != proc.pid]
+    assert child["ppid"] == proc.pid and child["argv"] == ["-c"] and child["started_as"] == "-c"
+    assert child["loaded"] == ["torch"] and records[proc.pid]["loaded"] == []
+    assert child["cpu_s"] > 0.1 and child["wall_s"] >= child["cpu_s"] / 4  # torch's import is real work
+
+
+def test_suite_cpu_charges_each_started_process_its_kinds_import_cost():
+    from bench.suite_cpu import summarise
+
+    def rec(pid, ppid, argv0, cpu, loaded=(), test="t", started_as=None):
+        return {"pid": pid, "ppid": ppid, "argv": [argv0], "started_as": started_as or argv0, "cpu_s": cpu,
+                "loaded": list(loaded), "test": test}  # fmt: skip
+
+    records = [
+        rec(1, 0, "/x/pytest/__main__.py", 2.0, test=""),
+        rec(2, 1, "-c", 100.0, ("torch", "mlflow"), test=""),  # a test worker
+        rec(3, 2, "/r/train.py", 20.0, ("lightning", "mlflow", "torch")),
+        rec(4, 2, "/r/train.py", 1.0),  # refused before the imports
+        rec(5, 2, "/r/evaluate.py", 3.0, ("mlflow", "torch")),  # less CPU than the import cost: charged its own
+        rec(6, 3, "-c", 4.0, ("torch",)),
+        rec(7, 5, "/r/evaluate.py", 2.0, started_as="-c"),  # a spawned worker takes its parent's argv
+    ]
+    s = summarise(records, pytest_pid=1, costs={"train.py": 10.0, "evaluate.py": 6.0})
+    assert s["workers_cpu_s"] == 100.0 and s["started"] == 5 and s["started_cpu_s"] == 30.0
+    assert s["imports_s"] == 13.0
+    assert s["kinds"]["train.py"] == {"count": 2, "cpu_s": 21.0, "with_libraries": 1, "imports_s": 10.0}
+    assert s["kinds"]["evaluate.py"] == {"count": 1, "cpu_s": 3.0, "with_libraries": 1, "imports_s": 3.0}
+    assert s["kinds"]["-c (multiprocessing children and others)"] == {
+        "count": 2,
+        "cpu_s": 6.0,
+        "with_libraries": 0,
+        "imports_s": 0,
+    }

@@ -1,0 +1,150 @@
+"""Where the test suite's CPU goes: ``python -m bench.suite_cpu [pytest arguments]`` (docs/testing.md).
+
+Runs the suite as `make test` does (``pytest -n 2 --dist loadgroup``, plus the arguments given) with a
+``sitecustomize`` on PYTHONPATH: every Python process the suite starts, and that inherits its environment, writes one
+JSON line when it exits, with its argv, the libraries it had loaded and its own CPU time. Then, in the same
+invocation, it measures the CPU that a ``train.py`` and an ``evaluate.py`` process spend importing their libraries,
+and prints the table of docs/testing.md. A process killed by its test writes nothing, nor does one started with a
+PYTHONPATH of its own (one sweep test's jobs); the counts say how many wrote.
+Set the environment as `.ci/run` does first (``SWAP_FULL_GRID=1 SWAP_GOLDEN_PORTABLE=1``, SLURM and PostgreSQL up).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from src import REPO_ROOT
+
+LOG = "SWAP_SUITE_CPU_LOG"  # where the hook appends its lines; unset, the hook does nothing
+LIBRARIES = ("lightning", "mlflow", "torch", "robosuite")
+HOOK = f"""
+import os
+if os.environ.get({LOG!r}):
+    import atexit, json, resource, sys, time
+    _start, _started_as = time.time(), sys.argv[0] if sys.argv else ""
+
+    def _log_exit():
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        line = json.dumps({{"pid": os.getpid(), "ppid": os.getppid(), "argv": sys.argv[:3], "started_as": _started_as,
+                           "test": os.environ.get("PYTEST_CURRENT_TEST", ""), "cpu_s": r.ru_utime + r.ru_stime,
+                           "wall_s": time.time() - _start,
+                           "loaded": sorted(m for m in {LIBRARIES!r} if m in sys.modules)}})
+        fd = os.open(os.environ[{LOG!r}], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        os.write(fd, (line + "\\n").encode())  # one write with O_APPEND: lines of parallel processes do not mix
+        os.close(fd)
+
+    atexit.register(_log_exit)
+"""
+# What each kind of entry point imports before its first line of work: torch, Lightning, MLflow and its sqlite store.
+IMPORTS = {
+    "train.py": "import src.training.run, src.training.entry, src.tracking.runs, mlflow.store.tracking.sqlalchemy_store",
+    "evaluate.py": "import src.evaluation.run, mlflow.store.tracking.sqlalchemy_store",
+}
+
+
+def run_logged(cmd: list[str], log: Path, **kwargs) -> subprocess.Popen:
+    """Run ``cmd`` to its end with every Python process under it logging its exit to ``log`` (one JSON object a
+    line); returns the finished process (its pid tells the command's own line from its children's)."""
+    hook_dir = log.parent / "hook"
+    hook_dir.mkdir(exist_ok=True)
+    (hook_dir / "sitecustomize.py").write_text(HOOK)
+    path = os.pathsep.join(p for p in (str(hook_dir), os.environ.get("PYTHONPATH", "")) if p)
+    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": path, LOG: str(log)}, **kwargs)
+    proc.wait()
+    return proc
+
+
+def read_log(log: Path) -> list[dict]:
+    return [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+
+
+def kind(record: dict) -> str:
+    """A process's kind: ``python -c`` (multiprocessing's children among them: they take their parent's argv once
+    started, so the argv at start tells them), else the name of the script or module it ran."""
+    if record["started_as"] == "-c":
+        return "-c (multiprocessing children and others)"
+    return Path(record["argv"][0] if record["argv"] else "?").name
+
+
+def import_charge(record: dict, costs: dict[str, float]) -> float:
+    """The import CPU charged to a process: a train.py process's where it had loaded Lightning, an evaluate.py
+    process's where it had loaded MLflow and torch without Lightning, else none; never more than its own CPU."""
+    loaded = set(record["loaded"])
+    cost = costs["train.py"] if "lightning" in loaded else costs["evaluate.py"] if {"mlflow", "torch"} <= loaded else 0
+    return min(cost, record["cpu_s"])
+
+
+def summarise(records: list[dict], pytest_pid: int, costs: dict[str, float]) -> dict:
+    """The test workers' CPU (pytest's children that ran no test of their own: xdist's workers), and per kind of the
+    processes the tests started: count, CPU, import charge."""
+    workers = [r for r in records if r["ppid"] == pytest_pid and not r["test"]]
+    started = [r for r in records if r["pid"] != pytest_pid and r not in workers]
+    kinds: dict[str, dict] = defaultdict(lambda: {"count": 0, "cpu_s": 0.0, "with_libraries": 0, "imports_s": 0.0})
+    for r in started:
+        k = kinds[kind(r)]
+        k["count"] += 1
+        k["cpu_s"] += r["cpu_s"]
+        charge = import_charge(r, costs)
+        k["with_libraries"] += charge > 0
+        k["imports_s"] += charge
+    return {
+        "workers_cpu_s": sum(r["cpu_s"] for r in workers),
+        "started": len(started),
+        "started_cpu_s": sum(r["cpu_s"] for r in started),
+        "imports_s": sum(k["imports_s"] for k in kinds.values()),
+        "kinds": dict(sorted(kinds.items(), key=lambda kv: -kv[1]["cpu_s"])),
+    }
+
+
+def children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def import_cpu_s(script: str, repeats: int = 3) -> list[float]:
+    """The CPU seconds of ``repeats`` fresh processes that import what ``script`` imports."""
+    out = []
+    for _ in range(repeats):
+        before = children_cpu_s()
+        subprocess.run([sys.executable, "-c", IMPORTS[script]], cwd=REPO_ROOT, check=True)
+        out.append(children_cpu_s() - before)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "processes.jsonl"
+        start, cpu_before = time.monotonic(), children_cpu_s()
+        cmd = [sys.executable, "-m", "pytest", "-n", os.environ.get("TEST_WORKERS", "2"), "--dist", "loadgroup", *argv]
+        suite = run_logged(cmd, log, cwd=REPO_ROOT)
+        wall, cpu = time.monotonic() - start, children_cpu_s() - cpu_before
+        records = read_log(log)
+    measured = {script: import_cpu_s(script) for script in IMPORTS}
+    costs = {script: statistics.median(v) for script, v in measured.items()}
+    s = summarise(records, suite.pid, costs)
+    print(f"\nsuite: exit {suite.returncode}, {wall:.1f} s wall, {cpu:.0f} s CPU ({cpu / wall / os.cpu_count():.0%} "
+          f"of {os.cpu_count()} cores)")  # fmt: skip
+    for script, v in measured.items():
+        print(f"imports of one {script} process: {costs[script]:.1f} s CPU (runs: {', '.join(f'{x:.1f}' for x in v)})")
+    print(f"test workers: {s['workers_cpu_s']:.0f} s CPU")
+    print(f"processes the tests started that exited by themselves: {s['started']}, {s['started_cpu_s']:.0f} s CPU, "
+          f"of it imports {s['imports_s']:.0f} s\n")  # fmt: skip
+    print("| processes | count | CPU, s | loading Lightning, or MLflow and torch | their imports, s |")
+    print("|---|---|---|---|---|")
+    for name, k in s["kinds"].items():
+        print(f"| `{name}` | {k['count']} | {k['cpu_s']:.0f} | {k['with_libraries']} | {k['imports_s']:.0f} |")
+    return suite.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
