@@ -84,9 +84,10 @@ def import_charge(record: dict, costs: dict[str, float]) -> float:
 
 
 def summarise(records: list[dict], pytest_pid: int, costs: dict[str, float]) -> dict:
-    """The test workers' CPU (pytest's children that ran no test of their own: xdist's workers), and per kind of the
-    processes the tests started: count, CPU, import charge."""
+    """The test workers' CPU (pytest's children that ran no test of their own: xdist's workers; pytest itself where
+    it has none), and per kind of the processes the tests started: count, CPU, import charge."""
     workers = [r for r in records if r["ppid"] == pytest_pid and not r["test"]]
+    workers = workers or [r for r in records if r["pid"] == pytest_pid]
     started = [r for r in records if r["pid"] != pytest_pid and r not in workers]
     kinds: dict[str, dict] = defaultdict(lambda: {"count": 0, "cpu_s": 0.0, "with_libraries": 0, "imports_s": 0.0})
     for r in started:

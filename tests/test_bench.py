@@ -95,11 +95,14 @@ def test_suite_cpu_charges_each_started_process_its_kinds_import_cost():
         rec(6, 3, "-c", 4.0, ("torch",)),
         rec(7, 5, "/r/evaluate.py", 2.0, started_as="-c"),  # a spawned worker takes its parent's argv
     ]
-    s = summarise(records, pytest_pid=1, costs={"train.py": 10.0, "evaluate.py": 6.0})
+    costs = {"train.py": 10.0, "evaluate.py": 6.0}
+    s = summarise(records, pytest_pid=1, costs=costs)
     assert s["workers_cpu_s"] == 100.0 and s["started"] == 5 and s["started_cpu_s"] == 30.0
     assert s["imports_s"] == 13.0
     assert s["kinds"]["train.py"] == {"count": 2, "cpu_s": 21.0, "with_libraries": 1, "imports_s": 10.0}
     assert s["kinds"]["evaluate.py"] == {"count": 1, "cpu_s": 3.0, "with_libraries": 1, "imports_s": 3.0}
+    in_one_process = summarise([r for r in records if r["pid"] != 2], pytest_pid=1, costs=costs)
+    assert in_one_process["workers_cpu_s"] == 2.0, "without workers, pytest's own process ran the tests"
     assert s["kinds"]["-c (multiprocessing children and others)"] == {
         "count": 2,
         "cpu_s": 6.0,
