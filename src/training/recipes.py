@@ -122,8 +122,7 @@ def _log_board_encoder(cfg: DictConfig, run_id: str, best: Path, metrics: dict) 
             input_example=example,
             code_paths=[str(REPO_ROOT / "src")],
             registered_model_name=name,
-            # Named, not inferred: MLflow's inference loads the model in a subprocess (~9 s a run) and lists
-            # whatever `src` imports (pandas, rich, scipy...). Loading needs torch, and lightning for the class.
+            # Named, not inferred: the inference loads the model in a subprocess, seconds a run (docs/perception.md).
             pip_requirements=encoder_requirements(),
         )
         client.set_tag(run_id, "encoder_model", info.model_uri)
@@ -131,7 +130,8 @@ def _log_board_encoder(cfg: DictConfig, run_id: str, best: Path, metrics: dict) 
 
 def encoder_requirements() -> list[str]:
     """The logged encoder's pip requirements, pinned to this environment: MLflow's defaults for a PyTorch model
-    (torch, cloudpickle) and what `src.models.board_encoder` imports."""
+    (torch, cloudpickle), lightning (`src.models.board_encoder`, the pickled class's module, imports it) and numpy
+    (the frames' type)."""
     from importlib.metadata import version
 
     import mlflow.pytorch
