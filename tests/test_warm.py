@@ -1,0 +1,114 @@
+"""The tests' warm start (tests/warm.py) gives a command the process a cold start gives it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from tests import warm
+
+pytestmark = pytest.mark.slow  # real processes
+
+# Named like an entry point, so that the warm start takes it. It reports what a script can see of how it was started.
+PROBE = """
+import atexit, json, os, signal, sys, time
+atexit.register(lambda: open(os.environ["PROBE_ATEXIT"], "w").write("ran"))
+print(json.dumps({"argv": sys.argv, "file": __file__, "name": __name__, "spec": repr(__spec__), "path0": sys.path[0],
+                  "cwd": os.getcwd(), "probe": os.environ.get("PROBE"), "gone": "PROBE_GONE" in os.environ,
+                  "torch_loaded": "torch" in sys.modules}), flush=True)
+print("to stderr", file=sys.stderr, flush=True)
+mode = sys.argv[1]
+if mode == "raise":
+    raise RuntimeError("boom")
+if mode == "exit2":
+    sys.exit(2)
+if mode == "sleep":
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    time.sleep(60)
+"""
+
+
+@pytest.fixture
+def probe(tmp_path):
+    folder = tmp_path / "app"
+    folder.mkdir()
+    (folder / "train.py").write_text(PROBE)
+    return folder
+
+
+def _env(tmp_path, **extra):
+    env = {k: v for k, v in os.environ.items() if k != "PROBE_GONE"}
+    return {**env, "PROBE": "yes", "PROBE_ATEXIT": str(tmp_path / "atexit"), **extra}
+
+
+@pytest.mark.parametrize("cold", [False, True], ids=["warm", "cold"])
+def test_a_command_sees_the_same_start_and_ends_the_same_way_warm_or_cold(probe, tmp_path, cold):
+    os.environ["PROBE_GONE"] = "1"  # in the server's environment if it starts now; not in the command's
+    try:
+        done = warm.run([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path), capture_output=True,
+                        text=True, timeout=120, cold=cold)  # fmt: skip
+    finally:
+        del os.environ["PROBE_GONE"]
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    assert seen == {"argv": ["train.py", "ok"], "file": str(probe / "train.py"), "name": "__main__", "spec": "None",
+                    "path0": str(probe), "cwd": str(probe), "probe": "yes", "gone": False,
+                    "torch_loaded": not cold}  # fmt: skip
+    assert done.stderr == "to stderr\n"
+    assert (tmp_path / "atexit").read_text() == "ran", "the interpreter's normal exit ran the atexit handlers"
+
+    raised = warm.run([sys.executable, "train.py", "raise"], cwd=probe, env=_env(tmp_path), capture_output=True,
+                      text=True, timeout=120, cold=cold)  # fmt: skip
+    assert raised.returncode == 1 and raised.stderr.rstrip().endswith("RuntimeError: boom")
+    assert warm.run([sys.executable, "train.py", "exit2"], cwd=probe, env=_env(tmp_path), cold=cold,
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode == 2  # fmt: skip
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)])
+def test_a_warm_command_is_a_process_of_its_own_for_signals(probe, tmp_path, sig, code):
+    proc = warm.Popen([sys.executable, "train.py", "sleep"], cwd=probe, env=_env(tmp_path), stdout=subprocess.PIPE,
+                      stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    assert isinstance(proc, warm.WarmProcess)
+    assert json.loads(proc.stdout.readline())["torch_loaded"]
+    assert proc.stdout.readline() == "to stderr\n", "stderr=STDOUT merges the streams"
+    assert proc.poll() is None
+    with pytest.raises(subprocess.TimeoutExpired):
+        proc.wait(timeout=0.2)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == code and out == ""
+
+
+def test_a_command_whose_kernels_or_interpreter_settings_differ_starts_cold(probe, tmp_path):
+    assert warm.SERVER.ensure()
+    for extra in ({"ATEN_CPU_CAPABILITY": "default"}, {"PYTHONHASHSEED": "7"}, {"OMP_NUM_THREADS": "1"}):
+        proc = warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path, **extra),
+                          stdout=subprocess.PIPE, text=True)  # fmt: skip
+        out, _ = proc.communicate(timeout=120)
+        assert isinstance(proc, subprocess.Popen) and not json.loads(out)["torch_loaded"], extra
+
+
+def test_the_server_leaves_with_the_process_that_started_it():
+    """A test worker that exits stops its server (atexit); one that is killed, as here, leaves the server to notice
+    within a second or so."""
+    code = "import time; from tests import warm; warm.SERVER.ensure(); print(warm.SERVER.pid, warm.SERVER.path, flush=True); time.sleep(60)"
+    starter = subprocess.Popen([sys.executable, "-c", code], cwd=warm.REPO, stdout=subprocess.PIPE, text=True)
+    pid, socket_path = starter.stdout.readline().split()
+    server = psutil.Process(int(pid))
+    starter.kill()
+    starter.wait(timeout=120)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        if not server.is_running() or server.status() == psutil.STATUS_ZOMBIE:
+            assert not Path(socket_path).parent.exists(), "the server left its socket's folder behind"
+            return
+        time.sleep(0.1)
+    raise AssertionError("the warm server outlived the killed process that started it")

@@ -1,0 +1,362 @@
+"""Start the entry points the tests run (``python train.py ...``) from a warm interpreter (docs/testing.md).
+
+A ``train.py`` process spends 9-12 s of CPU here importing torch, Lightning and MLflow before its first line, and
+the suite starts about a hundred of them. Here one server process per test worker imports those libraries once, then
+forks a child for each command. The child is a process of its own: its pid, signals, exit status, streams, working
+directory, session and environment are the command's. It runs the script as ``python script.py args`` does (argv,
+``sys.path[0]``, a fresh ``__main__``) and ends through the interpreter's normal exit, atexit handlers included.
+PyTorch's DataLoader forks its workers from an interpreter with the same libraries loaded in the same way.
+
+What differs from a cold start:
+- the libraries were loaded under the server's environment, so a command whose environment differs in a variable
+  read at load time (``AT_LOAD``: the interpreter's ``PYTHON*``, the CPU kernels', the thread pools') starts cold;
+- the children of one server share its hash seed;
+- what a process does before those imports is not exercised. The tests of that (a bad value refused before the
+  libraries load) call `subprocess` directly, and ``SWAP_TEST_COLD=1`` starts every command cold.
+The golden test's bit-for-bit records, made by cold starts, are met by warm ones (tests/golden/record.py).
+"""
+
+from __future__ import annotations
+
+import atexit
+import builtins
+import importlib
+import importlib.machinery
+import json
+import logging
+import os
+import selectors
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import types
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+# What the entry points import before their first line of work.
+PRELOAD = ("torch", "lightning", "mlflow", "mlflow.store.tracking.sqlalchemy_store", "hydra", "omegaconf")
+SCRIPTS = {"train.py", "evaluate.py", "train_perception.py"}
+# Environment variables that the interpreter or the preloaded libraries read when they start or load.
+AT_LOAD_PREFIXES = ("PYTHON", "ATEN_", "ONEDNN_", "DNNL_", "OMP_", "MKL_", "KMP_", "OPENBLAS_", "TORCH", "PYTORCH_")
+AT_LOAD = {"LD_PRELOAD", "LD_LIBRARY_PATH", "MLFLOW_LOGGING_LEVEL", "MLFLOW_CONFIGURE_LOGGING"}
+
+
+def _at_load(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if k in AT_LOAD or k.startswith(AT_LOAD_PREFIXES)}
+
+
+# ---- the server ------------------------------------------------------------------------------------------------
+
+
+def _recv_request(conn: socket.socket) -> tuple[dict, list[int]]:
+    data, fds, _, _ = socket.recv_fds(conn, 1 << 20, 3)
+    while not data.endswith(b"\n"):
+        more = conn.recv(1 << 20)
+        if not more:
+            raise ConnectionError("request cut short")
+        data += more
+    return json.loads(data), fds
+
+
+def _serve(path: str) -> tuple[dict, list[int]]:
+    """Preload, then fork a child per request; returns only in a child, with its request and stream fds."""
+    # Lightning gives its logger a handler of its own when it loads before the root logger has one. An entry point
+    # loads it after Hydra set up logging, so this stands in for Hydra's handlers until the child's Hydra replaces it.
+    logging.getLogger().addHandler(logging.NullHandler())
+    for name in PRELOAD:
+        importlib.import_module(name)
+    sys.modules.setdefault("tests.warm", sys.modules[__name__])  # how bench.suite_cpu's hook tells a forked child
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(path)
+    listener.listen(64)
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_w, False)
+    signal.set_wakeup_fd(wake_w)
+    signal.signal(signal.SIGCHLD, lambda *_: None)  # a handler, so that the wakeup fd hears of exits
+    sel = selectors.DefaultSelector()
+    sel.register(listener, selectors.EVENT_READ)
+    sel.register(wake_r, selectors.EVENT_READ)
+    children: dict[int, socket.socket] = {}
+    parent = os.getppid()
+    print("ready", flush=True)
+    while True:
+        if os.getppid() != parent:  # the test worker is gone: so is this server (its children finish on their own)
+            shutil.rmtree(os.path.dirname(path), ignore_errors=True)
+            sys.exit(0)
+        for key, _ in sel.select(timeout=1.0):
+            if key.fileobj is listener:
+                conn, _ = listener.accept()
+                try:
+                    request, fds = _recv_request(conn)
+                except (ConnectionError, ValueError, OSError):
+                    conn.close()
+                    continue
+                sys.stdout.flush()
+                sys.stderr.flush()
+                pid = os.fork()
+                if pid == 0:
+                    signal.set_wakeup_fd(-1)
+                    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+                    sel.close()
+                    for fd in (wake_r, wake_w):
+                        os.close(fd)
+                    listener.close()
+                    for other in children.values():
+                        other.close()
+                    conn.close()
+                    return request, fds
+                for fd in fds:
+                    os.close(fd)
+                try:
+                    conn.sendall(f"{pid}\n".encode())
+                except OSError:
+                    pass
+                children[pid] = conn
+            else:
+                os.read(wake_r, 4096)  # a SIGCHLD's wakeup byte: the exits are collected below
+        while children:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                break
+            conn = children.pop(pid, None)
+            if conn is not None:
+                try:
+                    conn.sendall(f"{status}\n".encode())
+                except OSError:
+                    pass
+                conn.close()
+
+
+def _become(request: dict, fds: list[int]) -> None:
+    """In the forked child: take the command's streams, session, directory, environment and argv, and run it."""
+    if request["new_session"]:
+        os.setsid()
+    for target, fd in enumerate(fds):
+        os.dup2(fd, target)
+        os.close(fd)
+    os.chdir(request["cwd"])
+    os.environ.clear()
+    os.environ.update(request["env"])
+    # As `python script.py` runs it: argv[0] as given, the script's folder first on the path, an absolute
+    # __file__, and a fresh __main__ module (what multiprocessing's spawned children import again).
+    script = os.path.abspath(request["argv"][1])
+    sys.argv = [request["argv"][1], *request["argv"][2:]]
+    sys.path[0] = os.path.dirname(script)
+    main = types.ModuleType("__main__")
+    main.__file__, main.__builtins__, main.__spec__, main.__package__ = script, builtins, None, None
+    main.__loader__ = importlib.machinery.SourceFileLoader("__main__", script)
+    sys.modules["__main__"] = main
+    exec(compile(Path(script).read_bytes(), script, "exec"), main.__dict__)
+
+
+# ---- the client ------------------------------------------------------------------------------------------------
+
+
+class Server:
+    """One warm server, started on first use by the process that uses it (a test worker)."""
+
+    def __init__(self) -> None:
+        self._proc: subprocess.Popen | None = None
+        self._dir = ""
+        self.path = ""
+        self.env: dict[str, str] = {}
+        self._lock = threading.Lock()
+
+    def ensure(self) -> bool:
+        with self._lock:
+            if self._proc is None:
+                self._dir = tempfile.mkdtemp(prefix="warm-")
+                self.path = os.path.join(self._dir, "socket")
+                self.env = dict(os.environ)
+                self._proc = subprocess.Popen(
+                    [sys.executable, "-m", "tests.warm", self.path],
+                    cwd=REPO,
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+                if self._proc.stdout.readline().strip() != "ready":
+                    raise RuntimeError("the warm server did not start")
+                atexit.register(self.close)
+            return self._proc.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc else None
+
+    def close(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+
+SERVER = Server()
+
+
+def _pipe_or_fd(spec, default_fd: int, text: bool):
+    """(fd to send, our end as a file or None, fd to close after sending)."""
+    if spec is None:
+        return default_fd, None, None
+    if spec == subprocess.DEVNULL:
+        fd = os.open(os.devnull, os.O_RDWR)
+        return fd, None, fd
+    if spec == subprocess.PIPE:
+        r, w = os.pipe()
+        return w, open(r, "r" if text else "rb", closefd=True), w
+    fd = spec if isinstance(spec, int) else spec.fileno()
+    return fd, None, None
+
+
+class WarmProcess:
+    """The part of `subprocess.Popen` the tests use, for a command forked by the warm server."""
+
+    def __init__(self, args, cwd, env, stdin, stdout, stderr, text, start_new_session) -> None:
+        self.args = list(args)
+        self.returncode: int | None = None
+        sent, self.stdout, self.stderr, to_close = [], None, None, []
+        for i, spec in enumerate((stdin, stdout, stderr)):
+            if i == 2 and spec == subprocess.STDOUT:
+                sent.append(sent[1])
+                continue
+            fd, ours, closing = _pipe_or_fd(spec, i, text)
+            sent.append(fd)
+            if closing is not None:
+                to_close.append(closing)
+            if i == 1:
+                self.stdout = ours
+            elif i == 2:
+                self.stderr = ours
+        request = {"argv": [str(a) for a in self.args], "cwd": str(cwd or os.getcwd()), "env": env,
+                   "new_session": bool(start_new_session)}  # fmt: skip
+        self._conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            self._conn.connect(SERVER.path)
+            socket.send_fds(self._conn, [(json.dumps(request) + "\n").encode()], sent)
+        finally:
+            for fd in to_close:
+                os.close(fd)
+        self._buffer = b""
+        self.pid = int(self._read_line(None))
+
+    def _read_line(self, timeout: float | None) -> str | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while b"\n" not in self._buffer:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            self._conn.settimeout(left)
+            try:
+                more = self._conn.recv(4096)
+            except (TimeoutError, BlockingIOError):
+                return None
+            if not more:
+                raise ConnectionError("the warm server went away")
+            self._buffer += more
+        line, self._buffer = self._buffer.split(b"\n", 1)
+        return line.decode()
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            line = self._read_line(0)
+            if line is not None:
+                self.returncode = os.waitstatus_to_exitcode(int(line))
+                self._conn.close()
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        if self.returncode is None:
+            line = self._read_line(timeout)
+            if line is None:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            self.returncode = os.waitstatus_to_exitcode(int(line))
+            self._conn.close()
+        return self.returncode
+
+    def communicate(self, input=None, timeout: float | None = None):
+        if input is not None:
+            raise ValueError("input is not supported by the warm start")
+        out: dict[int, object] = {}
+
+        def drain(i, f):
+            out[i] = f.read()
+            f.close()
+
+        readers = [threading.Thread(target=drain, args=(i, f), daemon=True)
+                   for i, f in ((1, self.stdout), (2, self.stderr)) if f is not None]  # fmt: skip
+        for t in readers:
+            t.start()
+        deadline = None if timeout is None else time.monotonic() + timeout
+        for t in readers:
+            t.join(None if deadline is None else max(0.0, deadline - time.monotonic()))
+            if t.is_alive():
+                raise subprocess.TimeoutExpired(self.args, timeout)
+        self.wait(None if deadline is None else max(0.0, deadline - time.monotonic()))
+        return out.get(1), out.get(2)
+
+    def send_signal(self, sig: int) -> None:
+        if self.returncode is None:
+            os.kill(self.pid, sig)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for f in (self.stdout, self.stderr):
+            if f is not None:
+                f.close()
+        self.wait()
+
+
+def warm_start_applies(args, env: dict[str, str], cold: bool) -> bool:
+    args = [str(a) for a in args]
+    return (
+        not cold
+        and os.environ.get("SWAP_TEST_COLD") != "1"
+        and len(args) >= 2
+        and args[0] == sys.executable
+        and Path(args[1]).name in SCRIPTS
+        and SERVER.ensure()
+        and _at_load(env) == _at_load(SERVER.env)
+    )
+
+
+def Popen(args, *, cwd=None, env=None, stdin=None, stdout=None, stderr=None, text=False, start_new_session=False,
+          cold=False):  # fmt: skip
+    """`subprocess.Popen` for an entry point: forked from the warm server where that gives the same process."""
+    env = dict(os.environ if env is None else env)
+    if not warm_start_applies(args, env, cold):
+        return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
+                                start_new_session=start_new_session)  # fmt: skip
+    return WarmProcess(args, cwd, env, stdin, stdout, stderr, text, start_new_session)
+
+
+def run(args, *, cwd=None, env=None, capture_output=False, text=False, timeout=None, check=False, stdout=None,
+        stderr=None, cold=False) -> subprocess.CompletedProcess:  # fmt: skip
+    """`subprocess.run` through `Popen` above."""
+    if capture_output:
+        stdout = stderr = subprocess.PIPE
+    proc = Popen(args, cwd=cwd, env=env, stdout=stdout, stderr=stderr, text=text, cold=cold)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        raise
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    if check:
+        done.check_returncode()
+    return done
+
+
+if __name__ == "__main__":
+    _become(*_serve(sys.argv[1]))
