@@ -26,6 +26,7 @@ from src import REPO_ROOT
 
 LOG = "SWAP_SUITE_CPU_LOG"  # where the hook appends its lines; unset, the hook does nothing
 LIBRARIES = ("lightning", "mlflow", "torch", "robosuite")
+TOP_TESTS = 25
 HOOK = f"""
 import os
 if os.environ.get({LOG!r}):
@@ -36,7 +37,7 @@ if os.environ.get({LOG!r}):
         r = resource.getrusage(resource.RUSAGE_SELF)
         line = json.dumps({{"pid": os.getpid(), "ppid": os.getppid(), "argv": sys.argv[:3], "started_as": _started_as,
                            "test": os.environ.get("PYTEST_CURRENT_TEST", ""), "cpu_s": r.ru_utime + r.ru_stime,
-                           "wall_s": time.time() - _start,
+                           "wall_s": time.time() - _start, "warm": "tests.warm" in sys.modules,
                            "loaded": sorted(m for m in {LIBRARIES!r} if m in sys.modules)}})
         fd = os.open(os.environ[{LOG!r}], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         os.write(fd, (line + "\\n").encode())  # one write with O_APPEND: lines of parallel processes do not mix
@@ -77,7 +78,10 @@ def kind(record: dict) -> str:
 
 def import_charge(record: dict, costs: dict[str, float]) -> float:
     """The import CPU charged to a process: a train.py process's where it had loaded Lightning, an evaluate.py
-    process's where it had loaded MLflow and torch without Lightning, else none; never more than its own CPU."""
+    process's where it had loaded MLflow and torch without Lightning, else none (so for a child forked by the tests'
+    warm start, tests/warm.py, which imported nothing); never more than its own CPU."""
+    if record.get("warm"):
+        return 0.0
     loaded = set(record["loaded"])
     cost = costs["train.py"] if "lightning" in loaded else costs["evaluate.py"] if {"mlflow", "torch"} <= loaded else 0
     return min(cost, record["cpu_s"])
@@ -85,24 +89,28 @@ def import_charge(record: dict, costs: dict[str, float]) -> float:
 
 def summarise(records: list[dict], pytest_pid: int, costs: dict[str, float]) -> dict:
     """The test workers' CPU (pytest's children that ran no test of their own: xdist's workers; pytest itself where
-    it has none), and per kind of the processes the tests started: count, CPU, import charge."""
+    it has none), and per kind of the processes the tests started, and per test that started them: count, CPU,
+    import charge."""
     workers = [r for r in records if r["ppid"] == pytest_pid and not r["test"]]
     workers = workers or [r for r in records if r["pid"] == pytest_pid]
     started = [r for r in records if r["pid"] != pytest_pid and r not in workers]
     kinds: dict[str, dict] = defaultdict(lambda: {"count": 0, "cpu_s": 0.0, "with_libraries": 0, "imports_s": 0.0})
+    tests: dict[str, dict] = defaultdict(lambda: {"count": 0, "cpu_s": 0.0, "imports_s": 0.0})
     for r in started:
-        k = kinds[kind(r)]
-        k["count"] += 1
-        k["cpu_s"] += r["cpu_s"]
         charge = import_charge(r, costs)
-        k["with_libraries"] += charge > 0
-        k["imports_s"] += charge
+        # PYTEST_CURRENT_TEST is "<node id> (<phase>)": a fixture's processes count to the test that set it up.
+        for row in (kinds[kind(r)], tests[r["test"].rsplit(" (", 1)[0] or "?"]):
+            row["count"] += 1
+            row["cpu_s"] += r["cpu_s"]
+            row["imports_s"] += charge
+        kinds[kind(r)]["with_libraries"] += charge > 0
     return {
         "workers_cpu_s": sum(r["cpu_s"] for r in workers),
         "started": len(started),
         "started_cpu_s": sum(r["cpu_s"] for r in started),
         "imports_s": sum(k["imports_s"] for k in kinds.values()),
         "kinds": dict(sorted(kinds.items(), key=lambda kv: -kv[1]["cpu_s"])),
+        "tests": dict(sorted(tests.items(), key=lambda kv: -kv[1]["cpu_s"])),
     }
 
 
@@ -144,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|")
     for name, k in s["kinds"].items():
         print(f"| `{name}` | {k['count']} | {k['cpu_s']:.0f} | {k['with_libraries']} | {k['imports_s']:.0f} |")
+    print(f"\nthe {TOP_TESTS} tests whose processes used the most CPU:\n")
+    print("| test | processes | CPU, s | their imports, s |")
+    print("|---|---|---|---|")
+    for name, t in list(s["tests"].items())[:TOP_TESTS]:
+        print(f"| `{name}` | {t['count']} | {t['cpu_s']:.0f} | {t['imports_s']:.0f} |")
     return suite.returncode
 
 

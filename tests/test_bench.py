@@ -93,7 +93,8 @@ def test_suite_cpu_charges_each_started_process_its_kinds_import_cost():
         rec(4, 2, "/r/train.py", 1.0),  # refused before the imports
         rec(5, 2, "/r/evaluate.py", 3.0, ("mlflow", "torch")),  # less CPU than the import cost: charged its own
         rec(6, 3, "-c", 4.0, ("torch",)),
-        rec(7, 5, "/r/evaluate.py", 2.0, started_as="-c"),  # a spawned worker takes its parent's argv
+        # a spawned worker takes its parent's argv; it ran in another test's fixture
+        rec(7, 5, "/r/evaluate.py", 2.0, started_as="-c", test="tests/a.py::t[1] (setup)"),
     ]
     costs = {"train.py": 10.0, "evaluate.py": 6.0}
     s = summarise(records, pytest_pid=1, costs=costs)
@@ -101,6 +102,10 @@ def test_suite_cpu_charges_each_started_process_its_kinds_import_cost():
     assert s["imports_s"] == 13.0
     assert s["kinds"]["train.py"] == {"count": 2, "cpu_s": 21.0, "with_libraries": 1, "imports_s": 10.0}
     assert s["kinds"]["evaluate.py"] == {"count": 1, "cpu_s": 3.0, "with_libraries": 1, "imports_s": 3.0}
+    assert s["tests"] == {
+        "t": {"count": 4, "cpu_s": 28.0, "imports_s": 13.0},
+        "tests/a.py::t[1]": {"count": 1, "cpu_s": 2.0, "imports_s": 0},
+    }
     in_one_process = summarise([r for r in records if r["pid"] != 2], pytest_pid=1, costs=costs)
     assert in_one_process["workers_cpu_s"] == 2.0, "without workers, pytest's own process ran the tests"
     assert s["kinds"]["-c (multiprocessing children and others)"] == {
