@@ -15,6 +15,7 @@ from omegaconf import open_dict
 
 from src.config.errors import ConfigError
 from src.evaluation.run import run_evaluation
+from tests import warm
 from tests.conftest import REPO
 
 # Every test here runs evaluate.py or trains a checkpoint: the quick loop (make test-fast) leaves them out.
@@ -247,7 +248,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
     import psutil
 
     common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _evaluate_args(tmp_path / "killed", tmp_path / "mlruns", *common, "eval.workers=2"),
         cwd=REPO,
         stdout=subprocess.PIPE,
@@ -281,7 +282,7 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
     import time
 
     out = tmp_path / "o"
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _evaluate_args(
             out,
             tmp_path / "mlruns",
@@ -326,7 +327,7 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
     assert [m.value for m in sorted(history, key=lambda m: m.step)] == [r["success_rate"] for r in table["lstm"]]
 
     # eval.resume=true keeps the finished policies and sweep points and runs the rest, into the same run.
-    resumed = subprocess.run([*proc.args, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    resumed = warm.run([*proc.args, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     final = json.loads(summary.read_text())
     assert final["lstm"] == kept["lstm"] and final["expert"] == kept["expert"]
@@ -353,7 +354,7 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
     for attempt in range(3):
         base = tmp_path / f"try{attempt}"
         out, mlruns = base / "o", base / "mlruns"
-        proc = subprocess.Popen(
+        proc = warm.Popen(
             _evaluate_args(out, mlruns, *common), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
         )
         jsonl = out / "episodes.jsonl"
@@ -375,7 +376,7 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
 
     again = _evaluate_args(base / "again", mlruns, *common, "eval.resume=true")
     search = f"paths.resume_search_dirs=[{base}]"
-    resumed = subprocess.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
+    resumed = warm.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert not (base / "again" / "episodes.jsonl").exists(), "the episodes went on in the interrupted directory"
     reference = run_evaluation(compose_eval([*common, "eval.workers=1"], tmp_path / "ref"))

@@ -13,6 +13,7 @@ import pytest
 pytest.importorskip("robosuite")
 
 from src.envs.arm.frames import FrameSpec, hidden_label, render_frames  # noqa: E402
+from tests import warm  # noqa: E402
 from tests.conftest import REPO, compose_train  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -69,7 +70,7 @@ def _tiny_command(tmp_path, *extra) -> list[str]:
 
 
 def _tiny_run(tmp_path, *extra):
-    return subprocess.run(_tiny_command(tmp_path, *extra), cwd=REPO, capture_output=True, text=True, timeout=600)
+    return warm.run(_tiny_command(tmp_path, *extra), cwd=REPO, capture_output=True, text=True, timeout=600)
 
 
 # The tests of the one tiny run go to one test worker, which makes it once (`make test`'s --dist loadgroup).
@@ -171,9 +172,7 @@ def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, t
         f"paths.mlruns_dir={tmp / 'mlruns'}",
         f"paths.resume_search_dirs=[{tmp_path}]",
     ]
-    first = subprocess.Popen(
-        _tiny_command(tmp_path, *args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+    first = warm.Popen(_tiny_command(tmp_path, *args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
     while not (out / "checkpoints" / "last.ckpt").exists():  # Lightning writes it whole (fsspec's transaction)
         assert first.poll() is None and time.monotonic() < deadline, "no last.ckpt before the run ended"

@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 import requests
 
+from tests import warm
 from tests.conftest import REPO
 from tests.servers import BIN, backend_store, drop_store, free_port, server_env, start_server, wait_http
 
@@ -43,7 +44,7 @@ def server(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(server):
     uri, tmp = server
-    proc = subprocess.run(
+    proc = warm.run(
         [
             sys.executable,
             "train.py",
@@ -314,7 +315,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
     ]
     store = backend_store(tmp_path)
     server = start_server(tmp_path, port, store)
-    train = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    train = warm.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
         run_id = None
@@ -342,7 +343,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
             os.killpg(server.pid, signal.SIGKILL)
     server = start_server(tmp_path, port, store)
     try:
-        done = subprocess.run([*args, "resume=true"], cwd=REPO, capture_output=True, text=True, timeout=600)
+        done = warm.run([*args, "resume=true"], cwd=REPO, capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-3000:]
         run = _api(uri, "runs/get", run_id=run_id)["run"]
         assert run["info"]["status"] == "FINISHED"

@@ -13,6 +13,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
+from tests import warm
 from tests.conftest import REPO
 from tests.helpers import EPOCH_SLEEP, FAULT
 
@@ -68,18 +69,16 @@ def _histories(client, run_id):
 def test_kill_9_then_resume_continues_the_same_run_exactly(tmp_path):
     """The resumed run's metrics equal a straight run's, and its fit time counts the part before the kill."""
     slow = {**os.environ, EPOCH_SLEEP: "1.0"}  # three epochs of at least a second each before the kill
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _args(tmp_path, "run1", "k", FAULT), cwd=REPO, env=slow, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
     _wait_for_checkpoint(proc, tmp_path / "run1" / "checkpoints" / "last.ckpt", min_epoch=2)
     os.kill(proc.pid, signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
 
-    resumed = subprocess.run(
-        _args(tmp_path, "run2", "k", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True
-    )
+    resumed = warm.run(_args(tmp_path, "run2", "k", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    straight = subprocess.run(_args(tmp_path, "run3", "k_ref"), cwd=REPO, capture_output=True, text=True)
+    straight = warm.run(_args(tmp_path, "run3", "k_ref"), cwd=REPO, capture_output=True, text=True)
     assert straight.returncode == 0, straight.stderr[-2000:]
 
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
@@ -100,7 +99,7 @@ def test_kill_9_then_resume_continues_the_same_run_exactly(tmp_path):
 def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
     from src.policies.lstm import Planner
 
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _args(tmp_path, "run", "t", "trainer.max_epochs=50"),
         cwd=REPO,
         stdout=subprocess.DEVNULL,
@@ -120,7 +119,7 @@ def test_sigterm_marks_the_run_killed_and_leaves_a_usable_checkpoint(tmp_path):
 
 @pytest.mark.usefixtures("seeded_store")
 def test_crash_is_failed_with_traceback_and_nonzero_exit(tmp_path):
-    proc = subprocess.run(
+    proc = warm.run(
         _args(tmp_path, "run", "c", "+model.optimizer.betas=[2.0,0.9]", "trainer.max_epochs=1"),
         cwd=REPO,
         capture_output=True,
@@ -136,6 +135,6 @@ def test_crash_is_failed_with_traceback_and_nonzero_exit(tmp_path):
 
 
 def test_resume_without_an_unfinished_run_is_a_clear_error(tmp_path):
-    proc = subprocess.run(_args(tmp_path, "run", "r", "resume=true"), cwd=REPO, capture_output=True, text=True)
+    proc = warm.run(_args(tmp_path, "run", "r", "resume=true"), cwd=REPO, capture_output=True, text=True)
     lines = [x for x in proc.stderr.splitlines() if x.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and "resume=true" in lines[0], proc.stderr

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from tests import warm
 from tests.conftest import REPO, compose_train
 from tests.helpers import EPOCH_SLEEP, FAULT, STALL_TEST, wait_until
 from tests.test_reliability import _args, _wait_for_checkpoint
@@ -45,7 +46,7 @@ def _wait_for(path: Path, proc, timeout: float = 240) -> None:
 def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(tmp_path, sig):
     marker = tmp_path / "testing"
     env = {**os.environ, STALL_TEST: str(marker)}
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _args(tmp_path, "run1", "tp", FAULT),
         cwd=REPO,
         env=env,
@@ -63,7 +64,7 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
         assert run.info.status == "KILLED"
     assert not any(k.startswith(("test/", "long/")) for k in run.data.metrics)
 
-    resumed = subprocess.run(
+    resumed = warm.run(
         _args(tmp_path, "run2", "tp", FAULT, "resume=true"), cwd=REPO, capture_output=True, text=True, timeout=300
     )
     assert resumed.returncode == 0, resumed.stderr[-2000:]
@@ -80,7 +81,7 @@ def test_a_kill_in_the_test_phase_leaves_a_resumable_run_that_resume_completes(t
 @pytest.mark.slow
 def test_three_processes_on_a_brand_new_store_are_all_recorded(tmp_path):
     procs = [
-        subprocess.Popen(
+        warm.Popen(
             _args(tmp_path, f"run{i}", "fresh", "trainer.max_epochs=1", "data.n_train=24"),
             cwd=REPO,
             stdout=subprocess.DEVNULL,
@@ -132,7 +133,7 @@ def test_a_kill_while_the_store_is_created_leaves_it_usable(tmp_path):
 
 @pytest.mark.usefixtures("seeded_store")
 def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
-    done = subprocess.run(
+    done = warm.run(
         _args(tmp_path, "run1", "ck", "trainer.max_epochs=2"), cwd=REPO, capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr[-2000:]
@@ -151,7 +152,7 @@ def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
         with pytest.raises(ConfigError, match=words):
             entry.train(compose_train(args[2:], tmp_path))
     args = _args(tmp_path, "run2", "ck", "trainer.max_epochs=2", f"ckpt_path={last}")
-    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+    proc = warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
     lines = [x for x in proc.stderr.splitlines() if x.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and "FINISHED" in lines[0], proc.stderr[-2000:]
     (after,) = _runs(tmp_path, "ck")
@@ -163,7 +164,7 @@ def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
 def test_two_resumes_at_once_never_share_a_run(tmp_path):
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _args(tmp_path, "run1", "two", "trainer.max_epochs=5"),
         cwd=REPO,
         stdout=subprocess.DEVNULL,
@@ -174,7 +175,7 @@ def test_two_resumes_at_once_never_share_a_run(tmp_path):
     proc.wait()
     env = {**os.environ, EPOCH_SLEEP: "0.5"}  # keeps the first resume busy while the second starts
     resumes = [
-        subprocess.Popen(
+        warm.Popen(
             _args(tmp_path, f"r{i}", "two", "trainer.max_epochs=5", "resume=true"),
             cwd=REPO,
             env=env,
@@ -256,7 +257,7 @@ def test_bad_eval_input_with_a_real_checkpoint_fails_with_one_line(override, key
     ]
     if override.startswith("env."):
         args.insert(2, "env=robosuite")
-    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+    proc = warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
     lines = [x for x in proc.stderr.splitlines() if x.strip() and "robosuite" not in x.lower()[:40]]
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert lines[-1].startswith("error: ") and key in lines[-1], proc.stderr[-2000:]
@@ -272,7 +273,7 @@ def test_a_checkpoint_that_is_text_or_a_directory_fails_with_one_line(content, t
         path.write_text("hello, not a checkpoint\n")
     else:
         path.mkdir()
-    proc = subprocess.run(
+    proc = warm.run(
         [
             sys.executable,
             "evaluate.py",
@@ -296,7 +297,7 @@ def test_a_checkpoint_that_is_text_or_a_directory_fails_with_one_line(content, t
 @pytest.mark.usefixtures("seeded_store")
 def test_a_run_killed_before_its_first_epoch_is_marked_killed_by_the_next_start(tmp_path):
     env = {**os.environ, EPOCH_SLEEP: "30"}
-    proc = subprocess.Popen(
+    proc = warm.Popen(
         _args(tmp_path, "run1", "orphan", FAULT),
         cwd=REPO,
         env=env,

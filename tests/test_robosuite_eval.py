@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 
 import imageio.v2 as imageio
 import pytest
 from mlflow.tracking import MlflowClient
 
+from tests import warm
 from tests.conftest import REPO
 
 # evaluate.py on the arm.
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 def _evaluate(tmp_path, name: str, *overrides: str) -> dict:
     out = tmp_path / name
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    proc = subprocess.run(
+    proc = warm.run(
         [sys.executable, "evaluate.py", *overrides, f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"],
         cwd=REPO,
         env=env,

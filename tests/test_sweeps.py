@@ -15,6 +15,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from src.config.sweeps import sweep_jobs
+from tests import warm
 from tests.conftest import REPO, compose_train
 from tests.helpers import EPOCH_SLEEP, FAULT, wait_until
 
@@ -46,7 +47,7 @@ def _multirun_args(tmp: Path, experiment: str, *overrides: str, tiny=TINY) -> li
 
 def _multirun(tmp: Path, experiment: str, *overrides: str, timeout=900) -> subprocess.CompletedProcess:
     args = _multirun_args(tmp, experiment, *overrides)
-    return subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    return warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
 def test_the_failure_sweep_preset_expands_to_its_five_jobs():
@@ -146,9 +147,7 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
         return run and run.info.status
 
     with log.open("w") as out:
-        proc = subprocess.Popen(
-            args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"}
-        )
+        proc = warm.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"})
         sweep = tmp_path / "sweep"
         wait_for("job 1's first epoch", (sweep / "1" / "checkpoints" / "last.ckpt").exists)
         os.kill(int((sweep / "1" / ".lock").read_text()), signal.SIGKILL)
@@ -251,7 +250,7 @@ def test_a_requeued_slurm_job_comes_back_into_its_own_run(tmp_path):
         FAULT,
         tiny=[*TINY, "trainer.max_epochs=4"],
     )
-    sweep = subprocess.Popen(
+    sweep = warm.Popen(
         args,
         cwd=REPO,
         stdout=subprocess.DEVNULL,
@@ -330,9 +329,7 @@ def test_an_optuna_search_killed_after_a_trial_goes_on_to_n_trials_in_its_study(
             return []
 
     with log.open("w") as out:
-        proc = subprocess.Popen(
-            args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"}
-        )
+        proc = warm.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"})
         wait_until(
             lambda: states() == ["COMPLETE", "RUNNING"] and (tmp_path / "sweep/1/checkpoints/last.ckpt").exists(),
             proc,
@@ -343,7 +340,7 @@ def test_an_optuna_search_killed_after_a_trial_goes_on_to_n_trials_in_its_study(
         proc.wait(timeout=60)
     assert states() == ["COMPLETE", "RUNNING"]
 
-    again = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=900)
+    again = warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stderr[-3000:]
     study = optuna.load_study(study_name="swap-cubes", storage=storage)
     assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "COMPLETE", "COMPLETE"]

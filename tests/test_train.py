@@ -12,6 +12,7 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from src.training.run import run_training
+from tests import warm
 from tests.conftest import REPO, compose_train
 from tests.helpers import wait_until
 
@@ -142,7 +143,7 @@ def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_w
     meta_path.write_text(json.dumps(meta))
 
     if through == "train.py":
-        proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+        proc = warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 2, proc.stderr[-2000:]
         lines = [line for line in proc.stderr.splitlines() if line.strip()]
         assert len(lines) == 1, proc.stderr[-2000:]
@@ -317,7 +318,7 @@ def test_two_cpu_processes_make_one_run_with_the_metrics_of_one_process(tmp_path
     process's on the same data and global batch (each process takes its half of every batch)."""
     data = ["debug=tiny", "data.n_train=32", "data.n_val=16", "data.batch_size=8", "trainer.max_epochs=3", "test=false"]
     data += ["callbacks=rollout", "callbacks.grid_rollout.episodes=20"]
-    proc = subprocess.run(
+    proc = warm.run(
         [sys.executable, "train.py", *data, "trainer=ddp_cpu", "trainer.devices=2", "threads=1",
          f"paths.mlruns_dir={tmp_path}/mlruns", f"paths.cache_dir={tmp_path}/cache", f"hydra.run.dir={tmp_path}/ddp",
          "logger.experiment_name=ddp"],

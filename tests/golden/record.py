@@ -12,8 +12,10 @@ What holds where (docs/reproducibility.md):
 - **On any machine, to a tolerance.** The fixed-seed run's final validation accuracies stay within
   `TRAINING_TOLERANCE` of every record (measured across instruction sets: docs/reproducibility.md).
 
-It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of layout.
-Where each record was made: docs/reproducibility.md.
+It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of layout. The
+tests start them through their warm start (tests/warm.py), which must give the record's bits too; ``--save`` and
+``--store-checkpoint`` record cold starts, the commands a user runs. Where each record was made:
+docs/reproducibility.md.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from tests import warm
 
 GOLDEN = Path(__file__).resolve().parent
 REPO = GOLDEN.parents[1]
@@ -122,7 +126,7 @@ def machine_key(kernels: dict[str, str] | None = None) -> str:
 def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
     cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={tmp / name}",
            f"paths.cache_dir={tmp / 'cache'}", f"paths.mlruns_dir={tmp / 'mlruns'}"]  # fmt: skip
-    subprocess.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True)
+    warm.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True)
 
 
 def _untimed(summary: dict) -> dict:
@@ -176,6 +180,7 @@ def main() -> None:
     p.add_argument("--store-checkpoint", action="store_true",
                    help="also replace the stored checkpoint and its outcomes (changes every machine's check)")  # fmt: skip
     args = p.parse_args()
+    os.environ["SWAP_TEST_COLD"] = "1"  # a record comes from the commands as a user runs them (tests/warm.py)
     with tempfile.TemporaryDirectory() as d:
         result = record(Path(d))
         if args.store_checkpoint:
