@@ -21,9 +21,14 @@ pytestmark = pytest.mark.slow  # real processes
 PROBE = """
 import atexit, json, os, signal, sys, time
 atexit.register(lambda: open(os.environ["PROBE_ATEXIT"], "w").write("ran"))
+def typed(x: int): ...
 print(json.dumps({"argv": sys.argv, "file": __file__, "name": __name__, "spec": repr(__spec__), "path0": sys.path[0],
                   "cwd": os.getcwd(), "probe": os.environ.get("PROBE"), "gone": "PROBE_GONE" in os.environ,
-                  "torch_loaded": "torch" in sys.modules}), flush=True)
+                  "umask": oct(os.umask(0o22)), "annotation": repr(typed.__annotations__["x"]),
+                  "fds": sorted(os.listdir("/proc/self/fd")), "session": os.getsid(0) == os.getpid(),
+                  "signals": {s.name: str(signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD,
+                                                                          signal.SIGPIPE, signal.SIGHUP)},
+                  "omp": os.environ.get("OMP_NUM_THREADS"), "torch_loaded": "torch" in sys.modules}), flush=True)
 print("to stderr", file=sys.stderr, flush=True)
 mode = sys.argv[1]
 if mode == "raise":
@@ -49,27 +54,38 @@ def _env(tmp_path, **extra):
     return {**env, "PROBE": "yes", "PROBE_ATEXIT": str(tmp_path / "atexit"), **extra}
 
 
-@pytest.mark.parametrize("cold", [False, True], ids=["warm", "cold"])
-def test_a_command_sees_the_same_start_and_ends_the_same_way_warm_or_cold(probe, tmp_path, cold):
+def test_a_command_sees_the_same_start_and_ends_the_same_way_warm_or_cold(probe, tmp_path):
     os.environ["PROBE_GONE"] = "1"  # in the server's environment if it starts now; not in the command's
+    old_umask = os.umask(0o027)  # the caller's, which the command takes
     try:
-        done = warm.run([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path), capture_output=True,
-                        text=True, timeout=120, cold=cold)  # fmt: skip
+        seen = {}
+        for cold in (False, True):
+            done = warm.run([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path), capture_output=True,
+                            text=True, timeout=120, cold=cold)  # fmt: skip
+            assert done.returncode == 0, done.stderr
+            assert done.stderr == "to stderr\n"
+            assert (tmp_path / "atexit").read_text() == "ran", "the interpreter's normal exit ran the atexit handlers"
+            (tmp_path / "atexit").unlink()
+            seen[cold] = json.loads(done.stdout)
     finally:
         del os.environ["PROBE_GONE"]
-    assert done.returncode == 0, done.stderr
-    seen = json.loads(done.stdout)
-    assert seen == {"argv": ["train.py", "ok"], "file": str(probe / "train.py"), "name": "__main__", "spec": "None",
-                    "path0": str(probe), "cwd": str(probe), "probe": "yes", "gone": False,
-                    "torch_loaded": not cold}  # fmt: skip
-    assert done.stderr == "to stderr\n"
-    assert (tmp_path / "atexit").read_text() == "ran", "the interpreter's normal exit ran the atexit handlers"
+        os.umask(old_umask)
+    assert seen[False].pop("torch_loaded") and not seen[True].pop("torch_loaded"), "one warm start, one cold"
+    assert seen[False] == seen[True]
+    assert {k: seen[True][k] for k in ("argv", "file", "name", "spec", "path0", "cwd", "probe", "gone", "umask")} == {
+        "argv": ["train.py", "ok"], "file": str(probe / "train.py"), "name": "__main__", "spec": "None",
+        "path0": str(probe), "cwd": str(probe), "probe": "yes", "gone": False, "umask": "0o27"}  # fmt: skip
+    assert seen[True]["annotation"] == "<class 'int'>" and seen[True]["fds"] == ["0", "1", "2", "3"]
 
-    raised = warm.run([sys.executable, "train.py", "raise"], cwd=probe, env=_env(tmp_path), capture_output=True,
-                      text=True, timeout=120, cold=cold)  # fmt: skip
-    assert raised.returncode == 1 and raised.stderr.rstrip().endswith("RuntimeError: boom")
-    assert warm.run([sys.executable, "train.py", "exit2"], cwd=probe, env=_env(tmp_path), cold=cold,
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode == 2  # fmt: skip
+    for cold in (False, True):
+        raised = warm.run([sys.executable, "train.py", "raise"], cwd=probe, env=_env(tmp_path), capture_output=True,
+                          text=True, timeout=120, cold=cold)  # fmt: skip
+        assert raised.returncode == 1 and raised.stderr.rstrip().endswith("RuntimeError: boom")
+        assert warm.run([sys.executable, "train.py", "exit2"], cwd=probe, env=_env(tmp_path), cold=cold,
+                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode == 2  # fmt: skip
+        missing = warm.run([sys.executable, "nowhere/train.py"], cwd=probe, env=_env(tmp_path), capture_output=True,
+                           text=True, cold=cold)  # fmt: skip
+        assert missing.returncode == 2 and "can't open file" in missing.stderr
 
 
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)])
@@ -85,10 +101,20 @@ def test_a_warm_command_is_a_process_of_its_own_for_signals(probe, tmp_path, sig
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == code and out == ""
+    proc.kill()  # as Popen's: nothing once it has ended
+    assert proc.poll() == code
 
 
-def test_a_command_whose_kernels_or_interpreter_settings_differ_starts_cold(probe, tmp_path):
+def test_only_a_command_given_other_load_time_settings_starts_cold(probe, tmp_path):
     assert warm.SERVER.ensure()
+    os.environ["OMP_NUM_THREADS"] = "3"  # set in the worker after the server started, as cv2 sets LD_LIBRARY_PATH
+    try:
+        proc = warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path), stdout=subprocess.PIPE,
+                          text=True)  # fmt: skip
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        del os.environ["OMP_NUM_THREADS"]
+    assert isinstance(proc, warm.WarmProcess) and json.loads(out)["omp"] == "3", "warm, with the worker's setting"
     for extra in ({"ATEN_CPU_CAPABILITY": "default"}, {"PYTHONHASHSEED": "7"}, {"OMP_NUM_THREADS": "1"}):
         proc = warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path, **extra),
                           stdout=subprocess.PIPE, text=True)  # fmt: skip

@@ -8,8 +8,11 @@ directory, session and environment are the command's. It runs the script as ``py
 PyTorch's DataLoader forks its workers from an interpreter with the same libraries loaded in the same way.
 
 What differs from a cold start:
-- the libraries were loaded under the server's environment, so a command whose environment differs in a variable
-  read at load time (``AT_LOAD``: the interpreter's ``PYTHON*``, the CPU kernels', the thread pools') starts cold;
+- the libraries were loaded under the server's environment, so a command given an environment of its own that
+  differs from the server's in a variable read at load time (``AT_LOAD``: the interpreter's ``PYTHON*``, the CPU
+  kernels', the thread pools') starts cold. What libraries loaded in the test worker set in its environment while
+  the tests run (cv2 adds to ``LD_LIBRARY_PATH``) reaches the command's environment as it would a cold one's, but
+  does not make it cold: a user's shell has none of it;
 - the children of one server share its hash seed;
 - what a process does before those imports is not exercised. The tests of that (a bad value refused before the
   libraries load) call `subprocess` directly, and ``SWAP_TEST_COLD=1`` starts every command cold.
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import atexit
 import builtins
+import contextlib
 import importlib
 import importlib.machinery
 import json
@@ -35,6 +39,7 @@ import tempfile
 import threading
 import time
 import types
+import warnings
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,12 +47,15 @@ REPO = Path(__file__).resolve().parents[1]
 PRELOAD = ("torch", "lightning", "mlflow", "mlflow.store.tracking.sqlalchemy_store", "hydra", "omegaconf")
 SCRIPTS = {"train.py", "evaluate.py", "train_perception.py"}
 # Environment variables that the interpreter or the preloaded libraries read when they start or load.
-AT_LOAD_PREFIXES = ("PYTHON", "ATEN_", "ONEDNN_", "DNNL_", "OMP_", "MKL_", "KMP_", "OPENBLAS_", "TORCH", "PYTORCH_")
+AT_LOAD_PREFIXES = ("PYTHON", "ATEN_", "ONEDNN_", "DNNL_", "OMP_", "MKL_", "KMP_", "OPENBLAS_", "TORCH_", "PYTORCH_")
 AT_LOAD = {"LD_PRELOAD", "LD_LIBRARY_PATH", "MLFLOW_LOGGING_LEVEL", "MLFLOW_CONFIGURE_LOGGING"}
 
 
-def _at_load(env: dict[str, str]) -> dict[str, str]:
-    return {k: v for k, v in env.items() if k in AT_LOAD or k.startswith(AT_LOAD_PREFIXES)}
+def differs_at_load(env: dict[str, str]) -> list[str]:
+    """The load-time variables that a command's environment sets apart from both the test worker's own (what the
+    test asked for) and the server's."""
+    keys = {k for k in (*env, *os.environ, *SERVER.env) if k in AT_LOAD or k.startswith(AT_LOAD_PREFIXES)}
+    return sorted(k for k in keys if env.get(k) != os.environ.get(k) and env.get(k) != SERVER.env.get(k))
 
 
 # ---- the server ------------------------------------------------------------------------------------------------
@@ -63,13 +71,16 @@ def _recv_request(conn: socket.socket) -> tuple[dict, list[int]]:
     return json.loads(data), fds
 
 
-def _serve(path: str) -> tuple[dict, list[int]]:
+def _serve(path: str) -> tuple[dict, list[int], list]:
     """Preload, then fork a child per request; returns only in a child, with its request and stream fds."""
     # Lightning gives its logger a handler of its own when it loads before the root logger has one. An entry point
     # loads it after Hydra set up logging, so this stands in for Hydra's handlers until the child's Hydra replaces it.
     logging.getLogger().addHandler(logging.NullHandler())
-    for name in PRELOAD:
-        importlib.import_module(name)
+    # What the imports show under the filters in force (none today) is each command's to show, as a cold start's
+    # imports would: recorded here, shown again in every child.
+    with warnings.catch_warnings(record=True) as shown:
+        for name in PRELOAD:
+            importlib.import_module(name)
     sys.modules.setdefault("tests.warm", sys.modules[__name__])  # how bench.suite_cpu's hook tells a forked child
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
@@ -90,15 +101,25 @@ def _serve(path: str) -> tuple[dict, list[int]]:
             sys.exit(0)
         for key, _ in sel.select(timeout=1.0):
             if key.fileobj is listener:
-                conn, _ = listener.accept()
+                try:
+                    conn, _ = listener.accept()
+                except OSError:  # out of fds, say: that client's connect fails and it starts cold
+                    continue
+                fds: list[int] = []
                 try:
                     request, fds = _recv_request(conn)
-                except (ConnectionError, ValueError, OSError):
+                    if len(fds) != 3:
+                        raise ValueError(f"{len(fds)} stream fds, not 3")
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                    pid = os.fork()
+                except (ConnectionError, ValueError, OSError) as exc:  # the client starts that command cold
+                    with contextlib.suppress(OSError):
+                        conn.sendall(f"error {exc!r}\n".encode())
                     conn.close()
+                    for fd in fds:
+                        os.close(fd)
                     continue
-                sys.stdout.flush()
-                sys.stderr.flush()
-                pid = os.fork()
                 if pid == 0:
                     signal.set_wakeup_fd(-1)
                     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
@@ -109,7 +130,7 @@ def _serve(path: str) -> tuple[dict, list[int]]:
                     for other in children.values():
                         other.close()
                     conn.close()
-                    return request, fds
+                    return request, fds, shown
                 for fd in fds:
                     os.close(fd)
                 try:
@@ -132,26 +153,35 @@ def _serve(path: str) -> tuple[dict, list[int]]:
                 conn.close()
 
 
-def _become(request: dict, fds: list[int]) -> None:
-    """In the forked child: take the command's streams, session, directory, environment and argv, and run it."""
+def _become(request: dict, fds: list[int], shown: list) -> None:
+    """In the forked child: take the command's streams, session, umask, directory, environment and argv, and run
+    it."""
     if request["new_session"]:
         os.setsid()
     for target, fd in enumerate(fds):
         os.dup2(fd, target)
         os.close(fd)
+    os.umask(request["umask"])
+    for w in shown:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     os.chdir(request["cwd"])
     os.environ.clear()
     os.environ.update(request["env"])
     # As `python script.py` runs it: argv[0] as given, the script's folder first on the path, an absolute
     # __file__, and a fresh __main__ module (what multiprocessing's spawned children import again).
     script = os.path.abspath(request["argv"][1])
+    if not os.path.isfile(script):
+        print(f"{sys.executable}: can't open file {script!r}: [Errno 2] No such file or directory", file=sys.stderr)
+        sys.exit(2)
     sys.argv = [request["argv"][1], *request["argv"][2:]]
     sys.path[0] = os.path.dirname(script)
     main = types.ModuleType("__main__")
-    main.__file__, main.__builtins__, main.__spec__, main.__package__ = script, builtins, None, None
-    main.__loader__ = importlib.machinery.SourceFileLoader("__main__", script)
+    loader = importlib.machinery.SourceFileLoader("__main__", script)
+    main.__dict__.update(__file__=script, __builtins__=builtins, __spec__=None, __package__=None, __cached__=None,
+                         __loader__=loader)  # fmt: skip
     sys.modules["__main__"] = main
-    exec(compile(Path(script).read_bytes(), script, "exec"), main.__dict__)
+    # dont_inherit: not this module's `from __future__` flags (postponed annotations), which the script may not have
+    exec(compile(Path(script).read_bytes(), script, "exec", dont_inherit=True), main.__dict__)
 
 
 # ---- the client ------------------------------------------------------------------------------------------------
@@ -180,9 +210,11 @@ class Server:
                     stdout=subprocess.PIPE,
                     text=True,
                 )
-                if self._proc.stdout.readline().strip() != "ready":
-                    raise RuntimeError("the warm server did not start")
                 atexit.register(self.close)
+                if self._proc.stdout.readline().strip() != "ready":
+                    self.close()
+                    self._proc = None
+                    raise RuntimeError("the warm server did not start (its errors are on this worker's stderr)")
             return self._proc.poll() is None
 
     @property
@@ -232,17 +264,30 @@ class WarmProcess:
                 self.stdout = ours
             elif i == 2:
                 self.stderr = ours
-        request = {"argv": [str(a) for a in self.args], "cwd": str(cwd or os.getcwd()), "env": env,
-                   "new_session": bool(start_new_session)}  # fmt: skip
+        umask = os.umask(0)
+        os.umask(umask)
+        request = {"argv": [str(a) for a in self.args], "cwd": os.path.abspath(cwd or os.getcwd()), "env": env,
+                   "new_session": bool(start_new_session), "umask": umask}  # fmt: skip
         self._conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._buffer = b""
+        self._readers: list[threading.Thread] = []
+        self._output: dict[int, object] = {}
         try:
             self._conn.connect(SERVER.path)
             socket.send_fds(self._conn, [(json.dumps(request) + "\n").encode()], sent)
+            reply = self._read_line(None)
+            if reply.startswith("error"):
+                raise ConnectionError(f"the warm server could not start it: {reply}")
+            self.pid = int(reply)
+        except BaseException:
+            self._conn.close()
+            for f in (self.stdout, self.stderr):
+                if f is not None:
+                    f.close()
+            raise
         finally:
             for fd in to_close:
                 os.close(fd)
-        self._buffer = b""
-        self.pid = int(self._read_line(None))
 
     def _read_line(self, timeout: float | None) -> str | None:
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -279,27 +324,30 @@ class WarmProcess:
     def communicate(self, input=None, timeout: float | None = None):
         if input is not None:
             raise ValueError("input is not supported by the warm start")
-        out: dict[int, object] = {}
 
         def drain(i, f):
-            out[i] = f.read()
+            self._output[i] = f.read()
             f.close()
 
-        readers = [threading.Thread(target=drain, args=(i, f), daemon=True)
-                   for i, f in ((1, self.stdout), (2, self.stderr)) if f is not None]  # fmt: skip
-        for t in readers:
-            t.start()
+        if not self._readers:  # started once: a call after a timeout goes on with the same readers
+            self._readers = [threading.Thread(target=drain, args=(i, f), daemon=True)
+                             for i, f in ((1, self.stdout), (2, self.stderr)) if f is not None]  # fmt: skip
+            for t in self._readers:
+                t.start()
         deadline = None if timeout is None else time.monotonic() + timeout
-        for t in readers:
+        for t in self._readers:
             t.join(None if deadline is None else max(0.0, deadline - time.monotonic()))
             if t.is_alive():
                 raise subprocess.TimeoutExpired(self.args, timeout)
         self.wait(None if deadline is None else max(0.0, deadline - time.monotonic()))
-        return out.get(1), out.get(2)
+        return self._output.get(1), self._output.get(2)
 
     def send_signal(self, sig: int) -> None:
-        if self.returncode is None:
-            os.kill(self.pid, sig)
+        # As Popen's: nothing once the process has ended. The server reaps it at once, so its pid is free sooner
+        # than a cold process's, whose zombie holds it until waited for.
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
 
     def terminate(self) -> None:
         self.send_signal(signal.SIGTERM)
@@ -326,7 +374,7 @@ def warm_start_applies(args, env: dict[str, str], cold: bool) -> bool:
         and args[0] == sys.executable
         and Path(args[1]).name in SCRIPTS
         and SERVER.ensure()
-        and _at_load(env) == _at_load(SERVER.env)
+        and not differs_at_load(env)
     )
 
 
@@ -337,7 +385,12 @@ def Popen(args, *, cwd=None, env=None, stdin=None, stdout=None, stderr=None, tex
     if not warm_start_applies(args, env, cold):
         return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
                                 start_new_session=start_new_session)  # fmt: skip
-    return WarmProcess(args, cwd, env, stdin, stdout, stderr, text, start_new_session)
+    try:
+        return WarmProcess(args, cwd, env, stdin, stdout, stderr, text, start_new_session)
+    except ConnectionError as exc:  # the server could not fork it (or is gone): the same command, cold
+        warnings.warn(f"{exc}; starting {args[1]} cold", RuntimeWarning, stacklevel=2)
+        return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
+                                start_new_session=start_new_session)  # fmt: skip
 
 
 def run(args, *, cwd=None, env=None, capture_output=False, text=False, timeout=None, check=False, stdout=None,
@@ -348,9 +401,9 @@ def run(args, *, cwd=None, env=None, capture_output=False, text=False, timeout=N
     proc = Popen(args, cwd=cwd, env=env, stdout=stdout, stderr=stderr, text=text, cold=cold)
     try:
         out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired as exc:
         proc.kill()
-        proc.wait()
+        exc.stdout, exc.stderr = proc.communicate()
         raise
     done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     if check:
