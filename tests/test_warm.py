@@ -115,7 +115,10 @@ def test_only_a_command_given_other_load_time_settings_starts_cold(probe, tmp_pa
     finally:
         del os.environ["OMP_NUM_THREADS"]
     assert isinstance(proc, warm.WarmProcess) and json.loads(out)["omp"] == "3", "warm, with the worker's setting"
-    for extra in ({"ATEN_CPU_CAPABILITY": "default"}, {"PYTHONHASHSEED": "7"}, {"OMP_NUM_THREADS": "1"}):
+    # values that neither the worker nor the server has (the suite itself may run under ATEN_CPU_CAPABILITY=default)
+    aten = "default" if os.environ.get("ATEN_CPU_CAPABILITY") != "default" else "avx2"
+    for extra in ({"ATEN_CPU_CAPABILITY": aten}, {"PYTHONHASHSEED": "7"}, {"OMP_NUM_THREADS": "1"}):
+        assert all(os.environ.get(k) != v and warm.SERVER.env.get(k) != v for k, v in extra.items()), extra
         proc = warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path, **extra),
                           stdout=subprocess.PIPE, text=True)  # fmt: skip
         out, _ = proc.communicate(timeout=120)
