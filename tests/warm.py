@@ -54,9 +54,8 @@ AT_LOAD = {"LD_PRELOAD", "LD_LIBRARY_PATH", "MLFLOW_LOGGING_LEVEL", "MLFLOW_CONF
 def differs_at_load(env: dict[str, str]) -> list[str]:
     """The load-time variables that a command's environment sets apart from both the test worker's own (what the
     test asked for) and the server's."""
-    server = SERVER.env if SERVER.pid else os.environ  # a server not started yet will start with the worker's
-    keys = {k for k in (*env, *os.environ, *server) if k in AT_LOAD or k.startswith(AT_LOAD_PREFIXES)}
-    return sorted(k for k in keys if env.get(k) != os.environ.get(k) and env.get(k) != server.get(k))
+    keys = {k for k in (*env, *os.environ, *SERVER.env) if k in AT_LOAD or k.startswith(AT_LOAD_PREFIXES)}
+    return sorted(k for k in keys if env.get(k) != os.environ.get(k) and env.get(k) != SERVER.env.get(k))
 
 
 # ---- the server ------------------------------------------------------------------------------------------------
@@ -374,8 +373,8 @@ def warm_start_applies(args, env: dict[str, str], cold: bool) -> bool:
         and len(args) >= 2
         and args[0] == sys.executable
         and Path(args[1]).name in SCRIPTS
-        and not differs_at_load(env)  # before ensure(): a command that starts cold needs no server
         and SERVER.ensure()
+        and not differs_at_load(env)
     )
 
 
@@ -383,13 +382,15 @@ def Popen(args, *, cwd=None, env=None, stdin=None, stdout=None, stderr=None, tex
           cold=False):  # fmt: skip
     """`subprocess.Popen` for an entry point: forked from the warm server where that gives the same process."""
     env = dict(os.environ if env is None else env)
-    if warm_start_applies(args, env, cold):
-        try:
-            return WarmProcess(args, cwd, env, stdin, stdout, stderr, text, start_new_session)
-        except ConnectionError as exc:  # the server could not fork it (or is gone): the same command, cold
-            warnings.warn(f"{exc}; starting {args[1]} cold", RuntimeWarning, stacklevel=2)
-    return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
-                            start_new_session=start_new_session)  # fmt: skip
+    if not warm_start_applies(args, env, cold):
+        return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
+                                start_new_session=start_new_session)  # fmt: skip
+    try:
+        return WarmProcess(args, cwd, env, stdin, stdout, stderr, text, start_new_session)
+    except ConnectionError as exc:  # the server could not fork it (or is gone): the same command, cold
+        warnings.warn(f"{exc}; starting {args[1]} cold", RuntimeWarning, stacklevel=2)
+        return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
+                                start_new_session=start_new_session)  # fmt: skip
 
 
 def run(args, *, cwd=None, env=None, capture_output=False, text=False, timeout=None, check=False, stdout=None,
