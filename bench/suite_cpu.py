@@ -25,6 +25,8 @@ from pathlib import Path
 from src import REPO_ROOT
 
 LOG = "SWAP_SUITE_CPU_LOG"  # where the hook appends its lines; unset, the hook does nothing
+TEST_LOG = "SWAP_SUITE_CPU_TEST_LOG"  # where the plugin appends one line per test
+PLUGIN_MODULE = "swap_suite_cpu_plugin"
 LIBRARIES = ("lightning", "mlflow", "torch", "robosuite")
 TOP_TESTS = 25
 HOOK = f"""
@@ -45,6 +47,23 @@ if os.environ.get({LOG!r}):
 
     atexit.register(_log_exit)
 """
+PLUGIN = f"""
+import json, os, resource, time
+import pytest
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    start, r = time.monotonic(), resource.getrusage(resource.RUSAGE_SELF)
+    yield
+    end = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = end.ru_utime + end.ru_stime - r.ru_utime - r.ru_stime
+    line = json.dumps({{"test": item.nodeid, "worker": os.environ.get("PYTEST_XDIST_WORKER", ""), "end": time.time(),
+                        "wall_s": time.monotonic() - start, "worker_cpu_s": cpu}})
+    fd = os.open(os.environ[{TEST_LOG!r}], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    os.write(fd, (line + "\\n").encode())
+    os.close(fd)
+"""
 # What each kind of entry point imports before its first line of work: torch, Lightning, MLflow and its sqlite store.
 IMPORTS = {
     "train.py": "import src.training.run, src.training.entry, src.tracking.runs, mlflow.store.tracking.sqlalchemy_store",
@@ -58,10 +77,18 @@ def run_logged(cmd: list[str], log: Path, **kwargs) -> subprocess.Popen:
     hook_dir = log.parent / "hook"
     hook_dir.mkdir(exist_ok=True)
     (hook_dir / "sitecustomize.py").write_text(HOOK)
+    (hook_dir / f"{PLUGIN_MODULE}.py").write_text(PLUGIN)
     path = os.pathsep.join(p for p in (str(hook_dir), os.environ.get("PYTHONPATH", "")) if p)
-    proc = subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": path, LOG: str(log)}, **kwargs)
+    plugins = ",".join(p for p in (os.environ.get("PYTEST_PLUGINS", ""), PLUGIN_MODULE) if p)
+    env = {**os.environ, "PYTHONPATH": path, LOG: str(log), TEST_LOG: str(tests_log(log)), "PYTEST_PLUGINS": plugins}
+    proc = subprocess.Popen(cmd, env=env, **kwargs)
     proc.wait()
     return proc
+
+
+def tests_log(log: Path) -> Path:
+    """Where the plugin writes its lines, beside the processes' ``log``."""
+    return log.with_name(log.stem + ".tests.jsonl")
 
 
 def read_log(log: Path) -> list[dict]:
@@ -114,6 +141,29 @@ def summarise(records: list[dict], pytest_pid: int, costs: dict[str, float]) -> 
     }
 
 
+def waiting(test_records: list[dict], summary: dict) -> list[dict]:
+    """Per test, slowest first: its wall time, its worker's CPU, its started processes' CPU, and the wall time left
+    over, which is time on no CPU of its own (waiting on a process, a server, a job queue, a sleep) or spent in
+    processes that wrote no line (killed ones, servers)."""
+    rows = []
+    for t in test_records:
+        procs = summary["tests"].get(t["test"], {}).get("cpu_s", 0.0)
+        rows.append({**t, "processes_cpu_s": procs, "left_s": t["wall_s"] - t["worker_cpu_s"] - procs})
+    return sorted(rows, key=lambda r: -r["wall_s"])
+
+
+def per_worker(test_records: list[dict], started_at: float) -> dict[str, dict]:
+    """Per test worker: how many tests it ran, their wall time, and when its last one ended (seconds after
+    ``started_at``): a worker done long before the other shows tests packed badly across workers."""
+    out: dict[str, dict] = defaultdict(lambda: {"tests": 0, "busy_s": 0.0, "last_end_s": 0.0})
+    for t in test_records:
+        w = out[t.get("worker", "")]
+        w["tests"] += 1
+        w["busy_s"] += t["wall_s"]
+        w["last_end_s"] = max(w["last_end_s"], t.get("end", started_at) - started_at)
+    return dict(out)
+
+
 def children_cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
     return r.ru_utime + r.ru_stime
@@ -133,11 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "processes.jsonl"
-        start, cpu_before = time.monotonic(), children_cpu_s()
+        start, started_at, cpu_before = time.monotonic(), time.time(), children_cpu_s()
         cmd = [sys.executable, "-m", "pytest", "-n", os.environ.get("TEST_WORKERS", "2"), "--dist", "loadgroup", *argv]
         suite = run_logged(cmd, log, cwd=REPO_ROOT)
         wall, cpu = time.monotonic() - start, children_cpu_s() - cpu_before
-        records = read_log(log)
+        records, test_records = read_log(log), read_log(tests_log(log))
     measured = {script: import_cpu_s(script) for script in IMPORTS}
     costs = {script: statistics.median(v) for script, v in measured.items()}
     s = summarise(records, suite.pid, costs)
@@ -157,6 +207,21 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|")
     for name, t in list(s["tests"].items())[:TOP_TESTS]:
         print(f"| `{name}` | {t['count']} | {t['cpu_s']:.0f} | {t['imports_s']:.0f} |")
+    rows = waiting(test_records, s)
+    print(f"\nthe {TOP_TESTS} slowest tests (setup, call and teardown), and where their wall time went:\n")
+    print("| test | wall, s | its worker's CPU, s | its processes' CPU, s | left: waiting or unlogged, s |")
+    print("|---|---|---|---|---|")
+    for r in rows[:TOP_TESTS]:
+        print(f"| `{r['test']}` | {r['wall_s']:.1f} | {r['worker_cpu_s']:.1f} | {r['processes_cpu_s']:.1f} | "
+              f"{r['left_s']:.1f} |")  # fmt: skip
+    left = sum(max(r["left_s"], 0.0) for r in rows)
+    print(
+        f"\nall {len(rows)} tests: {sum(r['wall_s'] for r in rows):.0f} s of wall time in their workers, "
+        f"{sum(r['worker_cpu_s'] for r in rows):.0f} s of it the workers' CPU; {left:.0f} s left over"
+    )
+    for worker, w in sorted(per_worker(test_records, started_at).items()):
+        print(f"worker {worker or '(pytest)'}: {w['tests']} tests, {w['busy_s']:.0f} s in tests, its last done "
+              f"{w['last_end_s']:.0f} s after the start")  # fmt: skip
     return suite.returncode
 
 

@@ -114,3 +114,40 @@ def test_suite_cpu_charges_each_started_process_its_kinds_import_cost():
         "with_libraries": 0,
         "imports_s": 0,
     }
+
+
+def test_the_suite_cpu_plugin_times_each_test_and_the_summary_shows_what_was_left_waiting(tmp_path):
+    """bench.suite_cpu's pytest plugin writes one line per test with its wall time and its worker's CPU; `waiting`
+    subtracts the worker's and the started processes' CPU from the wall time."""
+    from bench.suite_cpu import read_log, run_logged, tests_log, waiting
+
+    (tmp_path / "test_x.py").write_text(
+        "import time\n\ndef test_sleeps():\n    time.sleep(0.5)\n\n"
+        "def test_spins():\n    t = time.process_time()\n    while time.process_time() - t < 0.3:\n        pass\n"
+    )
+    log = tmp_path / "processes.jsonl"
+    proc = run_logged([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_x.py"], log, cwd=tmp_path)
+    assert proc.returncode == 0
+    lines = {r["test"]: r for r in read_log(tests_log(log))}
+    assert set(lines) == {"test_x.py::test_sleeps", "test_x.py::test_spins"}
+    assert lines["test_x.py::test_sleeps"]["wall_s"] >= 0.5 > lines["test_x.py::test_sleeps"]["worker_cpu_s"] + 0.3
+    assert lines["test_x.py::test_spins"]["worker_cpu_s"] >= 0.3
+
+    summary = {"tests": {"a": {"cpu_s": 2.0}}}
+    rows = waiting([{"test": "b", "wall_s": 1.0, "worker_cpu_s": 1.0}, {"test": "a", "wall_s": 5.0, "worker_cpu_s": 1.0}],
+                   summary)  # fmt: skip
+    assert [(r["test"], r["processes_cpu_s"], r["left_s"]) for r in rows] == [("a", 2.0, 2.0), ("b", 0.0, 0.0)]
+
+
+def test_suite_cpu_tells_each_workers_busy_time_and_last_end():
+    from bench.suite_cpu import per_worker
+
+    records = [
+        {"test": "a", "worker": "gw0", "end": 110.0, "wall_s": 10.0},
+        {"test": "b", "worker": "gw0", "end": 130.0, "wall_s": 20.0},
+        {"test": "c", "worker": "gw1", "end": 105.0, "wall_s": 5.0},
+    ]
+    assert per_worker(records, started_at=100.0) == {
+        "gw0": {"tests": 2, "busy_s": 30.0, "last_end_s": 30.0},
+        "gw1": {"tests": 1, "busy_s": 5.0, "last_end_s": 5.0},
+    }
