@@ -406,3 +406,33 @@ def test_a_gpu_preset_where_torch_sees_no_gpu_is_refused_in_one_line(preset, tmp
     with pytest.raises(ConfigError, match="trainer.accelerator=gpu is not allowed here: torch sees no CUDA") as info:
         validate_train_config(compose_train([f"trainer={preset}"], tmp_path))
     assert "\n" not in str(info.value)
+
+
+def test_http_retries_are_bounded_unless_the_user_set_them(monkeypatch):
+    """Against a tracking server, train.py bounds MLflow's HTTP retries (src.tracking.store.HTTP_SETTINGS: a dead
+    server ends the run in about half a minute, not MLflow's many minutes); a value the user set is kept; against
+    a local store nothing is set. The end to end case, with a server killed mid-training, sets its own
+    (tests/test_mlflow.py)."""
+    from mlflow.environment_variables import MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR, MLFLOW_HTTP_REQUEST_MAX_RETRIES
+
+    from src.tracking.store import HTTP_SETTINGS, bound_http_retries
+
+    for key in HTTP_SETTINGS:
+        monkeypatch.delenv(key, raising=False)
+    bound_http_retries("sqlite:///x/mlflow.db")
+    assert not set(HTTP_SETTINGS) & set(os.environ)
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")
+    bound_http_retries("http://127.0.0.1:5000")
+    assert MLFLOW_HTTP_REQUEST_MAX_RETRIES.get() == 1, "the user's value"
+    assert MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR.get() == float(HTTP_SETTINGS["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"])
+    assert {k: os.environ[k] for k in HTTP_SETTINGS} == {**HTTP_SETTINGS, "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1"}
+    # bounded: a request to a dead server gives up after 1 + MAX_RETRIES tries of at most TIMEOUT seconds each, with
+    # backoffs of FACTOR * 2**n seconds between them
+    monkeypatch.delenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES")
+    bound_http_retries("https://tracking.example")
+    retries = int(os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"])
+    factor, timeout = (
+        float(os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"]),
+        int(os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"]),
+    )
+    assert (1 + retries) * timeout + sum(factor * 2**n for n in range(retries)) < 120
