@@ -296,8 +296,7 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path, store):
 def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_completes_it(tmp_path):
     """The server is killed after the first epoch: train.py ends within its bounded retries, with one line and
     exit 1, never a hang; with the server back, the same command and resume=true finishes the same run, every
-    epoch logged once. The killed run bounds its retries with MLflow's own variables, set as a user sets them
-    (fewer than train.py's defaults, which wait about 25 s here: test_http_retries_are_bounded_unless_the_user_set_them)."""
+    epoch logged once."""
     port = free_port()
     uri = f"http://127.0.0.1:{port}"
     args = [
@@ -316,9 +315,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
     ]
     store = backend_store(tmp_path)
     server = start_server(tmp_path, port, store)
-    retries = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "0.1"}
-    env = {**os.environ, **retries}
-    train = warm.Popen(args, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    train = warm.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
         run_id = None

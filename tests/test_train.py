@@ -411,8 +411,7 @@ def test_a_gpu_preset_where_torch_sees_no_gpu_is_refused_in_one_line(preset, tmp
 def test_http_retries_are_bounded_unless_the_user_set_them(monkeypatch):
     """Against a tracking server, train.py bounds MLflow's HTTP retries (src.tracking.store.HTTP_SETTINGS: a dead
     server ends the run in about half a minute, not MLflow's many minutes); a value the user set is kept; against
-    a local store nothing is set. The end to end case, with a server killed mid-training, sets its own
-    (tests/test_mlflow.py)."""
+    a local store nothing is set. The end to end case, with a server killed mid-training, is in tests/test_mlflow.py."""
     from mlflow.environment_variables import MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR, MLFLOW_HTTP_REQUEST_MAX_RETRIES
 
     from src.tracking.store import HTTP_SETTINGS, bound_http_retries
