@@ -261,9 +261,8 @@ def test_a_requeued_slurm_job_comes_back_into_its_own_run(tmp_path):
     try:
         last = tmp_path / "sweep" / "0" / "checkpoints" / "last.ckpt"
         wait_until(last.is_file, sweep, "the job's first checkpoint", timeout=300)
-        (job_id,) = subprocess.run(
-            ["squeue", "-h", "-o", "%i"], capture_output=True, text=True, check=True
-        ).stdout.split()
+        # This sweep's own job (the %j of its submitit folder): the queue may hold others' (another test's, a user's).
+        (job_id,) = [p.name for p in (tmp_path / "submitit").iterdir() if p.name.isdigit()]
         subprocess.run(["scontrol", "requeue", job_id], check=True)
         # SLURM holds a requeued job back (its begin time; this test took 3.7 min without this line): make it eligible now.
         for _ in range(120):
