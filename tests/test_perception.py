@@ -39,9 +39,7 @@ def test_the_color_detector_maps_rendered_frames_of_known_layouts_to_their_cells
     layouts = [((0, 0), (9, 9)), ((9, 0), (0, 9))]
     layouts += [tuple((int(c) // 10, int(c) % 10) for c in rng.choice(100, 2, replace=False)) for _ in range(18)]
     for a, b in layouts:
-        scene.move_cube("A", a)
-        scene.move_cube("B", b)
-        scene.sim.forward()
+        scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
         found = detect(camera.frame())
         assert found.readable, (a, b, found.why())
         assert found.cells == {"A": a, "B": b}

@@ -206,6 +206,25 @@ def test_pick_and_place_reach_full_grid(env, rows):
             _pick_with_neighbour_then_place(env, (x, y), rng, (x, y))
 
 
+def test_cubes_moved_together_are_computed_once_and_never_inside_each_other(env, monkeypatch):
+    """A is put where B rests, and B elsewhere, in one move: the scene is computed once, with the cubes apart. (Put
+    down one at a time, A inside B aborted MuJoCo's box-box collision in 10 of 2,000 tries: docs/perception.md.)"""
+    env.reset_to((4, 4), (6, 6), (0, 9))
+    _settle(env)
+    apart = []
+
+    def centres_apart():
+        a, b = (env.sim.data.get_joint_qpos(env.cube_object(c).joints[0])[:3] for c in ("A", "B"))
+        apart.append(float(np.linalg.norm(a - b)))
+
+    forward = env.sim.forward
+    monkeypatch.setattr(env.sim, "forward", lambda: (centres_apart(), forward()))
+    env.move_cubes({"A": ((6, 6), (0.003, -0.002), 30.0), "B": ((2, 2), (0.0, 0.0), 0.0)})
+    monkeypatch.undo()
+    assert len(apart) == 1 and apart[0] > 4 * env.cube_half_size, apart
+    assert env.world_to_cell(env.cube_pose("A").pos) == (6, 6) and env.world_to_cell(env.cube_pose("B").pos) == (2, 2)
+
+
 def test_a_grasp_turn_towards_the_wrists_stop_is_flipped_half_a_turn(env):
     env.reset_to((2, 2), (6, 6), (0, 9))
     model, data = env.sim.model, env.sim.data

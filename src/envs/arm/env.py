@@ -310,10 +310,9 @@ class ArmEnv:
         """`world.disturb` on the observed state; a moved cube is lifted to its new cell at rest."""
         before = self.state
         after, moved = world.disturb(before, self.rng, self.failures)
-        if moved:  # one cube, or with goal disturbances maybe both
-            for label, cell, was in (("A", after.a, before.a), ("B", after.b, before.b)):
-                if cell != was:
-                    self.scene.move_cube(label, cell)
+        if moved:  # one cube, or with goal disturbances maybe both (together: one may go where the other was)
+            cells = (("A", after.a, before.a), ("B", after.b, before.b))
+            self.scene.move_cubes({label: (cell, (0.0, 0.0), 0.0) for label, cell, was in cells if cell != was})
             self._seen = self.observer()
         return moved
 

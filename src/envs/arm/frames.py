@@ -151,9 +151,10 @@ class FrameRenderer:
         geoms = seg[..., 1][seg[..., 0] == 5]  # mjOBJ_GEOM
         return {label: int(np.isin(geoms, list(ids)).sum()) for label, ids in self.cube_geoms.items()}
 
-    def _place(self, spec: FrameSpec, label: str, cell, rng: np.random.Generator) -> None:
+    @staticmethod
+    def _placement(spec: FrameSpec, cell, rng: np.random.Generator) -> tuple:
         offset = rng.uniform(-spec.nudge, spec.nudge, 2)
-        self.scene.move_cube(label, cell, offset=offset, yaw_deg=rng.uniform(-spec.turn_deg, spec.turn_deg))
+        return cell, offset, rng.uniform(-spec.turn_deg, spec.turn_deg)
 
     def render(self, spec: FrameSpec, n: int, seed) -> dict[str, np.ndarray]:
         """``n`` frames of ``spec`` (of this renderer's `scene_key`) from ``seed``: images (n, size, size, 3) uint8,
@@ -175,8 +176,8 @@ class FrameRenderer:
             self._restore()
             start, a, b = random_layout(rng, s.grid_size)
             scene.mark_key_cells(start)
-            self._place(s, "A", a, rng)
-            self._place(s, "B", b, rng)
+            # Both at once: A's cell may be where B rests in the state every frame starts from (`move_cubes`).
+            scene.move_cubes({label: self._placement(s, cell, rng) for label, cell in (("A", a), ("B", b))})
             if lifted[i] >= 0:  # far off the table, under the floor: nothing of it in view, and on no cell
                 obj = scene.cube_object(("A", "B")[lifted[i]])
                 scene.sim.data.set_joint_qpos(obj.joints[0], np.array([5.0, 5.0, -1.0, 1.0, 0.0, 0.0, 0.0]))

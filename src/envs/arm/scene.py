@@ -575,7 +575,14 @@ class SwapCubes(ManipulationEnv):
     def move_cube(self, cube, cell: Cell, offset=(0.0, 0.0), yaw_deg: float = 0.0) -> None:
         """Put a resting cube on ``cell`` at rest, as a person would (a disturbance); the arm is not stepped.
         ``offset`` (m, x and y from the cell's centre) and ``yaw_deg`` place it as a placed cube may come to rest."""
-        self._put_cube(self.cube_object(cube), cell, offset, yaw_deg)
+        self.move_cubes({cube: (cell, offset, yaw_deg)})
+
+    def move_cubes(self, placements: dict) -> None:
+        """`move_cube` for several cubes at once, ``{cube: (cell, offset, yaw_deg)}``: all are put down before the
+        one forward, so that no cube is computed inside another's old place, where MuJoCo's box-box collision can
+        abort the process (docs/perception.md)."""
+        for cube, (cell, offset, yaw_deg) in placements.items():
+            self._put_cube(self.cube_object(cube), cell, offset, yaw_deg)
         self.sim.forward()
 
     def _put_cube(self, obj: BoxObject, cell: Cell, offset=(0.0, 0.0), yaw_deg: float = 0.0) -> None:
