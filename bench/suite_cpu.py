@@ -143,8 +143,8 @@ def summarise(records: list[dict], pytest_pid: int, costs: dict[str, float]) -> 
 
 def waiting(test_records: list[dict], summary: dict) -> list[dict]:
     """Per test, slowest first: its wall time, its worker's CPU, its started processes' CPU, and the wall time left
-    over, which is time on no CPU of its own (waiting on a process, a server, a job queue, a sleep) or spent in
-    processes that wrote no line (killed ones, servers)."""
+    over: time its work waited (on a server, a job queue, a sleep, or for a core while the other worker's work had
+    both), or spent in processes that wrote no line (killed ones, servers)."""
     rows = []
     for t in test_records:
         procs = summary["tests"].get(t["test"], {}).get("cpu_s", 0.0)
