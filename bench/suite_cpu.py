@@ -54,10 +54,10 @@ import pytest
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
-    start, r = time.monotonic(), resource.getrusage(resource.RUSAGE_SELF)
+    start, before = time.monotonic(), resource.getrusage(resource.RUSAGE_SELF)
     yield
     end = resource.getrusage(resource.RUSAGE_SELF)
-    cpu = end.ru_utime + end.ru_stime - r.ru_utime - r.ru_stime
+    cpu = end.ru_utime + end.ru_stime - before.ru_utime - before.ru_stime
     line = json.dumps({{"test": item.nodeid, "worker": os.environ.get("PYTEST_XDIST_WORKER", ""), "end": time.time(),
                         "wall_s": time.monotonic() - start, "worker_cpu_s": cpu}})
     fd = os.open(os.environ[{TEST_LOG!r}], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
@@ -144,7 +144,8 @@ def summarise(records: list[dict], pytest_pid: int, costs: dict[str, float]) -> 
 def waiting(test_records: list[dict], summary: dict) -> list[dict]:
     """Per test, slowest first: its wall time, its worker's CPU, its started processes' CPU, and the wall time left
     over: time its work waited (on a server, a job queue, a sleep, or for a core while the other worker's work had
-    both), or spent in processes that wrote no line (killed ones, servers)."""
+    both), or spent in processes that wrote no line (killed ones, servers). It is negative where the test's
+    processes ran in parallel, or where a process that served several tests was charged to the one that started it."""
     rows = []
     for t in test_records:
         procs = summary["tests"].get(t["test"], {}).get("cpu_s", 0.0)
@@ -214,10 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows[:TOP_TESTS]:
         print(f"| `{r['test']}` | {r['wall_s']:.1f} | {r['worker_cpu_s']:.1f} | {r['processes_cpu_s']:.1f} | "
               f"{r['left_s']:.1f} |")  # fmt: skip
-    left = sum(max(r["left_s"], 0.0) for r in rows)
     print(
-        f"\nall {len(rows)} tests: {sum(r['wall_s'] for r in rows):.0f} s of wall time in their workers, "
-        f"{sum(r['worker_cpu_s'] for r in rows):.0f} s of it the workers' CPU; {left:.0f} s left over"
+        f"\nall {len(rows)} tests: {sum(r['wall_s'] for r in rows):.0f} s of wall time in their workers; the workers' "
+        f"CPU {sum(r['worker_cpu_s'] for r in rows):.0f} s, their processes' {sum(r['processes_cpu_s'] for r in rows):.0f} s, "
+        f"left over {sum(r['left_s'] for r in rows):.0f} s"
     )
     for worker, w in sorted(per_worker(test_records, started_at).items()):
         print(f"worker {worker or '(pytest)'}: {w['tests']} tests, {w['busy_s']:.0f} s in tests, its last done "

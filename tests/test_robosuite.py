@@ -213,12 +213,12 @@ def test_cubes_moved_together_are_computed_once_and_never_inside_each_other(env,
     _settle(env)
     apart = []
 
-    def centres_apart():
+    def record_centre_distance():
         a, b = (env.sim.data.get_joint_qpos(env.cube_object(c).joints[0])[:3] for c in ("A", "B"))
         apart.append(float(np.linalg.norm(a - b)))
 
     forward = env.sim.forward
-    monkeypatch.setattr(env.sim, "forward", lambda: (centres_apart(), forward()))
+    monkeypatch.setattr(env.sim, "forward", lambda: (record_centre_distance(), forward()))
     env.move_cubes({"A": ((6, 6), (0.003, -0.002), 30.0), "B": ((2, 2), (0.0, 0.0), 0.0)})
     monkeypatch.undo()
     assert len(apart) == 1 and apart[0] > 4 * env.cube_half_size, apart

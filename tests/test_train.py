@@ -410,14 +410,15 @@ def test_a_gpu_preset_where_torch_sees_no_gpu_is_refused_in_one_line(preset, tmp
 
 def test_http_retries_are_bounded_unless_the_user_set_them(monkeypatch):
     """Against a tracking server, train.py bounds MLflow's HTTP retries (src.tracking.store.HTTP_SETTINGS: a dead
-    server ends the run in about half a minute, not MLflow's many minutes); a value the user set is kept; against
+    server ends the run within about a minute, not MLflow's many minutes); a value the user set is kept; against
     a local store nothing is set. The end to end case, with a server killed mid-training, is in tests/test_mlflow.py."""
     from mlflow.environment_variables import MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR, MLFLOW_HTTP_REQUEST_MAX_RETRIES
 
     from src.tracking.store import HTTP_SETTINGS, bound_http_retries
 
-    for key in HTTP_SETTINGS:
-        monkeypatch.delenv(key, raising=False)
+    for key in HTTP_SETTINGS:  # unset, and put back as they were afterwards (bound_http_retries sets os.environ)
+        monkeypatch.setenv(key, "")
+        monkeypatch.delenv(key)
     bound_http_retries("sqlite:///x/mlflow.db")
     assert not set(HTTP_SETTINGS) & set(os.environ)
     monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "1")
@@ -434,4 +435,4 @@ def test_http_retries_are_bounded_unless_the_user_set_them(monkeypatch):
         float(os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"]),
         int(os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"]),
     )
-    assert (1 + retries) * timeout + sum(factor * 2**n for n in range(retries)) < 120
+    assert (1 + retries) * timeout + sum(factor * 2**n for n in range(retries)) <= 90
