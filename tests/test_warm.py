@@ -41,6 +41,12 @@ if mode == "sleep":
 """
 
 
+@pytest.fixture(autouse=True)
+def warm_start_on(monkeypatch):
+    """These tests are of the warm start itself: on even where the suite runs every other command cold."""
+    monkeypatch.delenv("SWAP_TEST_COLD", raising=False)
+
+
 @pytest.fixture
 def probe(tmp_path):
     folder = tmp_path / "app"
