@@ -23,8 +23,9 @@ eval:
   disturb_p: 0.0
   max_steps: 100
   seed: 0
-  # Processes for the episodes, each with its own env; results do not depend on it. null: every core on the
-  # arm, one on the grid (its episodes take microseconds).
+  # Processes for the episodes, each with its own env; results do not depend on it. null: every core this
+  # process may use on the arm (its CPU affinity: a SLURM allocation, taskset), one on the grid (its episodes
+  # take microseconds).
   workers: null
   # Policies evaluated on the same seeded episodes as the checkpoint: expert (oracle), pddl (FF-Replan).
   baselines: [expert, pddl]

@@ -17,8 +17,9 @@ defaults:
 
 task_name: train
 seed: 0
-# Torch intra-op threads; null = all cores. 1 by default: batch-4 steps are too small to split
-# (docs/benchmarks.md), and parallel sweep jobs do not oversubscribe the cores. Large-batch recipes set null.
+# Torch intra-op threads; null = every core this process may use (its CPU affinity: a SLURM allocation, taskset).
+# 1 by default: batch-4 steps are too small to split (docs/benchmarks.md), and parallel sweep jobs do not
+# oversubscribe the cores. Large-batch recipes set null.
 threads: 1
 # Continue an interrupted run: resume=true finds the newest unfinished run with this same config
 # (under paths.resume_search_dirs); ckpt_path=<.../last.ckpt> names one. Either continues the

@@ -331,6 +331,25 @@ def arm_env():
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="this OS keeps no CPU affinity")
+def test_arm_workers_null_are_the_cores_this_process_may_use(arm_env, tmp_path):
+    """``eval.workers: null`` on the arm is one worker per core the process may run on (its CPU affinity), not per
+    core of the machine: on one allowed core the episodes run here, with no pool (the calling thread's affinity is
+    narrowed for the check, then put back)."""
+    from omegaconf import OmegaConf
+
+    from src.evaluation.run import episode_pool
+
+    cfg = OmegaConf.create({"eval": {"workers": None}})
+    mask = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(mask)})
+    try:
+        assert episode_pool(cfg, arm_env, {}, tmp_path) is None
+    finally:
+        os.sched_setaffinity(0, mask)
+
+
+@pytest.mark.slow
 def test_arm_env_follows_the_grid_contract(arm_env):
     """The same layout as the grid world for a seed, and injected failures reported as the grid reports them."""
     from src.envs.grid import GridWorld

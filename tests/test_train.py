@@ -436,3 +436,23 @@ def test_http_retries_are_bounded_unless_the_user_set_them(monkeypatch):
         int(os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"]),
     )
     assert (1 + retries) * timeout + sum(factor * 2**n for n in range(retries)) <= 90
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="this OS keeps no CPU affinity")
+def test_threads_null_is_the_cores_this_process_may_use_not_the_machines():
+    """``threads: null`` means every core the process may run on: its CPU affinity (a SLURM job's allocation,
+    taskset), not ``os.cpu_count()``, which counts the node's every core. The calling thread's affinity is narrowed to
+    one core for the check, then put back."""
+    from src.config.cores import usable_cores
+    from src.training.run import set_threads
+
+    mask, threads = os.sched_getaffinity(0), torch.get_num_threads()
+    os.sched_setaffinity(0, {min(mask)})
+    try:
+        assert usable_cores() == 1
+        assert set_threads(None) == 1 and torch.get_num_threads() == 1
+        assert set_threads(2) == 2
+    finally:
+        os.sched_setaffinity(0, mask)
+        torch.set_num_threads(threads)
+    assert usable_cores() == len(mask)

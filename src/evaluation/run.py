@@ -7,7 +7,6 @@ same seeded episodes (`evaluate_policy`), sweep, write the reports, log the run.
 from __future__ import annotations
 
 import logging
-import os
 import signal
 from dataclasses import replace
 from pathlib import Path
@@ -17,6 +16,7 @@ import torch
 from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf
 
+from src.config.cores import usable_cores
 from src.config.errors import ConfigError
 from src.envs.base import EnvConfigError
 from src.evaluation.evaluate import evaluate_batch, evaluate_policy
@@ -115,7 +115,7 @@ def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> Episode
     episodes take microseconds (a process would cost more than it saves)."""
     workers = cfg.eval.get("workers")
     if workers is None:
-        workers = (os.cpu_count() or 1) if env.name != "grid" else 1
+        workers = usable_cores() if env.name != "grid" else 1
     if workers <= 1:
         return None
     recipes = {}
@@ -135,7 +135,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     validate_eval_config(cfg)
     planner = load_planner(cfg.checkpoint, cfg)
     extra = {label: load_planner(path, cfg) for label, path in (cfg.eval.compare_checkpoints or {}).items()}
-    threads = cfg.threads or os.cpu_count() or 1
+    threads = cfg.threads or usable_cores()
     torch.set_num_threads(threads)
     # The planner's hot path is NumPy: keep BLAS on the same thread budget (latency is per thread).
     from threadpoolctl import threadpool_limits

@@ -15,6 +15,7 @@ from omegaconf import DictConfig, open_dict
 
 from src.callbacks.lifecycle import EndWithParentProcess
 from src.callbacks.timing import FIT_SECONDS, FitTimer
+from src.config.cores import usable_cores
 from src.config.errors import ConfigError
 from src.tracking.runs import (
     SigtermInterrupts,
@@ -31,7 +32,7 @@ log = logging.getLogger(__name__)
 
 
 def set_threads(threads: int | None) -> int:
-    n = threads or os.cpu_count() or 1
+    n = threads or usable_cores()
     torch.set_num_threads(n)
     return n
 
