@@ -142,14 +142,17 @@ def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_che
 
 
 def test_the_batched_network_runs_on_the_device_asked_and_cuda_without_a_gpu_is_refused(tiny_checkpoint, tmp_path):
-    """eval.device: the CPU (what auto means without a GPU) gives the default's numbers; cuda where torch sees
-    none is one line before anything runs. On a GPU machine, auto puts the batched network there."""
+    """eval.device: auto gives the numbers of the device it stands for (the CPU without a GPU; on a GPU machine it
+    puts the batched network there, whose rounding is the GPU's); cuda where torch sees none is one line before
+    anything runs."""
     import torch
 
     from src.evaluation.run import eval_device
 
+    resolved = eval_device("auto")
+    assert resolved == ("cuda" if torch.cuda.is_available() else "cpu")
     runs = {}
-    for device in ("auto", "cpu"):
+    for device in ("auto", resolved):
         cfg = compose_eval(
             [
                 f"checkpoint={tiny_checkpoint}",
@@ -162,9 +165,9 @@ def test_the_batched_network_runs_on_the_device_asked_and_cuda_without_a_gpu_is_
             tmp_path / device,
         )
         runs[device] = run_evaluation(cfg)["lstm"]
-    assert runs["auto"]["success_rate"] == runs["cpu"]["success_rate"]
-    assert runs["auto"]["failure_contexts"] == runs["cpu"]["failure_contexts"]
-    assert eval_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert runs["auto"]["episodes"] == 200
+    assert runs["auto"]["success_rate"] == runs[resolved]["success_rate"]
+    assert runs["auto"]["failure_contexts"] == runs[resolved]["failure_contexts"]
     if not torch.cuda.is_available():
         cfg = compose_eval([f"checkpoint={tiny_checkpoint}", "eval.device=cuda", "~logger"], tmp_path / "cuda")
         with pytest.raises(ConfigError, match=r"eval\.device=cuda is not allowed here: torch sees no CUDA device"):

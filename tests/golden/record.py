@@ -43,7 +43,9 @@ MACHINE_METRICS = ("time/", "system/")
 TRAIN_OVERRIDES = ("debug=tiny", "seed=3", "data.n_train=3000", "data.n_val=200", "trainer.max_epochs=6",
                    "data.batch_size=16", "model.optimizer.lr=0.01", "logger.experiment_name=golden")  # fmt: skip
 EVALUATIONS = {"eval_grid": [], "eval_grid_batched": ["eval.batched=true"]}
-EVAL_OVERRIDES = ("eval.episodes=300", "eval.baselines=[expert]", "eval.seed=5")
+# On the CPU wherever the tests run, as the training is (trainer.accelerator=cpu): where torch sees a GPU,
+# eval.device=auto would put the batched network there, whose rounding no record is of.
+EVAL_OVERRIDES = ("eval.episodes=300", "eval.baselines=[expert]", "eval.seed=5", "eval.device=cpu")
 # How far the fixed-seed run's final validation accuracies may move across instruction sets: about twice the
 # widest spread of any epoch over seven records (0.035 and 0.051: docs/reproducibility.md). Its losses and
 # sequence accuracy spread wider (0.15 for val/seq_acc), so they are checked on one machine only.
