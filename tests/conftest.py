@@ -20,6 +20,16 @@ from src.config.resolvers import register_resolvers
 
 register_resolvers()
 
+# The suite runs as from a clean shell, whatever the user's sets (tests/test_train.py checks that train.py itself
+# ignores MLflow's variables). Inside a SLURM job, Lightning would take the job's SLURM_* for the tests' own
+# processes (two DDP ranks, both rank 0); MLflow's variables would point the tests' servers at the user's artifact
+# store or registry; a proxy without 127.0.0.1 in NO_PROXY would carry the tests' traffic to their local servers.
+for _key in [k for k in os.environ if k.startswith(("SLURM_", "MLFLOW_"))]:
+    del os.environ[_key]
+for _key in ("NO_PROXY", "no_proxy"):
+    _hosts = [h.strip() for h in os.environ.get(_key, "").split(",") if h.strip()]
+    os.environ[_key] = ",".join(dict.fromkeys([*_hosts, "127.0.0.1", "localhost"]))
+
 REPO = Path(__file__).resolve().parents[1]
 
 

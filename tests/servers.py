@@ -35,7 +35,10 @@ def wait_http(url: str, proc, timeout: float = 90) -> None:
 
 
 def server_env(**extra) -> dict:
-    return {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
+    """The environment of a server the tests start: MLflow's own variables only as ``extra`` gives them (MLflow
+    itself sets some in the test worker, such as ``MLFLOW_TRACKING_URI`` to the last store it was given)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+    return {**env, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}", **extra}
 
 
 def backend_store(tmp: Path, name: str = "mlflow") -> str:

@@ -19,6 +19,11 @@ from tests import warm
 from tests.conftest import REPO, compose_train
 from tests.helpers import EPOCH_SLEEP, FAULT, wait_until
 
+# The SLURM tests submit real jobs, requeue one and read the queue: on a cluster of the suite's own only (CI starts
+# one, `bash .ci/slurm.sh start`, and sets SWAP_TEST_SLURM=1), never a shared cluster that a login node reaches.
+SLURM_TEST_CLUSTER = bool(os.environ.get("SWAP_TEST_SLURM")) and shutil.which("sbatch") is not None
+SLURM_SKIP = "submits SLURM jobs: SWAP_TEST_SLURM=1 on a cluster of its own (bash .ci/slurm.sh start, as root)"
+
 TINY = [
     "debug=tiny",
     "data.n_train=16",
@@ -181,7 +186,7 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("sbatch") is None, reason="needs a SLURM cluster: bash .ci/slurm.sh start (as root)")
+@pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
 def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
     """hparams_search=optuna with n_jobs=3 through a real SLURM controller (.ci/slurm.sh starts one in CI): three
     trials of one study at once, the study in a database (PostgreSQL in CI), each trial a SLURM job logging to a
@@ -235,7 +240,7 @@ def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_st
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("sbatch") is None, reason="needs a SLURM cluster: bash .ci/slurm.sh start (as root)")
+@pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
 @pytest.mark.usefixtures("seeded_store")
 def test_a_requeued_slurm_job_comes_back_into_its_own_run(tmp_path):
     """`scontrol requeue` in mid-fit: SLURM stops the job and runs it again, and the job goes on from its own
