@@ -111,19 +111,31 @@ def test_a_warm_command_is_a_process_of_its_own_for_signals(probe, tmp_path, sig
     assert proc.poll() == code
 
 
+def _neither_has(key: str, *candidates: str) -> str:
+    """A value of ``key`` that neither this worker nor its server has (the suite may run under
+    ATEN_CPU_CAPABILITY=default, a user's shell may set OMP_NUM_THREADS=1)."""
+    return next(v for v in candidates if v not in (os.environ.get(key), warm.SERVER.env.get(key)))
+
+
 def test_only_a_command_given_other_load_time_settings_starts_cold(probe, tmp_path):
     assert warm.SERVER.ensure()
-    os.environ["OMP_NUM_THREADS"] = "3"  # set in the worker after the server started, as cv2 sets LD_LIBRARY_PATH
+    before, omp = os.environ.get("OMP_NUM_THREADS"), _neither_has("OMP_NUM_THREADS", "3", "5")
+    os.environ["OMP_NUM_THREADS"] = omp  # set in the worker after the server started, as cv2 sets LD_LIBRARY_PATH
     try:
         proc = warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path), stdout=subprocess.PIPE,
                           text=True)  # fmt: skip
         out, _ = proc.communicate(timeout=120)
     finally:
-        del os.environ["OMP_NUM_THREADS"]
-    assert isinstance(proc, warm.WarmProcess) and json.loads(out)["omp"] == "3", "warm, with the worker's setting"
-    # values that neither the worker nor the server has (the suite itself may run under ATEN_CPU_CAPABILITY=default)
-    aten = "default" if os.environ.get("ATEN_CPU_CAPABILITY") != "default" else "avx2"
-    for extra in ({"ATEN_CPU_CAPABILITY": aten}, {"PYTHONHASHSEED": "7"}, {"OMP_NUM_THREADS": "1"}):
+        if before is None:
+            del os.environ["OMP_NUM_THREADS"]
+        else:
+            os.environ["OMP_NUM_THREADS"] = before
+    assert isinstance(proc, warm.WarmProcess) and json.loads(out)["omp"] == omp, "warm, with the worker's setting"
+    for extra in (
+        {"ATEN_CPU_CAPABILITY": _neither_has("ATEN_CPU_CAPABILITY", "default", "avx2")},
+        {"PYTHONHASHSEED": _neither_has("PYTHONHASHSEED", "7", "8")},
+        {"OMP_NUM_THREADS": _neither_has("OMP_NUM_THREADS", "1", "2")},
+    ):
         assert all(os.environ.get(k) != v and warm.SERVER.env.get(k) != v for k, v in extra.items()), extra
         proc = warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=_env(tmp_path, **extra),
                           stdout=subprocess.PIPE, text=True)  # fmt: skip

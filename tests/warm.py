@@ -201,6 +201,9 @@ class Server:
         with self._lock:
             if self._proc is None:
                 self._dir = tempfile.mkdtemp(prefix="warm-")
+                if len(os.fsencode(self._dir)) > 90:  # a socket's path is at most 104-108 bytes (a long TMPDIR)
+                    os.rmdir(self._dir)
+                    self._dir = tempfile.mkdtemp(prefix="warm-", dir="/tmp")
                 self.path = os.path.join(self._dir, "socket")
                 self.env = dict(os.environ)
                 self._proc = subprocess.Popen(
