@@ -456,3 +456,23 @@ def test_threads_null_is_the_cores_this_process_may_use_not_the_machines():
         os.sched_setaffinity(0, mask)
         torch.set_num_threads(threads)
     assert usable_cores() == len(mask)
+
+
+def test_a_run_goes_to_its_configured_store_whatever_mlflow_variables_the_shell_sets(tmp_path, monkeypatch):
+    """A user's shell may point MLflow elsewhere (a team server, a registry, an experiment, a run of its own): the
+    run, its experiment and its registered model go where ``logger.*`` says, and nothing is sent to the shell's
+    server (nothing listens on port 9)."""
+    for key, value in {
+        "MLFLOW_TRACKING_URI": "http://127.0.0.1:9",
+        "MLFLOW_REGISTRY_URI": "http://127.0.0.1:9",
+        "MLFLOW_EXPERIMENT_NAME": "someone-elses",
+        "MLFLOW_RUN_ID": "0" * 32,
+    }.items():
+        monkeypatch.setenv(key, value)
+    cfg = compose_train(["debug=tiny", "logger.system_metrics=false", "logger.register_model=shell-check"], tmp_path)
+    metrics = run_training(cfg)
+    client = MlflowClient(cfg.logger.tracking_uri, registry_uri=cfg.logger.tracking_uri)
+    run = client.get_run(metrics["run_id"])
+    assert run.info.status == "FINISHED" and run.info.run_id != "0" * 32
+    assert client.get_experiment(run.info.experiment_id).name == cfg.logger.experiment_name
+    assert [v.run_id for v in client.search_model_versions("name='shell-check'")] == [run.info.run_id]
