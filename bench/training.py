@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import copy
-import os
 import statistics
 import time
 
 import torch
 
 from bench.common import Recorder, compose
+from src.config.cores import usable_cores
 from src.models.metrics import step_stats
 from src.training.builder import build
 
@@ -25,7 +25,7 @@ def run(record: Recorder, epochs: int = 3, rounds: int = 3) -> None:
     import lightning as L
 
     cfg = compose(["experiment=paper"])  # the paper's data, network and optimizer; the Trainer is built here
-    threads = cfg.threads or os.cpu_count()
+    threads = cfg.threads or usable_cores()
     torch.set_num_threads(threads)
     _, dm, template = build(cfg)
     dm.setup()

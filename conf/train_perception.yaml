@@ -14,7 +14,7 @@ defaults:
 
 task_name: train_perception
 seed: 0
-# null: all cores (batches of 64 frames are worth splitting).
+# null: every core this process may use (batches of 64 frames are worth splitting).
 threads: null
 resume: false
 ckpt_path: null

@@ -120,6 +120,21 @@ def _runs(tmp: Path, experiment: str):
     return client.search_runs([client.get_experiment_by_name(experiment).experiment_id])
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="this OS keeps no CPU affinity")
+def test_the_processes_launchers_n_jobs_minus_one_is_the_cores_this_process_may_use():
+    """``hydra.launcher.n_jobs=-1`` runs one job per core the sweep may use (its CPU affinity: a SLURM allocation,
+    taskset), not per core of the machine (the calling thread's affinity is narrowed for the check, then put back)."""
+    from hydra_plugins.swap_cubes_launcher.processes_launcher import ProcessesLauncher
+
+    mask = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(mask)})
+    try:
+        assert ProcessesLauncher(n_jobs=-1).n_jobs == 1
+    finally:
+        os.sched_setaffinity(0, mask)
+    assert ProcessesLauncher(n_jobs=-1).n_jobs == len(mask)
+
+
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
 def test_a_failing_joblib_job_fails_alone(tmp_path):

@@ -451,11 +451,13 @@ def test_threads_null_is_the_cores_this_process_may_use_not_the_machines():
     try:
         assert usable_cores() == 1
         assert set_threads(None) == 1 and torch.get_num_threads() == 1
-        assert set_threads(2) == 2
     finally:
         os.sched_setaffinity(0, mask)
+    try:
+        assert usable_cores() == len(mask)
+        assert set_threads(2) == 2  # a number is a number (torch's pool threads would inherit a narrowed mask)
+    finally:
         torch.set_num_threads(threads)
-    assert usable_cores() == len(mask)
 
 
 def test_a_run_goes_to_its_configured_store_whatever_mlflow_variables_the_shell_sets(tmp_path, monkeypatch):
@@ -467,6 +469,9 @@ def test_a_run_goes_to_its_configured_store_whatever_mlflow_variables_the_shell_
         "MLFLOW_REGISTRY_URI": "http://127.0.0.1:9",
         "MLFLOW_EXPERIMENT_NAME": "someone-elses",
         "MLFLOW_RUN_ID": "0" * 32,
+        # A request that did go to the shell's server fails at once rather than in MLflow's minutes of retries.
+        "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0",
+        "MLFLOW_HTTP_REQUEST_TIMEOUT": "2",
     }.items():
         monkeypatch.setenv(key, value)
     cfg = compose_train(["debug=tiny", "logger.system_metrics=false", "logger.register_model=shell-check"], tmp_path)

@@ -14,7 +14,6 @@ they handle it, and the sweep exits 130.
 import logging
 import multiprocessing
 import multiprocessing.connection
-import os
 import pickle
 import signal
 from collections.abc import Sequence
@@ -30,13 +29,15 @@ from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
+from src.config.cores import usable_cores
+
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class ProcessesLauncherConf:
     _target_: str = "hydra_plugins.swap_cubes_launcher.processes_launcher.ProcessesLauncher"
-    # Jobs run at once; -1: one per CPU.
+    # Jobs run at once; -1: one per core this process may use (its CPU affinity).
     n_jobs: int = 2
 
 
@@ -114,8 +115,10 @@ def _exit_reason(exitcode: int | None) -> str:
 class ProcessesLauncher(Launcher):
     def __init__(self, n_jobs: int = 2) -> None:
         if not (n_jobs == -1 or n_jobs >= 1):
-            raise ValueError(f"hydra.launcher.n_jobs={n_jobs}: must be a number of processes >= 1, or -1 (one per CPU)")
-        self.n_jobs = n_jobs if n_jobs > 0 else (os.cpu_count() or 1)
+            raise ValueError(
+                f"hydra.launcher.n_jobs={n_jobs}: must be a number of processes >= 1, or -1 (one per core)"
+            )
+        self.n_jobs = n_jobs if n_jobs > 0 else usable_cores()  # the cores this process may use (its affinity)
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None

@@ -29,11 +29,11 @@ def validate_eval_config(cfg: DictConfig) -> None:
         check_int(cfg, f"eval.{key}", 1)
     check_int(cfg, "eval.seed", 0)
     if cfg.get("threads") is not None:
-        check_int(cfg, "threads", 1, " (or null: all cores)")
+        check_int(cfg, "threads", 1, " (or null: every core this process may use)")
     if cfg.get("logger") is not None:
         check_logger(cfg)
     if e.get("workers") is not None:
-        check_int(cfg, "eval.workers", 1, " (or null: every core on the arm, one on the grid)")
+        check_int(cfg, "eval.workers", 1, " (or null: every core this process may use on the arm, one on the grid)")
     baselines = e.baselines or []
     if not isinstance(baselines, list | ListConfig):
         raise ConfigError(f"eval.baselines={baselines!r} is not allowed; give a list, e.g. eval.baselines=[expert]")

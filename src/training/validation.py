@@ -96,7 +96,7 @@ def _check_run(cfg: DictConfig) -> None:
     if seed > MAX_SEED:
         raise ConfigError(f"seed={seed} is not allowed; seed must be an integer in [0, {MAX_SEED}]")
     if get_key(cfg, "threads") is not None:
-        check_int(cfg, "threads", 1, " (or null: all cores)")
+        check_int(cfg, "threads", 1, " (or null: every core this process may use)")
     lr = cfg.model.optimizer.get("lr")
     if isinstance(lr, bool) or not isinstance(lr, int | float) or not lr > 0:
         raise ConfigError(f"model.optimizer.lr={lr!r} is not allowed; model.optimizer.lr must be a number > 0")
