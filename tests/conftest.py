@@ -24,13 +24,20 @@ register_resolvers()
 # ignores MLflow's variables). Inside a SLURM job, Lightning would take the job's SLURM_* for the tests' own
 # processes (two DDP ranks, both rank 0); MLflow's variables would point the tests' servers at the user's artifact
 # store or registry; a proxy without 127.0.0.1 in NO_PROXY would carry the tests' traffic to their local servers.
-for _key in [k for k in os.environ if k.startswith(("SLURM_", "MLFLOW_"))]:
+for _key in [k for k in os.environ if k.startswith(("SLURM_", "MLFLOW_")) and k != "SLURM_CONF"]:
     del os.environ[_key]
 for _key in ("NO_PROXY", "no_proxy"):
     _hosts = [h.strip() for h in os.environ.get(_key, "").split(",") if h.strip()]
     os.environ[_key] = ",".join(dict.fromkeys([*_hosts, "127.0.0.1", "localhost"]))
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def search_only(cfg: DictConfig, overrides: list[str], tmp_path: Path) -> None:
+    """``paths.resume_search_dirs`` is ``tmp_path`` unless an override sets it: resume and the orphan check look
+    at the test's own runs, not at the clone's ``outputs/`` and ``multirun/``, where a user's own runs are."""
+    if not any(o.lstrip("+").startswith("paths.resume_search_dirs=") for o in overrides):
+        cfg.paths.resume_search_dirs = [str(tmp_path)]
 
 
 def compose_train(overrides: list[str], tmp_path: Path, config_name: str = "train") -> DictConfig:
@@ -44,6 +51,7 @@ def compose_train(overrides: list[str], tmp_path: Path, config_name: str = "trai
         cfg.paths.output_dir = str(tmp_path / "out")
         cfg.paths.cache_dir = str(tmp_path / "cache")
         cfg.paths.mlruns_dir = str(tmp_path / "mlruns")
+        search_only(cfg, overrides, tmp_path)
         cfg.threads = 1
         del cfg["hydra"]  # a real job's config has no hydra node either
     return cfg

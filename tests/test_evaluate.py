@@ -16,7 +16,7 @@ from omegaconf import open_dict
 from src.config.errors import ConfigError
 from src.evaluation.run import run_evaluation
 from tests import warm
-from tests.conftest import REPO
+from tests.conftest import REPO, search_only
 
 # Every test here runs evaluate.py or trains a checkpoint: the quick loop (make test-fast) leaves them out.
 pytestmark = pytest.mark.slow
@@ -29,6 +29,7 @@ def compose_eval(overrides, tmp_path):
     with open_dict(cfg):
         cfg.paths.output_dir = str(tmp_path / "out")
         cfg.paths.mlruns_dir = str(tmp_path / "mlruns")
+        search_only(cfg, overrides, tmp_path)
     return cfg
 
 
