@@ -6,7 +6,8 @@ JSON line when it exits, with its argv, the libraries it had loaded and its own 
 invocation, it measures the CPU that a ``train.py`` and an ``evaluate.py`` process spend importing their libraries,
 and prints the table of docs/testing.md. A process killed by its test writes nothing, nor does one started with a
 PYTHONPATH of its own (one sweep test's jobs); the counts say how many wrote.
-Set the environment as `.ci/run` does first (``SWAP_FULL_GRID=1 SWAP_GOLDEN_PORTABLE=1``, SLURM and PostgreSQL up).
+Set the environment as `.ci/run` does first (``SWAP_FULL_GRID=1 SWAP_GOLDEN_PORTABLE=1``, SLURM and PostgreSQL up, and
+``SWAP_TEST_SLURM=1`` for its cluster).
 """
 
 from __future__ import annotations
