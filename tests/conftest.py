@@ -7,7 +7,10 @@ import os
 # Offscreen rendering (the camera observer's tests render in-process): MuJoCo picks its GL backend at import.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import functools
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -31,6 +34,34 @@ for _key in ("NO_PROXY", "no_proxy"):
     os.environ[_key] = ",".join(dict.fromkeys([*_hosts, "127.0.0.1", "localhost"]))
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Makes one offscreen GL context the way the arm's renderers do (robosuite picks the backend from MUJOCO_GL).
+_GL_PROBE = """
+from robosuite.utils.binding_utils import MjRenderContextOffscreen, MjSim
+try:
+    MjRenderContextOffscreen(MjSim.from_xml_string("<mujoco/>"), device_id=-1)
+except Exception as e:
+    print(f"{type(e).__name__}: {e}")
+    raise SystemExit(1)
+"""
+
+
+@functools.cache
+def offscreen_gl_error() -> str | None:
+    """Why this machine cannot make an offscreen GL context (None where it can), asked of a fresh process once per
+    test worker: a failed EGL or OSMesa start can leave the process that tried in a bad state."""
+    proc = subprocess.run([sys.executable, "-c", _GL_PROBE], capture_output=True, text=True, timeout=120)
+    return None if proc.returncode == 0 else (proc.stdout.strip() or f"exit status {proc.returncode}")
+
+
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("renders") is None or (error := offscreen_gl_error()) is None:
+        return
+    message = (f"no offscreen rendering (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {error}; install libegl1 "
+               "libegl-mesa0 libgl1-mesa-dri (MUJOCO_GL=egl) or libosmesa6 (MUJOCO_GL=osmesa), as README says")  # fmt: skip
+    if os.environ.get("SWAP_TEST_RENDERING"):
+        pytest.fail(message)
+    pytest.skip(message)
 
 
 def search_only(cfg: DictConfig, overrides: list[str], tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ from tests.conftest import REPO, compose_train  # noqa: E402
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.renders
 def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hidden():
     """Chunks of Panda and Baxter frames: the same seed gives the same frames and labels in one process or in
     pools of two; another seed other frames. With the arm away every cube's label is the cell the colour detector
@@ -91,6 +92,7 @@ def tiny_encoder(tmp_path_factory):
     return tmp, client, run
 
 
+@pytest.mark.renders
 @ON_THE_TINY_RUN
 def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     """One epoch on 64 rendered frames: a FINISHED run with its config, the val curve, each test split's scores,
@@ -125,6 +127,7 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     assert {f"lightning=={version('lightning')}", f"numpy=={version('numpy')}"} <= set(listed)
 
 
+@pytest.mark.renders
 @ON_THE_TINY_RUN
 def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder):
     """The camera observer's detector built from the run's best.ckpt: each cube it is asked for has a cell on the
@@ -157,6 +160,7 @@ def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder)
         scene.close()
 
 
+@pytest.mark.renders
 @ON_THE_TINY_RUN
 def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, tmp_path):
     """kill -9 once the first epoch's last.ckpt is written, then the same command with resume=true: one MLflow run,

@@ -31,6 +31,7 @@ def board():
     scene.close()
 
 
+@pytest.mark.renders
 def test_the_color_detector_maps_rendered_frames_of_known_layouts_to_their_cells(board):
     """Random layouts (the start markers left where the episode began, so a marker and a cube of one colour are
     often both in view): every cube's cell as the layout has it, every corner included."""
@@ -45,6 +46,7 @@ def test_the_color_detector_maps_rendered_frames_of_known_layouts_to_their_cells
         assert found.cells == {"A": a, "B": b}
 
 
+@pytest.mark.renders
 def test_an_occluded_cube_is_reported_not_guessed(board):
     """The gripper's hand between the camera and cube A, as after a pick or place beside it: the detector gives A no
     cell and says why, while B, in view, is still read; with the arm retracted A is read again."""
@@ -65,6 +67,7 @@ def test_an_occluded_cube_is_reported_not_guessed(board):
     assert detect(camera.frame()).cells == {"A": (5, 4), "B": (2, 7)}
 
 
+@pytest.mark.renders
 def test_a_camera_observed_episode_retracts_to_read_the_board_and_swaps(tmp_path):
     """env.observer=camera: the expert's swap on the Panda with an injected slip. Every observation the planner
     gets is read from a frame and equals the state's; the arm, over the board after each primitive, retracts to

@@ -41,6 +41,7 @@ def _episode_rows(out) -> list[dict]:
     return [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in lines]
 
 
+@pytest.mark.renders
 @pytest.mark.slow
 def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episodes(tiny_checkpoint, tmp_path):
     """The arm writes the grid's summary plus its own fields, with baselines, sweeps and a video; and each
@@ -101,6 +102,7 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
     assert {"episode_000.mp4", "episode_000_final.png", "summary.json", "sweep_failure_p.png"} <= arts
 
 
+@pytest.mark.renders
 @pytest.mark.slow
 def test_evaluate_with_the_camera_observer_reports_what_the_camera_read(tiny_checkpoint, tmp_path):
     """evaluate.py env=robosuite env.observer=camera: the summary counts the observations, the perception errors
