@@ -4,6 +4,7 @@ one, as CI's `.ci/postgres.sh` does; sqlite otherwise) and proxied artifacts (``
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -81,5 +82,10 @@ def start_server(tmp: Path, port: int, store: str) -> subprocess.Popen:
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
-    wait_http(f"http://127.0.0.1:{port}/health", proc)
+    try:
+        wait_http(f"http://127.0.0.1:{port}/health", proc)
+    except BaseException:  # a server that never answered is not left running after its test
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+        raise
     return proc
