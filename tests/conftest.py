@@ -23,7 +23,7 @@ from src.config.resolvers import register_resolvers
 
 register_resolvers()
 
-# The suite runs as from a clean shell, whatever the user's sets (tests/test_train.py checks that train.py itself
+# The suite runs as from a clean shell, whatever the user's sets (tests/test_train.py checks that a training run itself
 # ignores MLflow's variables). Inside a SLURM job, Lightning would take the job's SLURM_* for the tests' own
 # processes (two DDP ranks, both rank 0); MLflow's variables would point the tests' servers at the user's artifact
 # store or registry; a proxy without 127.0.0.1 in NO_PROXY would carry the tests' traffic to their local servers.
