@@ -30,6 +30,7 @@ from src.task.world import (  # noqa: E402
 )
 from src.task.world import path_cell as world_path_cell  # noqa: E402
 from src.task.world import place_landing as world_place_landing  # noqa: E402
+from tests.helpers import needs_affinity, one_core  # noqa: E402
 
 HEADLESS = dict(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
 
@@ -331,7 +332,7 @@ def arm_env():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="this OS keeps no CPU affinity")
+@needs_affinity
 def test_arm_workers_null_are_the_cores_this_process_may_use(arm_env, tmp_path):
     """``eval.workers: null`` on the arm is one worker per core the process may run on (its CPU affinity), not per
     core of the machine: on one allowed core the episodes run here, with no pool (the calling thread's affinity is
@@ -341,12 +342,8 @@ def test_arm_workers_null_are_the_cores_this_process_may_use(arm_env, tmp_path):
     from src.evaluation.run import episode_pool
 
     cfg = OmegaConf.create({"eval": {"workers": None}})
-    mask = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(mask)})
-    try:
+    with one_core():
         assert episode_pool(cfg, arm_env, {}, tmp_path) is None
-    finally:
-        os.sched_setaffinity(0, mask)
 
 
 @pytest.mark.slow

@@ -17,7 +17,7 @@ from mlflow.tracking import MlflowClient
 from src.config.sweeps import sweep_jobs
 from tests import warm
 from tests.conftest import REPO, compose_train
-from tests.helpers import EPOCH_SLEEP, FAULT, wait_until
+from tests.helpers import EPOCH_SLEEP, FAULT, needs_affinity, one_core, wait_until
 
 # The SLURM tests submit real jobs, requeue one and read the queue: on a cluster of the suite's own only (CI starts
 # one, `bash .ci/slurm.sh start`, and sets SWAP_TEST_SLURM=1), never a shared cluster that a login node reaches.
@@ -120,18 +120,14 @@ def _runs(tmp: Path, experiment: str):
     return client.search_runs([client.get_experiment_by_name(experiment).experiment_id])
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="this OS keeps no CPU affinity")
+@needs_affinity
 def test_the_processes_launchers_n_jobs_minus_one_is_the_cores_this_process_may_use():
     """``hydra.launcher.n_jobs=-1`` runs one job per core the sweep may use (its CPU affinity: a SLURM allocation,
     taskset), not per core of the machine (the calling thread's affinity is narrowed for the check, then put back)."""
     from hydra_plugins.swap_cubes_launcher.processes_launcher import ProcessesLauncher
 
-    mask = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(mask)})
-    try:
+    with one_core() as mask:
         assert ProcessesLauncher(n_jobs=-1).n_jobs == 1
-    finally:
-        os.sched_setaffinity(0, mask)
     assert ProcessesLauncher(n_jobs=-1).n_jobs == len(mask)
 
 

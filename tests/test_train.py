@@ -14,7 +14,7 @@ from mlflow.tracking import MlflowClient
 from src.training.run import run_training
 from tests import warm
 from tests.conftest import REPO, compose_train
-from tests.helpers import wait_until
+from tests.helpers import needs_affinity, one_core, wait_until
 
 EPOCH_METRICS = [
     f"{split}/{name}"
@@ -438,7 +438,7 @@ def test_http_retries_are_bounded_unless_the_user_set_them(monkeypatch):
     assert (1 + retries) * timeout + sum(factor * 2**n for n in range(retries)) <= 90
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="this OS keeps no CPU affinity")
+@needs_affinity
 def test_threads_null_is_the_cores_this_process_may_use_not_the_machines():
     """``threads: null`` means every core the process may run on: its CPU affinity (a SLURM job's allocation,
     taskset), not ``os.cpu_count()``, which counts the node's every core. The calling thread's affinity is narrowed to
@@ -446,13 +446,10 @@ def test_threads_null_is_the_cores_this_process_may_use_not_the_machines():
     from src.config.cores import usable_cores
     from src.training.run import set_threads
 
-    mask, threads = os.sched_getaffinity(0), torch.get_num_threads()
-    os.sched_setaffinity(0, {min(mask)})
-    try:
+    threads = torch.get_num_threads()
+    with one_core() as mask:
         assert usable_cores() == 1
         assert set_threads(None) == 1 and torch.get_num_threads() == 1
-    finally:
-        os.sched_setaffinity(0, mask)
     try:
         assert usable_cores() == len(mask)
         assert set_threads(2) == 2  # a number is a number (torch's pool threads would inherit a narrowed mask)

@@ -112,8 +112,7 @@ def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConf
 
 def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> EpisodePool | None:
     """``eval.workers`` processes for the episodes; null means every core this process may use on the arm and one on
-    the grid, whose
-    episodes take microseconds (a process would cost more than it saves)."""
+    the grid, whose episodes take microseconds (a process would cost more than it saves)."""
     workers = cfg.eval.get("workers")
     if workers is None:
         workers = usable_cores() if env.name != "grid" else 1
