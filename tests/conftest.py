@@ -113,14 +113,24 @@ def store_template(tmp_path_factory) -> Path:
 
 
 @pytest.fixture
-def seeded_store(store_template, tmp_path) -> Path:
-    """``tmp_path/mlruns/mlflow.db``, a copy of `store_template`, for tests whose subject is not a brand-new store:
-    creating MLflow's tables takes seconds in every process that finds no store (docs/testing.md). The tests of a
-    brand-new store do not use it."""
-    path = tmp_path / "mlruns" / "mlflow.db"
-    path.parent.mkdir(parents=True)
-    shutil.copyfile(store_template, path)
-    return path
+def seed_store(store_template):
+    """``seed_store(mlruns_dir)`` puts a copy of `store_template` at ``mlruns_dir/mlflow.db``, for tests whose
+    subject is not a brand-new store: creating MLflow's tables takes about 2 s of CPU in every process that finds no
+    store (docs/testing.md). The tests of a brand-new store do not use it."""
+
+    def seed(mlruns_dir: Path) -> Path:
+        path = mlruns_dir / "mlflow.db"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(store_template, path)
+        return path
+
+    return seed
+
+
+@pytest.fixture
+def seeded_store(seed_store, tmp_path) -> Path:
+    """``tmp_path/mlruns/mlflow.db``, a copy of `store_template` (`seed_store`)."""
+    return seed_store(tmp_path / "mlruns")
 
 
 @pytest.fixture

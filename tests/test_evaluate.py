@@ -33,6 +33,7 @@ def compose_eval(overrides, tmp_path):
     return cfg
 
 
+@pytest.mark.usefixtures("seeded_store")
 def test_evaluation_reports_baselines_and_links_the_training_run(tiny_checkpoint, tmp_path):
     cfg = compose_eval(
         [
@@ -176,12 +177,13 @@ def test_the_batched_network_runs_on_the_device_asked_and_cuda_without_a_gpu_is_
         assert not (tmp_path / "cuda" / "out").exists()
 
 
-def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides):
+def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides, seed_store):
     from src.training.run import run_training
     from tests.conftest import compose_train
 
     # Trained on a widened failure model: eval/failures=train (the default) evaluates with it.
     wide = ["data.misplace_radius=2", "data.carry_drop_p=0.1"]
+    seed_store(tmp_path / "train" / "mlruns")
     metrics = run_training(compose_train([*tiny_overrides, *wide, "test=false"], tmp_path / "train"))
     ckpt = tmp_path / "train" / "out" / "checkpoints" / "best.ckpt"
     cfg = compose_eval([f"checkpoint={ckpt}", "eval.episodes=5", "eval.baselines=[]"], tmp_path / "ev")
@@ -244,7 +246,7 @@ def _untimed_rows(path: Path) -> list[dict]:
     return [{k: v for k, v in json.loads(x).items() if k not in TIMING_KEYS} for x in path.read_text().splitlines()]
 
 
-def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny_checkpoint, tmp_path):
+def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny_checkpoint, tmp_path, seed_store):
     """kill -9 of one of evaluate.py's episode workers: a new pool runs the episodes not yet returned, with the
     same seeds, so the run ends as one without the kill (exit 0, the same episodes.jsonl and summary)."""
     import time
@@ -252,6 +254,8 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
     import psutil
 
     common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
+    for mlruns in (tmp_path / "mlruns", tmp_path / "ref" / "mlruns"):
+        seed_store(mlruns)
     proc = warm.Popen(
         _evaluate_args(tmp_path / "killed", tmp_path / "mlruns", *common, "eval.workers=2"),
         cwd=REPO,
@@ -279,6 +283,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
         assert killed[policy]["episodes"] == reference[policy]["episodes"] == 1000
 
 
+@pytest.mark.usefixtures("seeded_store")
 def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_checkpoint, tmp_path):
     """SIGTERM while the sweep runs: exit 143; the summary holds both policies and the sweep points that finished;
     the MLflow run, which got their metrics as each finished, is KILLED with the summary attached."""
@@ -344,7 +349,7 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
 
 
 def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_uninterrupted_result(
-    tiny_checkpoint, tmp_path
+    tiny_checkpoint, tmp_path, seed_store
 ):
     """SIGTERM while the LSTM's episodes run, then the same command with eval.resume=true and a new run directory:
     it finds the interrupted evaluation under paths.resume_search_dirs, goes on from the episodes in its
@@ -358,6 +363,7 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
     for attempt in range(3):
         base = tmp_path / f"try{attempt}"
         out, mlruns = base / "o", base / "mlruns"
+        seed_store(mlruns)
         proc = warm.Popen(
             _evaluate_args(out, mlruns, *common), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
         )
@@ -383,6 +389,7 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
     resumed = warm.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert not (base / "again" / "episodes.jsonl").exists(), "the episodes went on in the interrupted directory"
+    seed_store(tmp_path / "ref" / "mlruns")
     reference = run_evaluation(compose_eval([*common, "eval.workers=1"], tmp_path / "ref"))
     assert _untimed_rows(jsonl) == _untimed_rows(tmp_path / "ref" / "out" / "episodes.jsonl")
     got = json.loads((out / "summary.json").read_text())

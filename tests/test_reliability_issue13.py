@@ -195,7 +195,7 @@ def test_two_resumes_at_once_never_share_a_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path, monkeypatch):
+def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path, monkeypatch, seed_store):
     """A success rate of 1.0 no longer breaks the sweep plot, and a plot that fails loses no numbers."""
     from src.evaluation import report
     from src.evaluation.run import run_evaluation
@@ -211,6 +211,8 @@ def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path
         "eval.sweep.episodes=100",
         "eval.max_steps=30",
     ]
+    for name in ("a", "b"):
+        seed_store(tmp_path / name / "mlruns")
     results = run_evaluation(compose_eval(overrides, tmp_path / "a"))
     assert results["sweeps"]["failure_p"]["expert"][0]["success_rate"] == 1.0
     assert (tmp_path / "a" / "out" / "sweep_failure_p.png").exists()

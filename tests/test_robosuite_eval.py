@@ -43,6 +43,7 @@ def _episode_rows(out) -> list[dict]:
 
 @pytest.mark.renders
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episodes(tiny_checkpoint, tmp_path):
     """The arm writes the grid's summary plus its own fields, with baselines, sweeps and a video; and each
     worker builds its own env with episode i seeded by (eval.seed, i), so two workers give the episodes that one
@@ -104,6 +105,7 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
 
 @pytest.mark.renders
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 def test_evaluate_with_the_camera_observer_reports_what_the_camera_read(tiny_checkpoint, tmp_path):
     """evaluate.py env=robosuite env.observer=camera: the summary counts the observations, the perception errors
     and the reobservations, episodes.jsonl keeps each observation's record, and the video is drawn."""

@@ -282,6 +282,7 @@ def test_every_bad_input_is_refused_before_anything_exists(override, key, tmp_pa
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
 @pytest.mark.parametrize("batched", [True, False])
 def test_rollout_callback_logs_success_and_drives_checkpoint_selection(tmp_path, tiny_overrides, batched):
     cfg = compose_train(
