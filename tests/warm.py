@@ -71,6 +71,28 @@ def _recv_request(conn: socket.socket) -> tuple[dict, list[int]]:
     return json.loads(data), fds
 
 
+def _map_installed_packages() -> None:
+    """Do once here what every train.py child does when it logs its model: the first model a process saves, MLflow
+    maps the installed packages to check the model's requirements against them (0.36 s of CPU here: docs/testing.md,
+    twelfth round). Through the public API, with a throwaway model and nothing shown; the children inherit the
+    map. The installed packages do not change while the suite runs."""
+    import mlflow.pyfunc
+
+    class Echo(mlflow.pyfunc.PythonModel):
+        def predict(self, context, model_input: list[str], params: dict | None = None) -> list[str]:
+            return model_input
+
+    mlflow_log = logging.getLogger("mlflow")
+    level = mlflow_log.level
+    mlflow_log.setLevel(logging.ERROR)
+    try:
+        with tempfile.TemporaryDirectory() as d, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            mlflow.pyfunc.save_model(os.path.join(d, "model"), python_model=Echo(), pip_requirements=[])
+    finally:
+        mlflow_log.setLevel(level)
+
+
 def _serve(path: str) -> tuple[dict, list[int], list]:
     """Preload, then fork a child per request; returns only in a child, with its request and stream fds."""
     # Lightning gives its logger a handler of its own when it loads before the root logger has one. An entry point
@@ -81,6 +103,7 @@ def _serve(path: str) -> tuple[dict, list[int], list]:
     with warnings.catch_warnings(record=True) as shown:
         for name in PRELOAD:
             importlib.import_module(name)
+    _map_installed_packages()
     sys.modules.setdefault("tests.warm", sys.modules[__name__])  # how bench.suite_cpu's hook tells a forked child
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
