@@ -251,45 +251,37 @@ for k in range(6):  # six splits, each new to the store, logged by every process
 
 
 @pytest.mark.parametrize("store", ["sqlite", "server"])
-def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path, store):
+def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path, store, request):
     """Sweep jobs share the long split; MLflow's insert-if-missing races between processes (a CI failure on the
     sqlite file, and another on a server over PostgreSQL, whose unique-key error reads differently)."""
     from mlflow.tracking import MlflowClient
 
     from src.tracking.store import ensure_experiment
 
-    server = backend = None
     if store == "sqlite":
         uri = f"sqlite:///{tmp_path}/mlflow.db"
-    else:  # a real tracking server on the backend store the server tests use (PostgreSQL in CI)
-        port, backend = free_port(), backend_store(tmp_path)
-        server = start_server(tmp_path, port, backend)
-        uri = f"http://127.0.0.1:{port}"
-    try:
-        exp = ensure_experiment(uri, "race", None if server else str(tmp_path / "artifacts"))
-        client = MlflowClient(uri)
-        runs = [client.create_run(exp).info.run_id for _ in range(6)]
-        start = time.time() + 8  # every process imported and waiting before the first insert
-        procs = [
-            subprocess.Popen(
-                [sys.executable, "-c", _RACE, uri, rid, str(start)],
-                cwd=REPO,
-                env=server_env(),
-                stderr=subprocess.PIPE,
-                text=True,
-            )
-            for rid in runs
-        ]
-        errors = [p.communicate(timeout=120)[1] for p in procs]
-        assert all(p.returncode == 0 for p in procs), "\n".join(e[-1500:] for e in errors if e)
-        for rid in runs:
-            names = {d.dataset.name for d in client.get_run(rid).inputs.dataset_inputs}
-            assert names == {f"long{k}" for k in range(6)}
-    finally:
-        if server is not None:
-            os.killpg(server.pid, signal.SIGTERM)
-            server.wait(timeout=30)
-            drop_store(backend)
+    else:  # this module's tracking server, on the backend store the server tests use (PostgreSQL in CI)
+        uri = request.getfixturevalue("server")[0]
+    # An experiment of this test's own: the splits are new to the store, whatever else it holds.
+    exp = ensure_experiment(uri, "race", None if store == "server" else str(tmp_path / "artifacts"))
+    client = MlflowClient(uri)
+    runs = [client.create_run(exp).info.run_id for _ in range(6)]
+    start = time.time() + 8  # every process imported and waiting before the first insert
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _RACE, uri, rid, str(start)],
+            cwd=REPO,
+            env=server_env(),
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for rid in runs
+    ]
+    errors = [p.communicate(timeout=120)[1] for p in procs]
+    assert all(p.returncode == 0 for p in procs), "\n".join(e[-1500:] for e in errors if e)
+    for rid in runs:
+        names = {d.dataset.name for d in client.get_run(rid).inputs.dataset_inputs}
+        assert names == {f"long{k}" for k in range(6)}
 
 
 @pytest.mark.slow
