@@ -125,9 +125,15 @@ def machine_key(kernels: dict[str, str] | None = None) -> str:
     return f"{platform.machine()}-{vendor}-{cpu_tier()}-aten_{aten}-onednn_{onednn}"
 
 
+def path_value(path: Path) -> str:
+    """``path`` as a Hydra override's value, quoted: unquoted, the override grammar reads a ``(`` or ``,`` in it (a
+    clone in ``~/src/swap (fork)``) as syntax."""
+    return "'" + str(path).replace("'", "\\'") + "'"  # a backslash is literal there, unless before a quote
+
+
 def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
-    cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={tmp / name}",
-           f"paths.cache_dir={tmp / 'cache'}", f"paths.mlruns_dir={tmp / 'mlruns'}"]  # fmt: skip
+    cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={path_value(tmp / name)}",
+           f"paths.cache_dir={path_value(tmp / 'cache')}", f"paths.mlruns_dir={path_value(tmp / 'mlruns')}"]  # fmt: skip
     warm.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True)
 
 
@@ -143,7 +149,7 @@ def evaluations(tmp: Path, checkpoint: Path, kernels: dict[str, str] | None = No
     """The two grid evaluations of ``checkpoint`` (one episode at a time, and batched), timings left out."""
     out = {}
     for name, extra in EVALUATIONS.items():
-        _run("evaluate.py", tmp, name, f"checkpoint={checkpoint}", *EVAL_OVERRIDES, *extra, kernels=kernels)
+        _run("evaluate.py", tmp, name, f"checkpoint={path_value(checkpoint)}", *EVAL_OVERRIDES, *extra, kernels=kernels)
         out[name] = json.loads(json.dumps(_untimed(json.loads((tmp / name / "summary.json").read_text()))))
     return out
 
