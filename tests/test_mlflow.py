@@ -235,18 +235,38 @@ def test_mlflow_models_serve_answers_an_episode(trained):
 
 
 _RACE = """
-import sys, time
+import os, sys, time, traceback
 import numpy as np
 from mlflow.tracking import MlflowClient
 from src.tracking.datasets import log_splits
-uri, run_id, start = sys.argv[1], sys.argv[2], float(sys.argv[3])
-client = MlflowClient(uri)
-while time.time() < start:
-    time.sleep(0.001)
-for k in range(6):  # six splits, each new to the store, logged by every process at about the same time
-    split = {"features": np.zeros((2, 3, 7), dtype=np.int16), "settings": {"k": k}, "digest": f"d{k:015d}",
-             "profile": {"episodes": 2}}
-    log_splits(client, run_id, {f"long{k}": split})
+
+
+def log_every_split(uri, run_id, start):
+    client = MlflowClient(uri)
+    while time.time() < start:
+        time.sleep(0.001)
+    for k in range(6):  # six splits, each new to the store, logged by every process at about the same time
+        split = {"features": np.zeros((2, 3, 7), dtype=np.int16), "settings": {"k": k}, "digest": f"d{k:015d}",
+                 "profile": {"episodes": 2}}
+        log_splits(client, run_id, {f"long{k}": split})
+
+
+# One process per run, forked once the imports are done (one import, not six), all starting at once.
+uri, run_ids = sys.argv[1], sys.argv[2:]
+start = time.time() + 2.0
+pids = []
+for run_id in run_ids:
+    pid = os.fork()
+    if pid == 0:
+        try:
+            log_every_split(uri, run_id, start)
+        except BaseException:
+            traceback.print_exc()
+            sys.stderr.flush()
+            os._exit(1)
+        os._exit(0)
+    pids.append(pid)
+sys.exit(sum(os.waitpid(pid, 0)[1] != 0 for pid in pids))
 """
 
 
@@ -266,19 +286,15 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path, store, reque
     exp = ensure_experiment(uri, "race", None if store == "server" else str(tmp_path / "artifacts"))
     client = MlflowClient(uri)
     runs = [client.create_run(exp).info.run_id for _ in range(6)]
-    start = time.time() + 8  # every process imported and waiting before the first insert
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", _RACE, uri, rid, str(start)],
-            cwd=REPO,
-            env=server_env(),
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        for rid in runs
-    ]
-    errors = [p.communicate(timeout=120)[1] for p in procs]
-    assert all(p.returncode == 0 for p in procs), "\n".join(e[-1500:] for e in errors if e)
+    race = subprocess.run(
+        [sys.executable, "-c", _RACE, uri, *runs],
+        cwd=REPO,
+        env=server_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert race.returncode == 0, f"{race.returncode} of the 6 processes failed: {race.stderr[-3000:]}"
     for rid in runs:
         names = {d.dataset.name for d in client.get_run(rid).inputs.dataset_inputs}
         assert names == {f"long{k}" for k in range(6)}
