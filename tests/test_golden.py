@@ -98,6 +98,7 @@ def test_fixed_seed_training_stays_within_the_measured_tolerance_of_every_record
 
 
 @pytest.mark.slow
-def test_the_stored_checkpoint_gives_identical_episode_outcomes_on_any_machine(tmp_path, kernels):
+def test_the_stored_checkpoint_gives_identical_episode_outcomes_on_any_machine(tmp_path, kernels, seed_store):
+    seed_store(tmp_path / "mlruns")  # the outcomes do not depend on the store: MLflow's migrations are not run again
     outcomes = evaluations(tmp_path, STORED_CHECKPOINT, kernels)
     assert differences(json.loads(STORED_OUTCOMES.read_text()), outcomes) == []

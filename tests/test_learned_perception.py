@@ -79,11 +79,12 @@ ON_THE_TINY_RUN = pytest.mark.xdist_group("tiny-encoder")
 
 
 @pytest.fixture(scope="module")
-def tiny_encoder(tmp_path_factory):
+def tiny_encoder(tmp_path_factory, seed_store):
     """A finished tiny train_perception.py run: (its directory, the MLflow client, the run)."""
     import mlflow
 
     tmp = tmp_path_factory.mktemp("tiny_encoder")
+    seed_store(tmp / "mlruns")
     proc = _tiny_run(tmp)
     assert proc.returncode == 0, proc.stderr[-3000:]
     client = mlflow.MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
