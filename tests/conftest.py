@@ -115,7 +115,7 @@ def store_template(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def seed_store(store_template):
     """``seed_store(mlruns_dir)`` puts a copy of `store_template` at ``mlruns_dir/mlflow.db``, for tests whose
-    subject is not a brand-new store: creating MLflow's tables takes about 2 s of CPU in every process that finds no
+    subject is not a brand-new store: creating MLflow's tables takes about 0.9 s of CPU in every process that finds no
     store (docs/testing.md). The tests of a brand-new store do not use it."""
 
     def seed(mlruns_dir: Path) -> Path:
