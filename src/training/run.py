@@ -24,7 +24,7 @@ from src.tracking.runs import (
     log_config,
     open_training_logger,
 )
-from src.tracking.store import start_system_metrics
+from src.tracking.store import server_unavailable, start_system_metrics
 from src.training.recipes import PLANNER, Recipe
 from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
 
@@ -115,7 +115,9 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[st
         except BaseException as exc:
             if monitor is not None:
                 monitor.finish()
-            if logger is not None:
+            # Not to a server that stopped answering: each closing request would wait out its retries first (docs/
+            # testing.md, twelfth round); the run stays RUNNING there, to be resumed.
+            if logger is not None and server_unavailable(exc, cfg.logger.tracking_uri) is None:
                 close_failed_run(logger.experiment, logger.run_id, exc, interrupted(exc))
             if isinstance(exc, SystemExit) and exc.code in (None, 0):
                 # Lightning's SIGTERMException is a SystemExit with no code: exit 128 + SIGTERM instead.
