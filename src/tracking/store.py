@@ -157,6 +157,18 @@ def server_unavailable(exc: BaseException, tracking_uri: str | None) -> Tracking
     return None
 
 
+def answers(tracking_uri: str, timeout: float = 2.0) -> bool:
+    """Whether the tracking server at ``tracking_uri`` answers HTTP at all now, with any status (a proxy's 404 is an
+    answer): one request to its ``/health``, no retries."""
+    import requests
+
+    try:
+        requests.get(f"{tracking_uri.rstrip('/')}/health", timeout=timeout)
+    except requests.exceptions.RequestException:
+        return False
+    return True
+
+
 def experiment_location(tracking_uri: str, artifact_location: str | None) -> str | None:
     """Where a new experiment keeps its artifacts. A local path (the config's default, under mlruns/) serves a
     local store only: against a tracking server (http, https) it is left out, so that the server's own artifact
