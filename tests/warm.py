@@ -44,7 +44,15 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 # What the entry points import before their first line of work.
-PRELOAD = ("torch", "lightning", "mlflow", "mlflow.store.tracking.sqlalchemy_store", "hydra", "omegaconf")
+PRELOAD = (
+    "torch",
+    "lightning",
+    "mlflow",
+    "mlflow.pyfunc",
+    "mlflow.store.tracking.sqlalchemy_store",
+    "hydra",
+    "omegaconf",
+)
 SCRIPTS = {"train.py", "evaluate.py", "train_perception.py"}
 # Environment variables that the interpreter or the preloaded libraries read when they start or load.
 AT_LOAD_PREFIXES = ("PYTHON", "ATEN_", "ONEDNN_", "DNNL_", "OMP_", "MKL_", "KMP_", "OPENBLAS_", "TORCH_", "PYTORCH_")
@@ -75,7 +83,8 @@ def _map_installed_packages() -> None:
     """Do once here what every train.py child does when it logs its model: the first model a process saves, MLflow
     maps the installed packages to check the model's requirements against them (0.36 s of CPU here: docs/testing.md,
     twelfth round). Through the public API, with a throwaway model and nothing shown; the children inherit the
-    map. The installed packages do not change while the suite runs."""
+    map. The installed packages do not change while the suite runs. Only a saving: if it fails, each child makes its
+    own map."""
     import mlflow.pyfunc
 
     class Echo(mlflow.pyfunc.PythonModel):
@@ -89,6 +98,10 @@ def _map_installed_packages() -> None:
         with tempfile.TemporaryDirectory() as d, warnings.catch_warnings():
             warnings.simplefilter("ignore")
             mlflow.pyfunc.save_model(os.path.join(d, "model"), python_model=Echo(), pip_requirements=[])
+    except Exception as exc:
+        print(
+            f"warm server: MLflow's package map not made ahead ({exc!r}); each command makes its own", file=sys.stderr
+        )
     finally:
         mlflow_log.setLevel(level)
 

@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -128,7 +129,9 @@ def machine_key(kernels: dict[str, str] | None = None) -> str:
 def path_value(path: Path) -> str:
     """``path`` as a Hydra override's value, quoted: unquoted, the override grammar reads a ``(`` or ``,`` in it (a
     clone in ``~/src/swap (fork)``) as syntax."""
-    return "'" + str(path).replace("'", "\\'") + "'"  # a backslash is literal there, unless before a quote
+    # In quotes a backslash is literal except before a quote or at the end, where it is doubled.
+    text = re.sub(r"(\\*)'", lambda m: m.group(1) * 2 + "\\'", str(path))
+    return "'" + re.sub(r"(\\+)$", lambda m: m.group(1) * 2, text) + "'"
 
 
 def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
