@@ -157,16 +157,20 @@ def server_unavailable(exc: BaseException, tracking_uri: str | None) -> Tracking
     return None
 
 
-def answers(tracking_uri: str, timeout: float = 2.0) -> bool:
-    """Whether the tracking server at ``tracking_uri`` answers HTTP at all now, with any status (a proxy's 404 is an
-    answer): one request to its ``/health``, no retries."""
+def server_gone(exc: BaseException, tracking_uri: str | None, timeout: float = 2.0) -> bool:
+    """Whether ``exc`` came from a tracking server (`server_unavailable`) that still does not answer one request to
+    its ``/health``, with no retries (any status is an answer: a proxy's 404 too). Such a run is left RUNNING there,
+    to be resumed (docs/testing.md, twelfth round); a server that answers again, or one that only erred or was slow,
+    is still told."""
+    if server_unavailable(exc, tracking_uri) is None:
+        return False
     import requests
 
     try:
         requests.get(f"{tracking_uri.rstrip('/')}/health", timeout=timeout)
     except requests.exceptions.RequestException:
-        return False
-    return True
+        return True
+    return False
 
 
 def experiment_location(tracking_uri: str, artifact_location: str | None) -> str | None:

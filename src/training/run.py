@@ -24,7 +24,7 @@ from src.tracking.runs import (
     log_config,
     open_training_logger,
 )
-from src.tracking.store import answers, server_unavailable, start_system_metrics
+from src.tracking.store import server_gone, start_system_metrics
 from src.training.recipes import PLANNER, Recipe
 from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
 
@@ -35,13 +35,6 @@ def set_threads(threads: int | None) -> int:
     n = threads or usable_cores()
     torch.set_num_threads(n)
     return n
-
-
-def _server_gone(exc: BaseException, tracking_uri: str | None) -> bool:
-    """Whether ``exc`` came from a tracking server that still does not answer: then the run is not closed, since each
-    closing request would wait out its retries before failing too (docs/testing.md, twelfth round), and the run
-    stays RUNNING there, to be resumed. A server that answers again, or one that only erred or was slow, is told."""
-    return server_unavailable(exc, tracking_uri) is not None and not answers(tracking_uri)
 
 
 def run_training(cfg: DictConfig, recipe: Recipe = PLANNER) -> dict[str, float]:
@@ -122,7 +115,8 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[st
         except BaseException as exc:
             if monitor is not None:
                 monitor.finish()
-            if logger is not None and not _server_gone(exc, cfg.logger.tracking_uri):
+            # Not to a server that is gone: each closing request would wait out its retries before failing too.
+            if logger is not None and not server_gone(exc, cfg.logger.tracking_uri):
                 close_failed_run(logger.experiment, logger.run_id, exc, interrupted(exc))
             if isinstance(exc, SystemExit) and exc.code in (None, 0):
                 # Lightning's SIGTERMException is a SystemExit with no code: exit 128 + SIGTERM instead.
