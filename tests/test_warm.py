@@ -28,7 +28,8 @@ print(json.dumps({"argv": sys.argv, "file": __file__, "name": __name__, "spec": 
                   "fds": sorted(os.listdir("/proc/self/fd")), "session": os.getsid(0) == os.getpid(),
                   "signals": {s.name: str(signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD,
                                                                           signal.SIGPIPE, signal.SIGHUP)},
-                  "omp": os.environ.get("OMP_NUM_THREADS"), "torch_loaded": "torch" in sys.modules}), flush=True)
+                  "omp": os.environ.get("OMP_NUM_THREADS"), "torch_loaded": "torch" in sys.modules,
+                  "aten": "torch" in sys.modules and sys.modules["torch"].backends.cpu.get_cpu_capability()}), flush=True)
 print("to stderr", file=sys.stderr, flush=True)
 mode = sys.argv[1]
 if mode == "raise":
@@ -77,6 +78,7 @@ def test_a_command_sees_the_same_start_and_ends_the_same_way_warm_or_cold(probe,
         del os.environ["PROBE_GONE"]
         os.umask(old_umask)
     assert seen[False].pop("torch_loaded") and not seen[True].pop("torch_loaded"), "one warm start, one cold"
+    assert seen[False].pop("aten") and seen[True].pop("aten") is False  # what torch chose: only where it is loaded
     assert seen[False] == seen[True]
     assert {k: seen[True][k] for k in ("argv", "file", "name", "spec", "path0", "cwd", "probe", "gone", "umask")} == {
         "argv": ["train.py", "ok"], "file": str(probe / "train.py"), "name": "__main__", "spec": "None",
@@ -141,6 +143,22 @@ def test_only_a_command_given_other_load_time_settings_starts_cold(probe, tmp_pa
                           stdout=subprocess.PIPE, text=True)  # fmt: skip
         out, _ = proc.communicate(timeout=120)
         assert isinstance(proc, subprocess.Popen) and not json.loads(out)["torch_loaded"], extra
+
+
+def test_a_command_asking_for_its_own_settings_is_forked_from_a_server_started_with_them(probe, tmp_path):
+    """own_settings=True (the golden runs under other kernels): commands given the same load-time setting share a
+    warm server of that setting, whose torch chose its kernels under it, as a cold start's does."""
+    aten = _neither_has("ATEN_CPU_CAPABILITY", "default", "avx2")
+    env = _env(tmp_path, ATEN_CPU_CAPABILITY=aten)
+    procs = [warm.Popen([sys.executable, "train.py", "ok"], cwd=probe, env=env, stdout=subprocess.PIPE, text=True,
+                        own_settings=True) for _ in range(2)]  # fmt: skip
+    seen = [json.loads(p.communicate(timeout=120)[0]) for p in procs]
+    assert all(isinstance(p, warm.WarmProcess) and p.returncode == 0 for p in procs)
+    ask = "import torch; print(torch.backends.cpu.get_cpu_capability())"
+    cold = subprocess.run([sys.executable, "-c", ask], env=env, capture_output=True, text=True, check=True).stdout
+    assert [s["aten"] for s in seen] == [cold.strip()] * 2
+    (server,) = [s for key, s in warm.SETTINGS_SERVERS.items() if ("ATEN_CPU_CAPABILITY", aten) in key]
+    assert server.pid not in (None, warm.SERVER.pid) and server.env["ATEN_CPU_CAPABILITY"] == aten
 
 
 def test_the_server_leaves_with_the_process_that_started_it():

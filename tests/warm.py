@@ -10,7 +10,9 @@ PyTorch's DataLoader forks its workers from an interpreter with the same librari
 What differs from a cold start:
 - the libraries were loaded under the server's environment, so a command given an environment of its own that
   differs from the server's in a variable read at load time (``AT_LOAD``: the interpreter's ``PYTHON*``, the CPU
-  kernels', the thread pools') starts cold. What libraries loaded in the test worker set in its environment while
+  kernels', the thread pools') starts cold; or, where its caller asks (``own_settings=True``: settings that many
+  commands share, such as the golden runs under ATen's portable kernels), is forked from a second server started
+  with those settings, one per setting and test worker. What libraries loaded in the test worker set in its environment while
   the tests run (cv2 adds to ``LD_LIBRARY_PATH``) reaches the command's environment as it would a cold one's, but
   does not make it cold: a user's shell has none of it;
 - the children of one server share its hash seed;
@@ -59,11 +61,16 @@ AT_LOAD_PREFIXES = ("PYTHON", "ATEN_", "ONEDNN_", "DNNL_", "OMP_", "MKL_", "KMP_
 AT_LOAD = {"LD_PRELOAD", "LD_LIBRARY_PATH", "MLFLOW_LOGGING_LEVEL", "MLFLOW_CONFIGURE_LOGGING"}
 
 
-def differs_at_load(env: dict[str, str]) -> list[str]:
+def read_at_load(key: str) -> bool:
+    return key in AT_LOAD or key.startswith(AT_LOAD_PREFIXES)
+
+
+def differs_at_load(env: dict[str, str], server: Server | None = None) -> list[str]:
     """The load-time variables that a command's environment sets apart from both the test worker's own (what the
-    test asked for) and the server's."""
-    keys = {k for k in (*env, *os.environ, *SERVER.env) if k in AT_LOAD or k.startswith(AT_LOAD_PREFIXES)}
-    return sorted(k for k in keys if env.get(k) != os.environ.get(k) and env.get(k) != SERVER.env.get(k))
+    test asked for) and the server's (the worker's own server by default)."""
+    server_env = (server or SERVER).env
+    keys = {k for k in (*env, *os.environ, *server_env) if read_at_load(k)}
+    return sorted(k for k in keys if env.get(k) != os.environ.get(k) and env.get(k) != server_env.get(k))
 
 
 # ---- the server ------------------------------------------------------------------------------------------------
@@ -224,12 +231,14 @@ def _become(request: dict, fds: list[int], shown: list) -> None:
 
 
 class Server:
-    """One warm server, started on first use by the process that uses it (a test worker)."""
+    """One warm server, started on first use by the process that uses it (a test worker), with that process's
+    environment or ``start_env``."""
 
-    def __init__(self) -> None:
+    def __init__(self, start_env: dict[str, str] | None = None) -> None:
         self._proc: subprocess.Popen | None = None
         self._dir = ""
         self.path = ""
+        self._start_env = start_env
         self.env: dict[str, str] = {}
         self._lock = threading.Lock()
 
@@ -241,10 +250,11 @@ class Server:
                     os.rmdir(self._dir)
                     self._dir = tempfile.mkdtemp(prefix="warm-", dir="/tmp")
                 self.path = os.path.join(self._dir, "socket")
-                self.env = dict(os.environ)
+                self.env = dict(os.environ if self._start_env is None else self._start_env)
                 self._proc = subprocess.Popen(
                     [sys.executable, "-m", "tests.warm", self.path],
                     cwd=REPO,
+                    env=self.env,
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.PIPE,
                     text=True,
@@ -268,6 +278,8 @@ class Server:
 
 
 SERVER = Server()
+# The servers of load-time settings other than the worker's, by those settings (`server_for`).
+SETTINGS_SERVERS: dict[tuple, Server] = {}
 
 
 def _pipe_or_fd(spec, default_fd: int, text: bool):
@@ -287,7 +299,7 @@ def _pipe_or_fd(spec, default_fd: int, text: bool):
 class WarmProcess:
     """The part of `subprocess.Popen` the tests use, for a command forked by the warm server."""
 
-    def __init__(self, args, cwd, env, stdin, stdout, stderr, text, start_new_session) -> None:
+    def __init__(self, server: Server, args, cwd, env, stdin, stdout, stderr, text, start_new_session) -> None:
         self.args = list(args)
         self.returncode: int | None = None
         sent, self.stdout, self.stderr, to_close = [], None, None, []
@@ -312,7 +324,7 @@ class WarmProcess:
         self._readers: list[threading.Thread] = []
         self._output: dict[int, object] = {}
         try:
-            self._conn.connect(SERVER.path)
+            self._conn.connect(server.path)
             socket.send_fds(self._conn, [(json.dumps(request) + "\n").encode()], sent)
             reply = self._read_line(None)
             if reply.startswith("error"):
@@ -404,28 +416,40 @@ class WarmProcess:
         self.wait()
 
 
-def warm_start_applies(args, env: dict[str, str], cold: bool) -> bool:
+def server_for(args, env: dict[str, str], cold: bool, own_settings: bool) -> Server | None:
+    """The warm server to fork the command from, or None where it starts cold."""
     args = [str(a) for a in args]
-    return (
-        not cold
-        and os.environ.get("SWAP_TEST_COLD") != "1"
-        and len(args) >= 2
-        and args[0] == sys.executable
-        and Path(args[1]).name in SCRIPTS
-        and SERVER.ensure()
-        and not differs_at_load(env)
-    )
+    if (
+        cold
+        or os.environ.get("SWAP_TEST_COLD") == "1"
+        or len(args) < 2
+        or args[0] != sys.executable
+        or Path(args[1]).name not in SCRIPTS
+        or not SERVER.ensure()
+    ):
+        return None
+    if not differs_at_load(env):
+        return SERVER
+    if not own_settings:
+        return None
+    settings = {k: v for k, v in env.items() if read_at_load(k)}
+    key = tuple(sorted(settings.items()))
+    if key not in SETTINGS_SERVERS:
+        SETTINGS_SERVERS[key] = Server({**{k: v for k, v in os.environ.items() if not read_at_load(k)}, **settings})
+    server = SETTINGS_SERVERS[key]
+    return server if server.ensure() and not differs_at_load(env, server) else None
 
 
 def Popen(args, *, cwd=None, env=None, stdin=None, stdout=None, stderr=None, text=False, start_new_session=False,
-          cold=False):  # fmt: skip
-    """`subprocess.Popen` for an entry point: forked from the warm server where that gives the same process."""
+          cold=False, own_settings=False):  # fmt: skip
+    """`subprocess.Popen` for an entry point: forked from a warm server where that gives the same process."""
     env = dict(os.environ if env is None else env)
-    if not warm_start_applies(args, env, cold):
+    server = server_for(args, env, cold, own_settings)
+    if server is None:
         return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
                                 start_new_session=start_new_session)  # fmt: skip
     try:
-        return WarmProcess(args, cwd, env, stdin, stdout, stderr, text, start_new_session)
+        return WarmProcess(server, args, cwd, env, stdin, stdout, stderr, text, start_new_session)
     except ConnectionError as exc:  # the server could not fork it (or is gone): the same command, cold
         warnings.warn(f"{exc}; starting {args[1]} cold", RuntimeWarning, stacklevel=2)
         return subprocess.Popen(args, cwd=cwd, env=env, stdin=stdin, stdout=stdout, stderr=stderr, text=text,
@@ -433,11 +457,11 @@ def Popen(args, *, cwd=None, env=None, stdin=None, stdout=None, stderr=None, tex
 
 
 def run(args, *, cwd=None, env=None, capture_output=False, text=False, timeout=None, check=False, stdout=None,
-        stderr=None, cold=False) -> subprocess.CompletedProcess:  # fmt: skip
+        stderr=None, cold=False, own_settings=False) -> subprocess.CompletedProcess:  # fmt: skip
     """`subprocess.run` through `Popen` above."""
     if capture_output:
         stdout = stderr = subprocess.PIPE
-    proc = Popen(args, cwd=cwd, env=env, stdout=stdout, stderr=stderr, text=text, cold=cold)
+    proc = Popen(args, cwd=cwd, env=env, stdout=stdout, stderr=stderr, text=text, cold=cold, own_settings=own_settings)
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired as exc:

@@ -137,7 +137,9 @@ def path_value(path: Path) -> str:
 def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
     cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={path_value(tmp / name)}",
            f"paths.cache_dir={path_value(tmp / 'cache')}", f"paths.mlruns_dir={path_value(tmp / 'mlruns')}"]  # fmt: skip
-    warm.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True)
+    # own_settings: the runs under other kernels share a warm server started with them, not a cold start each.
+    warm.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True,
+             own_settings=True)  # fmt: skip
 
 
 def _untimed(summary: dict) -> dict:
