@@ -268,12 +268,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
     while not (jsonl.exists() and len(jsonl.read_text().splitlines()) >= 100):
         assert proc.poll() is None and time.time() < deadline, "evaluate.py ended before a worker could be killed"
         time.sleep(0.02)
-    # Forks of evaluate.py's forkserver (src.config.processes), or its spawned children where there is none.
-    children = psutil.Process(proc.pid).children()
-    servers = [c for c in children if "multiprocessing.forkserver" in " ".join(c.cmdline())]
-    workers = [w for s in servers for w in s.children()] or [
-        c for c in children if "spawn_main" in " ".join(c.cmdline())
-    ]
+    workers = [c for c in psutil.Process(proc.pid).children() if "spawn_main" in " ".join(c.cmdline())]
     assert len(workers) == 2, workers
     workers[0].kill()
     out, _ = proc.communicate(timeout=300)

@@ -102,7 +102,7 @@ def test_the_processes_launcher_keeps_each_jobs_result_and_names_every_failed_on
     names both failures; exit status 1."""
     proc = subprocess.run(
         [sys.executable, "tests/apps/jobs.py", "-m", "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
-         "+x=ok,raise,die", "hydra.launcher.preload=[]", f"hydra.sweep.dir={tmp_path}"],
+         "+x=ok,raise,die", f"hydra.sweep.dir={tmp_path}"],
         cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     out = proc.stdout + proc.stderr

@@ -363,22 +363,14 @@ def child(path):
 
 
 if __name__ == "__main__":
-    if sys.argv[3] == "fresh":  # as the processes launcher starts its jobs
-        from src.config.processes import fresh_process_context
-
-        context = fresh_process_context()
-    else:
-        context = multiprocessing.get_context(sys.argv[3])
-    p = context.Process(target=child, args=(sys.argv[1],))
+    p = multiprocessing.get_context("spawn").Process(target=child, args=(sys.argv[1],))
     p.start()
     p.join()
 """
 
 
-@pytest.mark.parametrize("start", ["spawn", "fresh"])
-def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path, start):
-    """What a ddp_spawn worker (spawn) or a processes-launcher job (`fresh_process_context`: a forkserver's child)
-    does when train.py or the sweep gets kill -9."""
+def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
+    """What a ddp_spawn worker or a processes-launcher job does when train.py or the sweep gets kill -9."""
     import signal
     import time
 
@@ -386,7 +378,7 @@ def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path, sta
 
     script, pid_file = tmp_path / "parent.py", tmp_path / "child.pid"
     script.write_text(PARENT_SCRIPT)
-    parent = subprocess.Popen([sys.executable, str(script), str(pid_file), str(REPO), start])
+    parent = subprocess.Popen([sys.executable, str(script), str(pid_file), str(REPO)])
     wait_until(lambda: pid_file.exists() and pid_file.read_text(), parent, "the child's start", timeout=120)
     child = psutil.Process(int(pid_file.read_text()))
     os.kill(parent.pid, signal.SIGKILL)

@@ -1,8 +1,5 @@
 """``hydra/launcher=processes``: every job of a sweep in its own fresh process, ``n_jobs`` at a time.
 
-Each job's process is a fork of one fresh interpreter that imported ``preload`` once for the whole sweep
-(`fresh_process_context`), not a new interpreter importing torch, Lightning and MLflow again.
-
 joblib's loky pool ends every running job when one of its workers dies (``TerminatedWorkerError``), so one
 ``kill -9`` leaves all of them unfinished. Here a job whose process dies fails alone: the others run on, the lost
 job gets a FAILED result naming its overrides and the signal, and Hydra's ``on_job_end`` callbacks get that result
@@ -33,7 +30,6 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
 from src.config.cores import usable_cores
-from src.config.processes import fresh_process_context
 
 log = logging.getLogger(__name__)
 
@@ -43,8 +39,6 @@ class ProcessesLauncherConf:
     _target_: str = "hydra_plugins.swap_cubes_launcher.processes_launcher.ProcessesLauncher"
     # Jobs run at once; -1: one per core this process may use (its CPU affinity).
     n_jobs: int = 2
-    # Imported once, in the interpreter every job is forked from; a module that is not installed is left out.
-    preload: list[str] = field(default_factory=lambda: ["torch", "lightning", "mlflow", "src.training.entry"])
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="processes", node=ProcessesLauncherConf, provider="swap")
@@ -119,13 +113,12 @@ def _exit_reason(exitcode: int | None) -> str:
 
 
 class ProcessesLauncher(Launcher):
-    def __init__(self, n_jobs: int = 2, preload: Sequence[str] = ()) -> None:
+    def __init__(self, n_jobs: int = 2) -> None:
         if not (n_jobs == -1 or n_jobs >= 1):
             raise ValueError(
                 f"hydra.launcher.n_jobs={n_jobs}: must be a number of processes >= 1, or -1 (one per core)"
             )
         self.n_jobs = n_jobs if n_jobs > 0 else usable_cores()  # the cores this process may use (its affinity)
-        self.preload = list(preload)
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
@@ -168,7 +161,7 @@ class ProcessesLauncher(Launcher):
 
     def _run(self, jobs: list[_Job]) -> dict[int, JobReturn]:
         """Start jobs up to n_jobs at a time and collect each one's result as its process ends."""
-        ctx = fresh_process_context(self.preload)  # free of this process's threads and locks
+        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter, free of this process's threads and locks
         state = Singleton.get_state()
         waiting, running, results = list(jobs), [], {}
 

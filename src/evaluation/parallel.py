@@ -5,11 +5,11 @@ a worker that died and whose episodes a new pool ran again."""
 from __future__ import annotations
 
 import logging
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from src.config.processes import fresh_process_context
 from src.task.world import FailureModel
 
 log = logging.getLogger(__name__)
@@ -17,10 +17,6 @@ log = logging.getLogger(__name__)
 # How many times one policy's episodes get a new pool after a worker died, before the error propagates: a
 # worker killed from outside is replaced, one that crashes on every try (a broken env) is not retried forever.
 MAX_POOL_RESTARTS = 3
-
-# What every worker imports, once for the pool in the interpreter its workers are forked from (beside the env's
-# own module, from its config's _target_).
-WORKER_PRELOAD = ("torch", "hydra", "threadpoolctl", "src.policies.lstm", "src.evaluation.rollout")
 
 _WORKER: dict = {}  # this worker process's env, policies and settings (set by `_init_worker`)
 
@@ -80,11 +76,10 @@ class EpisodePool:
         self._pool = self._start()
 
     def _start(self) -> ProcessPoolExecutor:
-        # Not a fork of this process: MuJoCo's renderer and torch's threads do not survive one.
-        env_module = str(self.initargs[0].get("_target_", "")).rpartition(".")[0]
+        # spawn, not fork: MuJoCo's renderer and torch's threads do not survive a fork.
         return ProcessPoolExecutor(
             self.workers,
-            mp_context=fresh_process_context([*WORKER_PRELOAD, *([env_module] if env_module else [])]),
+            mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
             initargs=self.initargs,
         )

@@ -239,7 +239,7 @@ def render_frames(specs: list[FrameSpec], n: int, seed, workers: int = 1, chunk:
     The chunks of one spec are rendered together, by processes that hold its scene alone (`FrameRenderer`): here,
     or in a pool of ``workers`` started for that spec.
     """
-    from src.config.processes import fresh_process_context
+    import multiprocessing as mp
 
     entropy = list(seed) if isinstance(seed, list | tuple) else [seed]
     counts = [min(chunk, n - start) for start in range(0, n, chunk)]
@@ -250,8 +250,8 @@ def render_frames(specs: list[FrameSpec], n: int, seed, workers: int = 1, chunk:
         if workers <= 1 or len(mine) == 1:
             parts.update((k, _render_chunk(jobs[k])) for k in mine)  # the scene stays open until `close_renderers`
         else:
-            # Not a fork of this process: a forked MuJoCo/EGL context is not safe to use in the child.
-            with fresh_process_context(["src.envs.arm.env"]).Pool(min(workers, len(mine))) as pool:
+            # spawn: a forked MuJoCo/EGL context is not safe to use in the child.
+            with mp.get_context("spawn").Pool(min(workers, len(mine))) as pool:
                 parts.update(zip(mine, pool.map(_render_chunk, [jobs[k] for k in mine], chunksize=1), strict=True))
     ordered = [parts[k] for k in range(len(jobs))]
     out = {key: np.concatenate([p[key] for p in ordered]) for key in ordered[0]}
