@@ -279,7 +279,7 @@ class Server:
 
 SERVER = Server()
 # The servers of load-time settings other than the worker's, by those settings (`server_for`).
-SETTINGS_SERVERS: dict[tuple, Server] = {}
+SETTINGS_SERVERS: dict[tuple, Server | None] = {}  # None: it did not start
 
 
 def _pipe_or_fd(spec, default_fd: int, text: bool):
@@ -437,7 +437,11 @@ def server_for(args, env: dict[str, str], cold: bool, own_settings: bool) -> Ser
     if key not in SETTINGS_SERVERS:
         SETTINGS_SERVERS[key] = Server({**{k: v for k, v in os.environ.items() if not read_at_load(k)}, **settings})
     server = SETTINGS_SERVERS[key]
-    return server if server.ensure() and not differs_at_load(env, server) else None
+    try:
+        return server if server and server.ensure() and not differs_at_load(env, server) else None
+    except RuntimeError:  # it did not start (its errors are on this worker's stderr): that setting's commands, cold
+        SETTINGS_SERVERS[key] = None
+        return None
 
 
 def Popen(args, *, cwd=None, env=None, stdin=None, stdout=None, stderr=None, text=False, start_new_session=False,
