@@ -154,9 +154,13 @@ def test_a_command_asking_for_its_own_settings_is_forked_from_a_server_started_w
                         own_settings=True) for _ in range(2)]  # fmt: skip
     seen = [json.loads(p.communicate(timeout=120)[0]) for p in procs]
     assert all(isinstance(p, warm.WarmProcess) and p.returncode == 0 for p in procs)
-    ask = "import torch; print(torch.backends.cpu.get_cpu_capability())"
-    cold = subprocess.run([sys.executable, "-c", ask], env=env, capture_output=True, text=True, check=True).stdout
-    assert [s["aten"] for s in seen] == [cold.strip()] * 2
+    if aten == "default":
+        chosen = "DEFAULT"  # ATen's portable kernels, on any processor
+    else:  # the suite runs under "default" itself: what a cold start under "avx2" chooses on this processor
+        ask = "import torch; print(torch.backends.cpu.get_cpu_capability())"
+        chosen = subprocess.run([sys.executable, "-c", ask], env=env, capture_output=True, text=True, check=True)
+        chosen = chosen.stdout.strip()
+    assert [s["aten"] for s in seen] == [chosen] * 2
     (server,) = [s for key, s in warm.SETTINGS_SERVERS.items() if ("ATEN_CPU_CAPABILITY", aten) in key]
     assert server.pid not in (None, warm.SERVER.pid) and server.env["ATEN_CPU_CAPABILITY"] == aten
 
