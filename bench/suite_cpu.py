@@ -5,8 +5,9 @@ Runs the suite as `make test` does (``pytest -n 2 --dist loadgroup``, plus the a
 JSON line when it exits, with its argv, the libraries it had loaded and its own CPU time. Then, in the same
 invocation, it measures the CPU that a ``train.py`` and an ``evaluate.py`` process spend importing their libraries,
 and prints the table of docs/testing.md. A process killed by its test writes nothing, nor does one started with a
-PYTHONPATH of its own (one sweep test's jobs); the counts say how many wrote. BSD process accounting (Debian's ``acct``: ``accton FILE``, then ``dump-acct FILE``)
-records every process that ends, killed or forked ones too (docs/testing.md, thirteenth round).
+PYTHONPATH of its own (one sweep test's jobs); the counts say how many wrote. BSD process accounting (Debian's
+``acct``: ``accton FILE``, then ``dump-acct FILE``) records every process that ends, killed ones too (docs/testing.md,
+thirteenth round).
 Set the environment as `.ci/run` does first (``SWAP_FULL_GRID=1 SWAP_GOLDEN_PORTABLE=1``, SLURM and PostgreSQL up, and
 ``SWAP_TEST_SLURM=1`` for its cluster).
 """

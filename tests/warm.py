@@ -12,9 +12,9 @@ What differs from a cold start:
   differs from the server's in a variable read at load time (``AT_LOAD``: the interpreter's ``PYTHON*``, the CPU
   kernels', the thread pools') starts cold; or, where its caller asks (``own_settings=True``: settings that many
   commands share, such as the golden runs under ATen's portable kernels), is forked from a second server started
-  with those settings, one per setting and test worker. What libraries loaded in the test worker set in its environment while
-  the tests run (cv2 adds to ``LD_LIBRARY_PATH``) reaches the command's environment as it would a cold one's, but
-  does not make it cold: a user's shell has none of it;
+  with those settings, one per setting and test worker. What libraries loaded in the test worker set in its
+  environment while the tests run (cv2 adds to ``LD_LIBRARY_PATH``) reaches the command's environment as it would a
+  cold one's, but does not make it cold: a user's shell has none of it;
 - the children of one server share its hash seed;
 - what a process does before those imports is not exercised. The tests of that (a bad value refused before the
   libraries load) call `subprocess` directly, and ``SWAP_TEST_COLD=1`` starts every command cold.
