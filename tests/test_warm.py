@@ -161,7 +161,7 @@ def test_a_command_asking_for_its_own_settings_is_forked_from_a_server_started_w
         chosen = subprocess.run([sys.executable, "-c", ask], env=env, capture_output=True, text=True, check=True)
         chosen = chosen.stdout.strip()
     assert [s["aten"] for s in seen] == [chosen] * 2
-    (server,) = [s for key, s in warm.SETTINGS_SERVERS.items() if ("ATEN_CPU_CAPABILITY", aten) in key]
+    server = warm.SETTINGS_SERVERS[(("ATEN_CPU_CAPABILITY", aten),)]  # shared with the golden runs of that setting
     assert server.pid not in (None, warm.SERVER.pid) and server.env["ATEN_CPU_CAPABILITY"] == aten
 
 

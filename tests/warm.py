@@ -428,14 +428,18 @@ def server_for(args, env: dict[str, str], cold: bool, own_settings: bool) -> Ser
         or not SERVER.ensure()
     ):
         return None
-    if not differs_at_load(env):
+    differing = differs_at_load(env)
+    if not differing:
         return SERVER
     if not own_settings:
         return None
-    settings = {k: v for k, v in env.items() if read_at_load(k)}
+    # Keyed by what the command sets apart (None: unset), as `differs_at_load` judges: what libraries loaded in the
+    # worker added to its environment since (cv2's LD_LIBRARY_PATH) makes no other server.
+    settings = {k: env.get(k) for k in differing}
     key = tuple(sorted(settings.items()))
     if key not in SETTINGS_SERVERS:
-        SETTINGS_SERVERS[key] = Server({**{k: v for k, v in os.environ.items() if not read_at_load(k)}, **settings})
+        start = {k: v for k, v in os.environ.items() if k not in settings}
+        SETTINGS_SERVERS[key] = Server({**start, **{k: v for k, v in settings.items() if v is not None}})
     server = SETTINGS_SERVERS[key]
     try:
         return server if server and server.ensure() and not differs_at_load(env, server) else None
