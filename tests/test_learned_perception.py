@@ -21,23 +21,25 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.renders
 def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hidden():
-    """Chunks of Panda and Baxter frames: the same seed gives the same frames and labels in one process or in
-    pools of two; another seed other frames. With the arm away every cube's label is the cell the colour detector
-    reads in the stored frame (each robot's scene in its own process: two scenes in one process once gave frames
-    of the floor). With the arm over the board some cube is labelled hidden, and a lifted cube always is."""
+    """Chunks of Panda and Baxter frames: the same seed gives the same frames and labels in one process or with a
+    pool of two for the robot with two chunks (Panda; Baxter's one chunk is rendered in the calling process, as
+    `render_frames` does); another seed other frames. With the arm away every cube's label is the cell the colour
+    detector reads in the stored frame (each robot's scene in its own process: two scenes in one process once gave
+    frames of the floor). With the arm over the board some cube is labelled hidden, and a lifted cube always is."""
     from src.envs.arm.env import build_scene
     from src.envs.arm.frames import close_renderers
     from src.envs.arm.perception import PERCEPTION_CAMERA, Calibration, ColorDetector
 
     specs = [FrameSpec(robot=r, arm_p=0.0, lifted_p=0.0, randomized_p=0.0) for r in ("Panda", "Baxter")]
-    one = render_frames(specs, 40, [3, 1], workers=1, chunk=10)
-    two = render_frames(specs, 40, [3, 1], workers=2, chunk=10)
+    # Three chunks: Panda's two go to a pool of two, so the pool is exercised once, without a second one for Baxter.
+    one = render_frames(specs, 30, [3, 1], workers=1, chunk=10)
+    two = render_frames(specs, 30, [3, 1], workers=2, chunk=10)
     for key in ("images", "labels", "randomized", "arm", "robot"):
         np.testing.assert_array_equal(one[key], two[key])
     other = render_frames(specs[:1], 10, [3, 2], workers=1, chunk=10)
     assert not np.array_equal(one["labels"][:10], other["labels"])
-    assert one["images"].shape == (40, 96, 96, 3) and one["images"].dtype == np.uint8
-    assert list(one["robot"][::10]) == ["Panda", "Baxter", "Panda", "Baxter"]
+    assert one["images"].shape == (30, 96, 96, 3) and one["images"].dtype == np.uint8
+    assert list(one["robot"][::10]) == ["Panda", "Baxter", "Panda"]
     assert (one["labels"][:, 0] != one["labels"][:, 1]).all()  # two distinct cells
 
     hidden = hidden_label(10)

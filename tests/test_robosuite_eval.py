@@ -60,7 +60,8 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
         tmp_path,
         "arm",
         *common,
-        "eval.sweep.failure_p=[0.5]",  # one point: what a sweep writes, with two episodes of arm time
+        # One point without failures: what a sweep writes, with two episodes of arm time (the expert's the shortest).
+        "eval.sweep.failure_p=[0.0]",
         "eval.sweep.episodes=1",
         "env=robosuite",
         "eval.episodes=2",
@@ -84,7 +85,7 @@ def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episo
     assert expert["success_rate"] == 1.0, expert
     assert expert["injected_pick_slip"] + expert["injected_misplace"] > 0  # eval.failure_p reaches the arm
     assert expert["recovered_pick_slip"] == expert["injected_pick_slip"]
-    assert [r["failure_p"] for r in arm["sweeps"]["failure_p"]["expert"]] == [0.5]
+    assert [r["failure_p"] for r in arm["sweeps"]["failure_p"]["expert"]] == [0.0]
 
     out = tmp_path / "arm"
     rows = _episode_rows(out)

@@ -198,11 +198,12 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
 
 @pytest.mark.slow
 @pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
-def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
-    """hparams_search=optuna with n_jobs=3 through a real SLURM controller (.ci/slurm.sh starts one in CI): three
-    trials of one study at once, the study in a database (PostgreSQL in CI), each trial a SLURM job logging to a
-    real tracking server (PostgreSQL behind it in CI). Three FINISHED runs, each tagged with its own SLURM job id and
-    the node it ran on, their checkpoints in the server's artifact store, their metrics the study's values."""
+def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
+    """hparams_search=optuna with n_jobs=2 through a real SLURM controller (.ci/slurm.sh starts one in CI): two
+    trials of one study at once (one CPU each: what CI's 2-CPU node runs at once), the study in a database
+    (PostgreSQL in CI), each trial a SLURM job logging to a real tracking server (PostgreSQL behind it in CI). Two
+    FINISHED runs, each tagged with its own SLURM job id and the node it ran on, their checkpoints in the server's
+    artifact store, their metrics the study's values."""
     import optuna
 
     from tests.servers import backend_store, drop_store, free_port, start_server
@@ -215,8 +216,8 @@ def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_st
             tmp_path,
             "slurm",
             "hparams_search=optuna",
-            "hydra.sweeper.n_trials=3",
-            "hydra.sweeper.n_jobs=3",
+            "hydra.sweeper.n_trials=2",
+            "hydra.sweeper.n_jobs=2",
             f"hydra.sweeper.storage={storage}",
             "hydra/launcher=submitit_slurm",
             "hydra.launcher.cpus_per_task=1",
@@ -237,7 +238,7 @@ def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_st
         server.wait(timeout=30)
         drop_store(store)
         drop_store(storage)
-    assert [t.state.name for t in trials] == ["COMPLETE"] * 3
+    assert [t.state.name for t in trials] == ["COMPLETE"] * 2
     by_job = {int(r.data.tags["sweep_job"]): r for r in runs}
     assert sorted(by_job) == [t.number for t in trials]
     for trial in trials:
@@ -245,7 +246,9 @@ def test_an_optuna_search_runs_three_trials_at_once_as_slurm_jobs_sharing_one_st
         assert int(run.data.params["data/batch_size"]) == trial.params["data.batch_size"]
         assert run.data.metrics["val/action_acc"] == pytest.approx(trial.value)
     assert {r.info.status for r in runs} == {"FINISHED"}
-    assert len({r.data.tags["slurm.job_id"] for r in runs}) == 3
+    assert len({r.data.tags["slurm.job_id"] for r in runs}) == 2
+    first, second = sorted(runs, key=lambda r: r.info.start_time)
+    assert second.info.start_time < first.info.end_time, "the two trials ran one after the other"
     nodes = subprocess.run(["sinfo", "-h", "-o", "%n"], capture_output=True, text=True, check=True).stdout.split()
     assert {r.data.tags["slurm.node"] for r in runs} <= set(nodes)
 
