@@ -8,6 +8,8 @@ from lightning.pytorch.loggers import MLFlowLogger
 from lightning.pytorch.utilities import rank_zero_only
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from src.tracking.store import server_gone
+
 
 class EpochMLFlowLogger(MLFlowLogger):
     """Epoch-stepped metrics; on a resumed run (``run_id`` given), steps already logged are skipped.
@@ -20,6 +22,7 @@ class EpochMLFlowLogger(MLFlowLogger):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self.tracking_uri = kwargs.get("tracking_uri")
         self._resumed = kwargs.get("run_id") is not None
         self._logged_steps: dict[str, int] | None = None
 
@@ -45,7 +48,12 @@ class EpochMLFlowLogger(MLFlowLogger):
         # promises (test metrics, the best checkpoint) comes after: train.py closes it FINISHED itself.
         if status in ("success", "finished"):
             return
+        # A server that is gone would make the closing request wait out its retries too (about 8 s): the run is
+        # left RUNNING to be resumed, as train.py leaves it (`server_gone`).
+        failure = sys.exc_info()[1]
+        if failure is not None and server_gone(failure, self.tracking_uri):
+            return
         # Lightning reports interruptions as "failed"; the exception being handled tells them apart.
-        if status == "failed" and isinstance(sys.exc_info()[1], KeyboardInterrupt | SIGTERMException):
+        if status == "failed" and isinstance(failure, KeyboardInterrupt | SIGTERMException):
             status = "KILLED"
         super().finalize(status)
