@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -196,6 +197,16 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
     assert set(again["1"].data.metrics) == finished
 
 
+def _submitit_job_span(log: Path) -> tuple[datetime, datetime]:
+    """When a submitit job started and completed, from the lines submitit writes to its log."""
+    stamps = {}
+    for line in log.read_text().splitlines():
+        for event in ("Starting with JobEnvironment", "Job completed successfully"):
+            if line.startswith("submitit INFO (") and event in line:
+                stamps.setdefault(event, datetime.strptime(line[15:38], "%Y-%m-%d %H:%M:%S,%f"))
+    return stamps["Starting with JobEnvironment"], stamps["Job completed successfully"]
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
 def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
@@ -247,8 +258,9 @@ def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_stud
         assert run.data.metrics["val/action_acc"] == pytest.approx(trial.value)
     assert {r.info.status for r in runs} == {"FINISHED"}
     assert len({r.data.tags["slurm.job_id"] for r in runs}) == 2
-    first, second = sorted(runs, key=lambda r: r.info.start_time)
-    assert second.info.start_time < first.info.end_time, "the two trials ran one after the other"
+    # At once: each job started (submitit's first line, before the trial's imports) before the other ended.
+    spans = [_submitit_job_span(log) for log in (tmp_path / "submitit").glob("*/*_log.out")]
+    assert len(spans) == 2 and max(s for s, _ in spans) < min(e for _, e in spans), spans
     nodes = subprocess.run(["sinfo", "-h", "-o", "%n"], capture_output=True, text=True, check=True).stdout.split()
     assert {r.data.tags["slurm.node"] for r in runs} <= set(nodes)
 
