@@ -300,6 +300,30 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path, store, reque
         assert names == {f"long{k}" for k in range(6)}
 
 
+def test_the_loggers_closing_after_a_server_error_skips_a_server_that_is_gone(server):
+    """Lightning closes the logger when fit fails (``finalize("failed")``). After a failure that came from the
+    tracking server, the logger sends nothing where the server's ``/health`` gets no answer (each closing request
+    would wait out its retries), and closes the run FAILED where it answers. The runs live on this module's real
+    server; where the closing looks for the server (the logger's ``tracking_uri``) is pointed at a port where
+    nothing listens to stand for a server that went away."""
+    from mlflow.tracking import MlflowClient
+
+    from src.tracking.logger import EpochMLFlowLogger
+
+    uri, _ = server
+    status = {}
+    for case, looked_up in (("gone", f"http://127.0.0.1:{free_port()}"), ("answers", uri)):
+        logger = EpochMLFlowLogger(experiment_name="closing", tracking_uri=uri)
+        run_id = logger.run_id  # the run, made on the live server
+        logger.tracking_uri = looked_up
+        try:
+            raise requests.exceptions.ConnectionError("the tracking server stopped answering")
+        except requests.exceptions.ConnectionError:
+            logger.finalize("failed")
+        status[case] = MlflowClient(uri).get_run(run_id).info.status
+    assert status == {"gone": "RUNNING", "answers": "FAILED"}
+
+
 @pytest.mark.slow
 def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_completes_it(tmp_path):
     """The server is killed after the first epoch: train.py ends within its bounded retries, with one line and
