@@ -212,7 +212,13 @@ def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location
         if exp is None:
             raise RuntimeError(f"MLflow experiment {experiment_name!r} could not be created at {tracking_uri}")
     if exp.tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
-        client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+        try:
+            client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+        except mlflow.exceptions.MlflowException:
+            # Jobs starting at once on a new experiment each insert the tag; one that loses the race fails on the
+            # unique key (a CI failure, docs/testing.md, fourteenth round), and the tag is there.
+            if client.get_experiment(exp.experiment_id).tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
+                raise
     return exp.experiment_id
 
 
