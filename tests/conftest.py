@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 
 # Offscreen rendering (the camera observer's tests render in-process): MuJoCo picks its GL backend at import.
@@ -21,6 +22,11 @@ from omegaconf import DictConfig, open_dict
 
 from src.config.resolvers import register_resolvers
 
+# The test modules import torch, Lightning, MLflow, robosuite and the rest: about 650,000 objects that live for the
+# whole session. Each full collection of the garbage collector walked them all again (0.25 s each, some 20 in a
+# 20 s run of three test files), so none runs while they load, and they are frozen out of its reach once loaded
+# (`pytest_runtestloop`); measurements: docs/testing.md, fifteenth round.
+gc.disable()
 register_resolvers()
 
 # The suite runs as from a clean shell, whatever the user's sets (tests/test_train.py checks that a training run itself
@@ -147,6 +153,15 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     cfg = compose_train(["debug=tiny", "~logger", "test=false"], tmp)
     run_training(cfg)
     return tmp / "out" / "checkpoints" / "best.ckpt"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtestloop(session):
+    """Before the first test (in every process that runs tests, and in xdist's controller): what the collection
+    loaded is frozen out of the garbage collector's reach (see `gc.disable` above), and collection resumes."""
+    gc.collect()
+    gc.freeze()
+    gc.enable()
 
 
 def pytest_collection_modifyitems(config, items):

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow  # real processes
 
 # Named like an entry point, so that the warm start takes it. It reports what a script can see of how it was started.
 PROBE = """
-import atexit, json, os, signal, sys, time
+import atexit, gc, json, os, signal, sys, time
 atexit.register(lambda: open(os.environ["PROBE_ATEXIT"], "w").write("ran"))
 def typed(x: int): ...
 print(json.dumps({"argv": sys.argv, "file": __file__, "name": __name__, "spec": repr(__spec__), "path0": sys.path[0],
@@ -29,6 +29,7 @@ print(json.dumps({"argv": sys.argv, "file": __file__, "name": __name__, "spec": 
                   "signals": {s.name: str(signal.getsignal(s)) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD,
                                                                           signal.SIGPIPE, signal.SIGHUP)},
                   "omp": os.environ.get("OMP_NUM_THREADS"), "torch_loaded": "torch" in sys.modules,
+                  "gc_enabled": gc.isenabled(), "gc_frozen": gc.get_freeze_count(),
                   "aten": "torch" in sys.modules and sys.modules["torch"].backends.cpu.get_cpu_capability()}), flush=True)
 print("to stderr", file=sys.stderr, flush=True)
 mode = sys.argv[1]
@@ -79,11 +80,14 @@ def test_a_command_sees_the_same_start_and_ends_the_same_way_warm_or_cold(probe,
         os.umask(old_umask)
     assert seen[False].pop("torch_loaded") and not seen[True].pop("torch_loaded"), "one warm start, one cold"
     assert seen[False].pop("aten") and seen[True].pop("aten") is False  # what torch chose: only where it is loaded
+    # Warm, the preloaded libraries are frozen out of the collector's reach; it runs in both (`gc_enabled`).
+    assert seen[False].pop("gc_frozen") > 100_000 and seen[True].pop("gc_frozen") == 0
     assert seen[False] == seen[True]
     assert {k: seen[True][k] for k in ("argv", "file", "name", "spec", "path0", "cwd", "probe", "gone", "umask")} == {
         "argv": ["train.py", "ok"], "file": str(probe / "train.py"), "name": "__main__", "spec": "None",
         "path0": str(probe), "cwd": str(probe), "probe": "yes", "gone": False, "umask": "0o27"}  # fmt: skip
     assert seen[True]["annotation"] == "<class 'int'>" and seen[True]["fds"] == ["0", "1", "2", "3"]
+    assert seen[True]["gc_enabled"] is True
 
     for cold in (False, True):
         raised = warm.run([sys.executable, "train.py", "raise"], cwd=probe, env=_env(tmp_path), capture_output=True,
@@ -181,3 +185,11 @@ def test_the_server_leaves_with_the_process_that_started_it():
             return
         time.sleep(0.1)
     raise AssertionError("the warm server outlived the killed process that started it")
+
+
+def test_the_test_workers_collector_runs_with_what_the_collection_loaded_frozen():
+    """conftest.py keeps the collector off while the collection imports the libraries, then freezes what they made
+    and turns it back on before the first test: on, with those objects out of its reach, in every test."""
+    import gc
+
+    assert gc.isenabled() and gc.get_freeze_count() > 0

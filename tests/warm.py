@@ -16,6 +16,8 @@ What differs from a cold start:
   environment while the tests run (cv2 adds to ``LD_LIBRARY_PATH``) reaches the command's environment as it would a
   cold one's, but does not make it cold: a user's shell has none of it;
 - the children of one server share its hash seed;
+- the libraries' objects are frozen out of the garbage collector's reach (`gc.freeze`), which a cold start's
+  collections walk again and again; the collector itself runs, as in a cold start;
 - what a process does before those imports is not exercised. The tests of that (a bad value refused before the
   libraries load) call `subprocess` directly, and ``SWAP_TEST_COLD=1`` starts every command cold.
 The golden test's bit-for-bit records, made by cold starts, are met by warm ones (tests/golden/record.py).
@@ -26,6 +28,7 @@ from __future__ import annotations
 import atexit
 import builtins
 import contextlib
+import gc
 import importlib
 import importlib.machinery
 import json
@@ -118,12 +121,18 @@ def _serve(path: str) -> tuple[dict, list[int], list]:
     # Lightning gives its logger a handler of its own when it loads before the root logger has one. An entry point
     # loads it after Hydra set up logging, so this stands in for Hydra's handlers until the child's Hydra replaces it.
     logging.getLogger().addHandler(logging.NullHandler())
+    gc.disable()  # the preload's objects live as long as the server: no collection walks them while they load
     # What the imports show under the filters in force (none today) is each command's to show, as a cold start's
     # imports would: recorded here, shown again in every child.
     with warnings.catch_warnings(record=True) as shown:
         for name in PRELOAD:
             importlib.import_module(name)
     _map_installed_packages()
+    # Frozen out of the collector's reach, here and in every child: a child's full collections walked them all,
+    # and each walk touched (copied) their pages (docs/testing.md, fifteenth round).
+    gc.collect()
+    gc.freeze()
+    gc.enable()
     sys.modules.setdefault("tests.warm", sys.modules[__name__])  # how bench.suite_cpu's hook tells a forked child
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
