@@ -157,8 +157,8 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtestloop(session):
-    """Before the first test (in every process that runs tests, and in xdist's controller): what the collection
-    loaded is frozen out of the garbage collector's reach (see `gc.disable` above), and collection resumes."""
+    """Before the first test (in every process that runs tests, and in xdist's controller): what the test modules
+    loaded is frozen out of the garbage collector's reach (see `gc.disable` above), and the collector is back on."""
     gc.collect()
     gc.freeze()
     gc.enable()
