@@ -159,9 +159,9 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
 def pytest_runtestloop(session):
     """Before the first test (in every process that runs tests, and in xdist's controller): what the test modules
     loaded is frozen out of the garbage collector's reach (see `gc.disable` above), and the collector is back on."""
-    gc.collect()
-    gc.freeze()
-    gc.enable()
+    from tests.warm import freeze_loaded
+
+    freeze_loaded()
 
 
 def pytest_collection_modifyitems(config, items):

@@ -64,6 +64,15 @@ AT_LOAD_PREFIXES = ("PYTHON", "ATEN_", "ONEDNN_", "DNNL_", "OMP_", "MKL_", "KMP_
 AT_LOAD = {"LD_PRELOAD", "LD_LIBRARY_PATH", "MLFLOW_LOGGING_LEVEL", "MLFLOW_CONFIGURE_LOGGING"}
 
 
+def freeze_loaded() -> None:
+    """Take what is loaded now out of the garbage collector's reach and turn the collector on (it was off while they
+    loaded): its full collections walked those long-lived objects again and again, and in a forked child copied
+    their pages (docs/testing.md, fifteenth round). Used by this server and by each test worker (conftest.py)."""
+    gc.collect()
+    gc.freeze()
+    gc.enable()
+
+
 def read_at_load(key: str) -> bool:
     return key in AT_LOAD or key.startswith(AT_LOAD_PREFIXES)
 
@@ -128,11 +137,7 @@ def _serve(path: str) -> tuple[dict, list[int], list]:
         for name in PRELOAD:
             importlib.import_module(name)
     _map_installed_packages()
-    # Frozen out of the collector's reach, here and in every child: a child's full collections walked them all,
-    # and each walk touched (copied) their pages (docs/testing.md, fifteenth round).
-    gc.collect()
-    gc.freeze()
-    gc.enable()
+    freeze_loaded()  # here and so in every child
     sys.modules.setdefault("tests.warm", sys.modules[__name__])  # how bench.suite_cpu's hook tells a forked child
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(path)
