@@ -24,6 +24,9 @@ from tests.helpers import EPOCH_SLEEP, FAULT, needs_affinity, one_core, wait_unt
 # one, `bash .ci/slurm.sh start`, and sets SWAP_TEST_SLURM=1), never a shared cluster that a login node reaches.
 SLURM_TEST_CLUSTER = bool(os.environ.get("SWAP_TEST_SLURM")) and shutil.which("sbatch") is not None
 SLURM_SKIP = "submits SLURM jobs: SWAP_TEST_SLURM=1 on a cluster of its own (bash .ci/slurm.sh start, as root)"
+# The cluster has two CPUs: its tests run one after the other on one test worker (--dist loadgroup), so that the
+# Optuna test's two trials find both free (a CI run had the requeue test's job on one, and the trials ran in turn).
+ON_THE_TEST_CLUSTER = pytest.mark.xdist_group("slurm-cluster")
 
 TINY = [
     "debug=tiny",
@@ -207,6 +210,7 @@ def _submitit_job_span(log: Path) -> tuple[datetime, datetime]:
     return stamps["Starting with JobEnvironment"], stamps["Job completed successfully"]
 
 
+@ON_THE_TEST_CLUSTER
 @pytest.mark.slow
 @pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
 def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
@@ -265,6 +269,7 @@ def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_stud
     assert {r.data.tags["slurm.node"] for r in runs} <= set(nodes)
 
 
+@ON_THE_TEST_CLUSTER
 @pytest.mark.slow
 @pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
 @pytest.mark.usefixtures("seeded_store")
