@@ -380,7 +380,8 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
         if kept < 1000:
             break
         # The SIGTERM took effect after the LSTM's last episode, not the mid-policy stop this test is about: the 900
-        # episodes after the 100th take about 2 s, and in one suite run on a busy 2-core machine it came that late.
+        # episodes after the 100th take about 2 s. Lost raises did that (`SigtermInterrupts.check`, tested in
+        # test_train.py); the retry is left for a test worker starved that long on a busy machine.
     else:
         pytest.fail("three evaluations ran past their LSTM episodes before SIGTERM reached them")
 

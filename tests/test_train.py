@@ -479,3 +479,30 @@ def test_a_run_goes_to_its_configured_store_whatever_mlflow_variables_the_shell_
     assert run.info.status == "FINISHED" and run.info.run_id != "0" * 32
     assert client.get_experiment(run.info.experiment_id).name == cfg.logger.experiment_name
     assert [v.run_id for v in client.search_model_versions("name='shell-check'")] == [run.info.run_id]
+
+
+def test_a_sigterm_whose_raise_numpy_clears_still_stops_at_the_next_check():
+    """SigtermInterrupts' handler raises at the next bytecode, which can be Python code that NumPy calls while it
+    looks up an operand's special methods; NumPy clears whatever error that lookup raised, so the raise is lost (an
+    `evaluate.py` ran all its 1,000 LSTM episodes after a SIGTERM so). The loops' `check` stops there instead."""
+    import signal
+
+    import numpy as np
+
+    from src.tracking.runs import SigtermInterrupts
+
+    class SignalsInLookup(type):
+        def __getattr__(cls, name):  # NumPy asks the operand's type for __array_ufunc__ and the like
+            os.kill(os.getpid(), signal.SIGTERM)  # handled before os.kill returns: the handler raises here
+            raise AttributeError(name)
+
+    class Operand(metaclass=SignalsInLookup):
+        pass
+
+    with SigtermInterrupts() as sigterm:
+        np.zeros(3) == Operand()  # noqa: B015 -- returns: the KeyboardInterrupt raised in the lookup was cleared
+        assert sigterm.received
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+            sigterm.check()
+    with SigtermInterrupts() as quiet:
+        quiet.check()  # no SIGTERM, no interrupt

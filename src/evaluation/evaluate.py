@@ -29,6 +29,7 @@ def evaluate_policy(
     pool: EpisodePool | None = None,
     name: str = "lstm",
     done: list[dict] | None = None,
+    after_episode: Callable[[], None] | None = None,
 ) -> dict:
     """The summary of ``episodes`` closed-loop episodes in ``env``.
 
@@ -37,6 +38,7 @@ def evaluate_policy(
     ``pool``, the episodes of policy ``name`` run in its worker processes, each with its own env; the results
     come back in episode order, the same as in one process. ``done``: episodes 0..k-1 as an interrupted
     evaluation recorded them; the others run from k (their latencies stand in as their recorded medians).
+    ``after_episode()`` runs once each episode is recorded: a caller's check that may raise to stop there.
     """
     env.failures = failures
     results = list(done or [])[:episodes]
@@ -55,6 +57,8 @@ def evaluate_policy(
         latencies.append(episode_latencies)
         if record is not None:
             record(ep)
+        if after_episode is not None:
+            after_episode()
         bar.set_postfix(success=f"{sum(e['success'] for e in results)}/{len(results)}", refresh=False)
     return summarize_episodes(results, np.concatenate(latencies) if latencies else np.array([]))
 

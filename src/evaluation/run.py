@@ -244,6 +244,7 @@ def _evaluate_all(
                     pool=pool,
                     watch=watch if name == filmed else None,
                     done=resumed.episodes.get(name),
+                    after_episode=sigterm.check,
                 )
             finally:
                 rec.close()
@@ -281,6 +282,7 @@ def run_sweeps(
                     progress=f"{name} {key}={v}",
                     name=name,
                     pool=pool,
+                    after_episode=sigterm.check,
                 )
                 with sigterm.held():
                     rows.append({key: float(v), **{k: s[k] for k in SWEEP_COLUMNS}})

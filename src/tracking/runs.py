@@ -157,7 +157,12 @@ def log_file_as(client, run_id: str, path: Path, artifact_dir: str, name: str) -
 class SigtermInterrupts:
     """While active, SIGTERM raises KeyboardInterrupt in the main thread, so that a run is closed as KILLED as on
     Ctrl-C, unless ``deferred`` (inside ``trainer.fit``, whose own handler stops at the next batch). ``received``
-    says whether one came; a process then exits 128 + 15."""
+    says whether one came; a process then exits 128 + 15.
+
+    The raise can be lost: the handler runs at the next bytecode, which may be Python code called from C code that
+    clears whatever error it meets (NumPy's lookup of an operand's special methods, as in ``array == IntEnum``,
+    swallowed 1,780 of 2,000 in a tight loop: docs/testing.md, sixteenth round). So the loops call `check` between their units
+    of work, and a lost SIGTERM stops there."""
 
     deferred = False
     received = False
@@ -174,6 +179,11 @@ class SigtermInterrupts:
     def __exit__(self, *exc):
         signal.signal(signal.SIGTERM, self._previous)
 
+    def check(self) -> None:
+        """Interrupt now if a SIGTERM came: its own raise was lost, or this is the first point it may stop at."""
+        if self.received:
+            raise KeyboardInterrupt("SIGTERM")
+
     @contextlib.contextmanager
     def held(self):
         """A SIGTERM in the block interrupts at its end, so that what the block records stays together (a
@@ -183,8 +193,7 @@ class SigtermInterrupts:
             yield
         finally:
             self.deferred = False
-        if self.received:
-            raise KeyboardInterrupt("SIGTERM")
+        self.check()
 
 
 class EvaluationRun:

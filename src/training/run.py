@@ -140,6 +140,7 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
 
     A resumed run whose epochs were all done (killed while testing) fits nothing and goes straight to the test.
     """
+    sigterm.check()  # a SIGTERM whose raise was lost in what ran before (SigtermInterrupts)
     sigterm.deferred = True  # inside fit, Lightning's own handler stops cleanly at the next batch
     try:
         trainer.fit(model, datamodule=datamodule, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
@@ -169,6 +170,7 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
         monitored = trainer.checkpoint_callback.monitor or "none"
         metrics[f"best/{monitored.replace('/', '_')}"] = float(trainer.checkpoint_callback.best_model_score or 0.0)
 
+    sigterm.check()  # not FINISHED after a SIGTERM, even one whose raise the test phase lost
     if monitor is not None:
         monitor.finish()  # its last samples land before the run is closed
     if logger is not None:
