@@ -160,8 +160,8 @@ class SigtermInterrupts:
     says whether one came; a process then exits 128 + 15.
 
     The raise can be lost: the handler runs at the next bytecode, which may be Python code called from C code that
-    clears whatever error it meets (NumPy's lookup of an operand's special methods, as in ``array == IntEnum``,
-    swallowed 1,780 of 2,000 in a tight loop: docs/testing.md, sixteenth round). So the loops call `check` between their units
+    clears whatever error it meets (NumPy's lookup of an operand's special methods, as in ``array == IntEnum``, lost
+    most of 2,000 in a tight loop: docs/testing.md, sixteenth round). So the loops call `check` between their units
     of work, and a lost SIGTERM stops there."""
 
     deferred = False
