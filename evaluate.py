@@ -17,19 +17,11 @@ CONF_DIR = Path(__file__).resolve().parent / "conf"
 register_resolvers()
 
 
-def evaluate(cfg: DictConfig) -> dict:
-    """Run the evaluation the config describes (grid or arm); return {policy: summary} (and sweeps)."""
-    from src.evaluation.validation import validate_eval_config
-
-    validate_eval_config(cfg)  # before torch, MLflow and robosuite load (seconds): a bad value fails at once
-    from src.evaluation.run import run_evaluation
-
-    return run_evaluation(cfg)
-
-
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    exit_on_config_error(evaluate, cfg)
+    from src.evaluation.run import evaluate_command
+
+    evaluate_command(cfg)
 
 
 if __name__ == "__main__":

@@ -19,12 +19,10 @@ register_resolvers()
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train_perception")
 def main(cfg: DictConfig) -> float | None:
-    from src.training.entry import run_job
-    from src.training.recipes import BOARD_ENCODER
+    from src.training.model_kinds import BOARD_ENCODER
+    from src.training.run import train_command
 
-    metrics = run_job(cfg, BOARD_ENCODER)
-    objective = cfg.get("optimized_metric")
-    return metrics.get(objective) if objective else None
+    return train_command(cfg, BOARD_ENCODER)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ def run(record: Recorder, episodes: int = 4000) -> None:
     from threadpoolctl import threadpool_limits
 
     from src.data.encoding import DiscreteEncoder
-    from src.evaluation.evaluate import evaluate_batch
+    from src.evaluation.episodes import evaluate_batch
     from src.models.networks import RecurrentNet
     from src.policies.expert import BatchExpert
     from src.policies.lstm import BatchPlanner, Planner

@@ -18,7 +18,7 @@ def run(record: Recorder, calls: int = 20000) -> None:
 
     from src.data.encoding import DiscreteEncoder
     from src.envs.grid import GridWorld
-    from src.evaluation.evaluate import evaluate_policy
+    from src.evaluation.episodes import evaluate_policy
     from src.models.networks import RecurrentNet
     from src.policies.expert import ExpertPolicy
     from src.policies.lstm import Planner

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gc
 import os
 
 # Offscreen rendering (the camera observer's tests render in-process): MuJoCo picks its GL backend at import.
@@ -15,18 +14,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize
-from hydra.core.global_hydra import GlobalHydra
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, open_dict
 
 from src.config.resolvers import register_resolvers
+from tests.helpers import compose_train
 
-# The test modules import torch, Lightning, MLflow, robosuite and the rest: about 650,000 objects that live for the
-# whole session. Each full collection of the garbage collector walked them all again (0.25 s each, some 20 in a
-# 20 s run of three test files), so none runs while they load, and they are frozen out of its reach once loaded
-# (`pytest_runtestloop`); measurements: docs/testing.md, fifteenth round.
-gc.disable()
 register_resolvers()
 
 # The suite runs as from a clean shell, whatever the user's sets (tests/test_train.py checks that a training run itself
@@ -38,8 +29,6 @@ for _key in [k for k in os.environ if k.startswith(("SLURM_", "MLFLOW_")) and k 
 for _key in ("NO_PROXY", "no_proxy"):
     _hosts = [h.strip() for h in os.environ.get(_key, "").split(",") if h.strip()]
     os.environ[_key] = ",".join(dict.fromkeys([*_hosts, "127.0.0.1", "localhost"]))
-
-REPO = Path(__file__).resolve().parents[1]
 
 # Makes one offscreen GL context the way the arm's renderers do (robosuite picks the backend from MUJOCO_GL).
 _GL_PROBE = """
@@ -70,44 +59,6 @@ def pytest_runtest_setup(item):
     pytest.skip(message)
 
 
-def search_only(cfg: DictConfig, overrides: list[str], tmp_path: Path) -> None:
-    """``paths.resume_search_dirs`` is ``tmp_path`` unless an override sets it: resume and the orphan check look
-    at the test's own runs, not at the clone's ``outputs/`` and ``multirun/``, where a user's own runs are."""
-    if not any(o.lstrip("+").startswith("paths.resume_search_dirs=") for o in overrides):
-        cfg.paths.resume_search_dirs = [str(tmp_path)]
-
-
-def compose_train(overrides: list[str], tmp_path: Path, config_name: str = "train") -> DictConfig:
-    """compose() the training config (``train_perception``: the board encoder's) with outputs, cache and MLflow
-    store under ``tmp_path``."""
-    GlobalHydra.instance().clear()
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(tmp_path / "out")
-        cfg.paths.cache_dir = str(tmp_path / "cache")
-        cfg.paths.mlruns_dir = str(tmp_path / "mlruns")
-        search_only(cfg, overrides, tmp_path)
-        cfg.threads = 1
-        del cfg["hydra"]  # a real job's config has no hydra node either
-    return cfg
-
-
-def small_training_setup(tmp_path: Path, overrides: list[str]):
-    """(cfg, module, set-up datamodule) of a small training config: 8 validation episodes, batch 16, lr 0.01,
-    the weights drawn after seeding torch with 0."""
-    import torch
-
-    from src.training.builder import build
-
-    cfg = compose_train(["data.n_val=8", "data.batch_size=16", "model.optimizer.lr=0.01", *overrides], tmp_path)
-    torch.manual_seed(0)
-    _, dm, module = build(cfg)
-    dm.setup()
-    return cfg, module, dm
-
-
 @pytest.fixture(scope="session")
 def store_template(tmp_path_factory) -> Path:
     """An empty MLflow sqlite store, made once per test worker as train.py makes one (`ensure_sqlite_store`)."""
@@ -122,7 +73,7 @@ def store_template(tmp_path_factory) -> Path:
 def seed_store(store_template):
     """``seed_store(mlruns_dir)`` puts a copy of `store_template` at ``mlruns_dir/mlflow.db``, for tests whose
     subject is not a brand-new store: creating MLflow's tables takes about 0.9 s of CPU in every process that finds no
-    store (docs/testing.md). The tests of a brand-new store do not use it."""
+    store. The tests of a brand-new store do not use it."""
 
     def seed(mlruns_dir: Path) -> Path:
         path = mlruns_dir / "mlflow.db"
@@ -155,16 +106,7 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     return tmp / "out" / "checkpoints" / "best.ckpt"
 
 
-@pytest.hookimpl(tryfirst=True)
-def pytest_runtestloop(session):
-    """Before the first test (in every process that runs tests, and in xdist's controller): what the test modules
-    loaded is frozen out of the garbage collector's reach (see `gc.disable` above), and the collector is back on."""
-    from tests.warm import freeze_loaded
-
-    freeze_loaded()
-
-
 def pytest_collection_modifyitems(config, items):
     """The slow tests first, in collection order, and the quick ones after them: two test workers then end
-    together instead of one finishing a long test alone (docs/testing.md)."""
+    together instead of one finishing a long test alone."""
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)

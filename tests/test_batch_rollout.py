@@ -8,7 +8,7 @@ import torch
 
 from src.data.encoding import ContinuousEncoder, DiscreteEncoder
 from src.envs.grid import GridWorld
-from src.evaluation.evaluate import evaluate_policy
+from src.evaluation.episodes import evaluate_policy
 from src.evaluation.rollout import OUTCOMES, rollout_batch
 from src.evaluation.summary import summarize_batch
 from src.models.networks import RecurrentNet

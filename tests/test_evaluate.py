@@ -8,29 +8,15 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize
-from hydra.core.global_hydra import GlobalHydra
 from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
 from src.config.errors import ConfigError
 from src.evaluation.run import run_evaluation
-from tests import warm
-from tests.conftest import REPO, search_only
+from tests.helpers import REPO, compose_eval, compose_train, one_line_error
 
 # Every test here runs evaluate.py or trains a checkpoint: the quick loop (make test-fast) leaves them out.
 pytestmark = pytest.mark.slow
-
-
-def compose_eval(overrides, tmp_path):
-    GlobalHydra.instance().clear()
-    with initialize(version_base="1.3", config_path="../conf"):
-        cfg = compose(config_name="eval", overrides=overrides)
-    with open_dict(cfg):
-        cfg.paths.output_dir = str(tmp_path / "out")
-        cfg.paths.mlruns_dir = str(tmp_path / "mlruns")
-        search_only(cfg, overrides, tmp_path)
-    return cfg
 
 
 @pytest.mark.usefixtures("seeded_store")
@@ -143,7 +129,7 @@ def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_che
     assert sum(r["injected"]["carry_drop"] for r in rows if r["policy"] == "expert") > 0
 
 
-def test_the_batched_network_runs_on_the_device_asked_and_cuda_without_a_gpu_is_refused(tiny_checkpoint, tmp_path):
+def test_the_batched_network_runs_on_the_device_asked_for(tiny_checkpoint, tmp_path):
     """eval.device: auto gives the numbers of the device it stands for (the CPU without a GPU; on a GPU machine it
     puts the batched network there, whose rounding is the GPU's); cuda where torch sees none is one line before
     anything runs."""
@@ -179,7 +165,6 @@ def test_the_batched_network_runs_on_the_device_asked_and_cuda_without_a_gpu_is_
 
 def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides, seed_store):
     from src.training.run import run_training
-    from tests.conftest import compose_train
 
     # Trained on a widened failure model: eval/failures=train (the default) evaluates with it.
     wide = ["data.misplace_radius=2", "data.carry_drop_p=0.1"]
@@ -230,9 +215,103 @@ def test_bad_eval_input_fails_with_one_line(override, key, tmp_path):
     if not override.startswith("checkpoint"):
         args.append("checkpoint=/nonexistent.ckpt")
     proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=120)
-    lines = [x for x in proc.stderr.splitlines() if x.strip()]
-    assert proc.returncode == 2 and len(lines) == 1 and key in lines[0], proc.stderr
+    assert key in one_line_error(proc)
     assert not (tmp_path / "mlruns").exists()
+
+
+# (override, what the line names, through the command line or in-process: what evaluate.py runs, which raises the
+# ConfigError it prints as that line)
+BAD_INPUTS_WITH_A_CHECKPOINT = [
+    ("env.robot=NoSuchRobot", "env.robot", "evaluate.py"),
+    ("env.cell_size=-1", "env.cell_size", "run_evaluation"),
+    ("env.grid_origin=[2.0,2.0]", "off the table", "run_evaluation"),
+    ("eval.seed=-1", "eval.seed", "evaluate.py"),
+    ("eval.sweep.failure_p=0.1", "eval.sweep.failure_p", "run_evaluation"),
+    ("eval.baselines=expert", "eval.baselines", "run_evaluation"),
+    ("eval.sweep.episodes=0 eval.sweep.failure_p=[0.1]", "eval.sweep.episodes", "run_evaluation"),
+]
+
+
+@pytest.mark.parametrize("override,key,through", BAD_INPUTS_WITH_A_CHECKPOINT)
+def test_bad_eval_input_with_a_real_checkpoint_is_one_line(override, key, through, tiny_checkpoint, tmp_path):
+    """Values checked only once the checkpoint is loaded or the scene is built (the arm's keys) are one line too,
+    with nothing logged; a scalar where a list belongs is not read letter by letter."""
+    overrides = [f"checkpoint={tiny_checkpoint}", *override.split()]
+    if override.startswith("env."):
+        overrides.insert(0, "env=robosuite")
+    if through == "evaluate.py":
+        args = [
+            sys.executable,
+            "evaluate.py",
+            *overrides,
+            f"paths.mlruns_dir={tmp_path}/mlruns",
+            f"hydra.run.dir={tmp_path}/o",
+        ]
+        proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2, proc.stderr[-2000:]
+        assert not [x for x in proc.stderr.splitlines() if x.startswith("Traceback")]
+        message = [x for x in proc.stderr.splitlines() if x.strip() and "robosuite" not in x.lower()[:40]][-1]
+        assert message.startswith("error: "), proc.stderr[-2000:]
+    else:
+        with pytest.raises(ConfigError) as refused:
+            run_evaluation(compose_eval(overrides, tmp_path))
+        message = str(refused.value)
+        assert "\n" not in message
+    assert key in message and "'e', 'x'" not in message, message
+    assert not (tmp_path / "mlruns").exists()
+
+
+@pytest.mark.parametrize("content", ["text", "dir"])
+def test_a_checkpoint_that_is_text_or_a_directory_fails_with_one_line(content, tmp_path):
+    path = tmp_path / "x.ckpt"
+    if content == "text":
+        path.write_text("hello, not a checkpoint\n")
+    else:
+        path.mkdir()
+    args = [
+        sys.executable,
+        "evaluate.py",
+        f"checkpoint={path}",
+        f"paths.mlruns_dir={tmp_path}/m",
+        f"hydra.run.dir={tmp_path}/o",
+    ]
+    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert one_line_error(proc).startswith("error: checkpoint=")
+
+
+def test_a_sweep_of_a_perfect_policy_keeps_its_results(tiny_checkpoint, tmp_path, monkeypatch, seed_store):
+    """A success rate of 1.0 does not break the sweep plot, and a plot that fails loses no numbers."""
+    from src.evaluation import report
+    from src.evaluation.summary import wilson_interval
+
+    assert wilson_interval(300, 300)[1] == 1.0 and wilson_interval(0, 300)[0] == 0.0
+    overrides = [
+        f"checkpoint={tiny_checkpoint}",
+        "eval.episodes=20",
+        "eval.baselines=[expert]",
+        "eval.sweep.failure_p=[0.0,0.3]",
+        "eval.sweep.episodes=100",
+        "eval.max_steps=30",
+    ]
+    for name in ("a", "b"):
+        seed_store(tmp_path / name / "mlruns")
+    results = run_evaluation(compose_eval(overrides, tmp_path / "a"))
+    assert results["sweeps"]["failure_p"]["expert"][0]["success_rate"] == 1.0
+    assert (tmp_path / "a" / "out" / "sweep_failure_p.png").exists()
+
+    def broken_plot(*args, **kwargs):
+        raise RuntimeError("a figure failed")
+
+    monkeypatch.setattr(report, "plot_sweep", broken_plot)
+    cfg = compose_eval(overrides, tmp_path / "b")
+    with pytest.raises(RuntimeError, match="a figure failed"):
+        run_evaluation(cfg)
+    assert json.loads((tmp_path / "b" / "out" / "summary.json").read_text())["expert"]["success_rate"] == 1.0
+    assert (tmp_path / "b" / "out" / "summary.md").exists()
+    client = MlflowClient(cfg.logger.tracking_uri)
+    (run,) = client.search_runs([client.get_experiment_by_name(cfg.logger.experiment_name).experiment_id])
+    assert run.data.metrics["expert/success_rate"] == 1.0
+    assert "summary.json" in {a.path for a in client.list_artifacts(run.info.run_id)}
 
 
 TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
@@ -256,7 +335,7 @@ def test_a_killed_episode_worker_is_replaced_and_the_episodes_do_not_change(tiny
     common = [f"checkpoint={tiny_checkpoint}", "eval.episodes=1000", "eval.baselines=[expert]", "eval.max_steps=30"]
     for mlruns in (tmp_path / "mlruns", tmp_path / "ref" / "mlruns"):
         seed_store(mlruns)
-    proc = warm.Popen(
+    proc = subprocess.Popen(
         _evaluate_args(tmp_path / "killed", tmp_path / "mlruns", *common, "eval.workers=2"),
         cwd=REPO,
         stdout=subprocess.PIPE,
@@ -291,7 +370,7 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
     import time
 
     out = tmp_path / "o"
-    proc = warm.Popen(
+    proc = subprocess.Popen(
         _evaluate_args(
             out,
             tmp_path / "mlruns",
@@ -336,7 +415,7 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
     assert [m.value for m in sorted(history, key=lambda m: m.step)] == [r["success_rate"] for r in table["lstm"]]
 
     # eval.resume=true keeps the finished policies and sweep points and runs the rest, into the same run.
-    resumed = warm.run([*proc.args, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run([*proc.args, "eval.resume=true"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     final = json.loads(summary.read_text())
     assert final["lstm"] == kept["lstm"] and final["expert"] == kept["expert"]
@@ -348,9 +427,7 @@ def test_sigterm_mid_sweep_keeps_what_finished_and_marks_the_run_killed(tiny_che
     assert len(client.get_metric_history(run.info.run_id, "expert/sweep_failure_p/success_rate")) == 3
 
 
-def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_uninterrupted_result(
-    tiny_checkpoint, tmp_path, seed_store
-):
+def test_an_evaluation_stopped_mid_policy_resumes_to_the_uninterrupted_result(tiny_checkpoint, tmp_path, seed_store):
     """SIGTERM while the LSTM's episodes run, then the same command with eval.resume=true and a new run directory:
     it finds the interrupted evaluation under paths.resume_search_dirs, goes on from the episodes in its
     episodes.jsonl, in the same MLflow run, and ends with the episodes and summary of a run never stopped. A resume
@@ -364,7 +441,7 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
         base = tmp_path / f"try{attempt}"
         out, mlruns = base / "o", base / "mlruns"
         seed_store(mlruns)
-        proc = warm.Popen(
+        proc = subprocess.Popen(
             _evaluate_args(out, mlruns, *common), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
         )
         jsonl = out / "episodes.jsonl"
@@ -381,13 +458,13 @@ def test_an_evaluation_stopped_mid_policy_resumes_from_its_episodes_to_the_unint
             break
         # The SIGTERM took effect after the LSTM's last episode, not the mid-policy stop this test is about: the 900
         # episodes after the 100th take about 2 s. Lost raises did that (`SigtermInterrupts.check`, tested in
-        # test_train.py); the retry is left for a test worker starved that long on a busy machine.
+        # test_interrupts.py); the retry is left for a test worker starved that long on a busy machine.
     else:
         pytest.fail("three evaluations ran past their LSTM episodes before SIGTERM reached them")
 
     again = _evaluate_args(base / "again", mlruns, *common, "eval.resume=true")
     search = f"paths.resume_search_dirs=[{base}]"
-    resumed = warm.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run([*again, search], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert not (base / "again" / "episodes.jsonl").exists(), "the episodes went on in the interrupted directory"
     seed_store(tmp_path / "ref" / "mlruns")

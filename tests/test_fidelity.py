@@ -13,7 +13,7 @@ from src.task import world
 from src.task.events import Event
 from src.training.builder import build
 from src.training.run import run_training
-from tests.conftest import compose_train
+from tests.helpers import compose_train
 
 GRID = 10
 

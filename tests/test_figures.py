@@ -7,7 +7,7 @@ from mlflow.tracking import MlflowClient
 
 import figures  # the repo-root script
 from src.training.run import run_training
-from tests.conftest import compose_train
+from tests.helpers import compose_train
 
 # Each test trains real runs to draw from.
 pytestmark = pytest.mark.slow

@@ -13,14 +13,13 @@ import pytest
 pytest.importorskip("robosuite")
 
 from src.envs.arm.frames import FrameSpec, hidden_label, render_frames  # noqa: E402
-from tests import warm  # noqa: E402
-from tests.conftest import REPO, compose_train  # noqa: E402
+from tests.helpers import REPO, compose_train, one_line_error  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.mark.renders
-def test_the_frame_generator_is_seeded_and_labels_each_cube_with_its_cell_or_hidden():
+def test_frame_generator_is_seeded_and_labels_each_cube_cell_or_hidden():
     """Chunks of Panda and Baxter frames: the same seed gives the same frames and labels in one process or with a
     pool of two for the robot with two chunks (Panda; Baxter's one chunk is rendered in the calling process, as
     `render_frames` does); another seed other frames. With the arm away every cube's label is the cell the colour
@@ -72,8 +71,13 @@ def _tiny_command(tmp_path, *extra) -> list[str]:
             f"paths.cache_dir={tmp_path / 'cache'}", f"paths.mlruns_dir={tmp_path / 'mlruns'}", *extra]  # fmt: skip
 
 
-def _tiny_run(tmp_path, *extra):
-    return warm.run(_tiny_command(tmp_path, *extra), cwd=REPO, capture_output=True, text=True, timeout=600)
+def _tiny_run(tmp_path, *extra) -> dict:
+    """What `_tiny_command` runs, in this process: the run's metrics."""
+    from src.training.model_kinds import BOARD_ENCODER
+    from src.training.run import run_training
+
+    cfg = compose_train(["debug=tiny_perception", *extra], tmp_path, config_name="train_perception")
+    return run_training(cfg, BOARD_ENCODER)
 
 
 # The tests of the one tiny run go to one test worker, which makes it once (`make test`'s --dist loadgroup).
@@ -87,8 +91,7 @@ def tiny_encoder(tmp_path_factory, seed_store):
 
     tmp = tmp_path_factory.mktemp("tiny_encoder")
     seed_store(tmp / "mlruns")
-    proc = _tiny_run(tmp)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _tiny_run(tmp)
     client = mlflow.MlflowClient(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
     (experiment,) = [e for e in client.search_experiments() if e.name == "swap-cubes-perception"]
     (run,) = client.search_runs([experiment.experiment_id])
@@ -179,7 +182,9 @@ def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, t
         f"paths.mlruns_dir={tmp / 'mlruns'}",
         f"paths.resume_search_dirs=[{tmp_path}]",
     ]
-    first = warm.Popen(_tiny_command(tmp_path, *args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = subprocess.Popen(
+        _tiny_command(tmp_path, *args), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.monotonic() + 300
     while not (out / "checkpoints" / "last.ckpt").exists():  # Lightning writes it whole (fsspec's transaction)
         assert first.poll() is None and time.monotonic() < deadline, "no last.ckpt before the run ended"
@@ -187,8 +192,7 @@ def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, t
     assert first.poll() is None, "the run ended before it could be killed"
     first.kill()
     first.wait()
-    done = _tiny_run(tmp_path, *args, "resume=true")
-    assert done.returncode == 0, done.stderr[-3000:]
+    _tiny_run(tmp_path, *args, "resume=true")
     (experiment,) = [e for e in client.search_experiments() if e.name == "swap-cubes-perception"]
     (run,) = client.search_runs([experiment.experiment_id], f"tags.output_dir = '{out}'")
     assert run.info.status == "FINISHED" and "resumed_by" in run.data.tags
@@ -201,7 +205,7 @@ def test_a_bad_train_perception_value_is_one_line_and_exit_2(tmp_path):
     """A robot that is not one, frames larger than their render and a confidence of 0: each is refused before
     any frame is rendered or run is opened (in-process), and through the command in one line with exit 2."""
     from src.config.errors import ConfigError
-    from src.training.validation import validate_perception_config
+    from src.training.checks import check_perception_config
 
     for bad, named in (
         ("data.source.robots=[Robbie]", "data.source.robots=['Robbie'] is not allowed; give a list of robots from"),
@@ -209,11 +213,11 @@ def test_a_bad_train_perception_value_is_one_line_and_exit_2(tmp_path):
         ("model.min_confidence=0", "model.min_confidence=0 is not allowed; it must be a number in (0, 1]"),
     ):
         with pytest.raises(ConfigError, match=named.replace("[", r"\[").replace("(", r"\(")):
-            validate_perception_config(compose_train([bad], tmp_path, config_name="train_perception"))
-    proc = _tiny_run(tmp_path, "data.source.robots=[Robbie]")
-    lines = [x for x in proc.stderr.splitlines() if x.strip()]
-    assert proc.returncode == 2 and lines == [
+            check_perception_config(compose_train([bad], tmp_path, config_name="train_perception"))
+    command = _tiny_command(tmp_path, "data.source.robots=[Robbie]")
+    line = one_line_error(subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=600))
+    assert line == (
         "error: data.source.robots=['Robbie'] is not allowed; give a list of robots from: "
         "Panda, Baxter, UR5e, Kinova3, Sawyer"
-    ], proc.stderr[-2000:]
+    )
     assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()

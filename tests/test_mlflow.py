@@ -1,4 +1,4 @@
-"""MLflow as its users meet it (issue 15): a real tracking server on 127.0.0.1, a registered model, serving."""
+"""MLflow as its users meet it: a real tracking server on 127.0.0.1, a registered model, serving."""
 
 from __future__ import annotations
 
@@ -13,10 +13,19 @@ import numpy as np
 import pandas as pd
 import pytest
 import requests
+from omegaconf import open_dict
 
-from tests import warm
-from tests.conftest import REPO
-from tests.servers import BIN, backend_store, drop_store, free_port, server_env, start_server, wait_http
+from tests.helpers import (
+    BIN,
+    REPO,
+    backend_store,
+    compose_train,
+    drop_store,
+    free_port,
+    server_env,
+    start_server,
+    wait_http,
+)
 
 # A real mlflow server and real training runs; one test worker takes them all, so that the server and the run
 # trained against it (module fixtures) are made once.
@@ -43,25 +52,16 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def trained(server):
+    """A tiny training run on the server, registering its planner, run in this process into ``tmp/run``."""
+    from src.training.run import run_training
+
     uri, tmp = server
-    proc = warm.run(
-        [
-            sys.executable,
-            "train.py",
-            "debug=tiny",
-            f"logger.tracking_uri={uri}",
-            "logger.experiment_name=served",
-            f"logger.register_model={MODEL}",
-            f"hydra.run.dir={tmp}/run",
-            f"paths.mlruns_dir={tmp}/mlruns",
-            f"paths.cache_dir={tmp}/cache",
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    overrides = ["debug=tiny", f"logger.tracking_uri={uri}", "logger.experiment_name=served",
+                 f"logger.register_model={MODEL}"]  # fmt: skip
+    cfg = compose_train(overrides, tmp)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(tmp / "run")
+    run_training(cfg)
     return uri, tmp
 
 
@@ -300,7 +300,7 @@ def test_parallel_jobs_logging_the_same_split_all_succeed(tmp_path, store, reque
         assert names == {f"long{k}" for k in range(6)}
 
 
-def test_the_loggers_closing_after_a_server_error_skips_a_server_that_is_gone(server):
+def test_closing_after_a_server_error_skips_a_server_that_is_gone(server):
     """Lightning closes the logger when fit fails (``finalize("failed")``). After a failure that came from the
     tracking server, the logger sends nothing where the server's ``/health`` gets no answer (each closing request
     would wait out its retries), and closes the run FAILED where it answers. The runs live on this module's real
@@ -325,10 +325,10 @@ def test_the_loggers_closing_after_a_server_error_skips_a_server_that_is_gone(se
 
 
 @pytest.mark.slow
-def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_completes_it(tmp_path):
-    """The server is killed after the first epoch: train.py ends within its bounded retries, with one line and
-    exit 1, never a hang; with the server back, the same command and resume=true finishes the same run, every
-    epoch logged once."""
+def test_a_server_dying_mid_training_is_one_line_and_resume_completes(tmp_path):
+    """The tracking server killed between two epochs: train.py ends in one line naming the server, exit 1, within
+    minutes, within its bounded retries, never a hang; with the server back, resume=true completes the same run,
+    every epoch logged once."""
     port = free_port()
     uri = f"http://127.0.0.1:{port}"
     args = [
@@ -347,7 +347,7 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
     ]
     store = backend_store(tmp_path)
     server = start_server(tmp_path, port, store)
-    train = warm.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    train = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 300
         run_id = None
@@ -375,8 +375,9 @@ def test_a_server_that_dies_in_mid_training_ends_the_run_in_one_line_and_resume_
             os.killpg(server.pid, signal.SIGKILL)
     server = start_server(tmp_path, port, store)
     try:
-        done = warm.run([*args, "resume=true"], cwd=REPO, capture_output=True, text=True, timeout=600)
-        assert done.returncode == 0, done.stderr[-3000:]
+        from src.training.run import run_training
+
+        run_training(compose_train([*args[2:], "resume=true"], tmp_path))  # in this process
         run = _api(uri, "runs/get", run_id=run_id)["run"]
         assert run["info"]["status"] == "FINISHED"
         history = _api(uri, "metrics/get-history", run_id=run_id, metric_key="val/loss")["metrics"]

@@ -12,7 +12,7 @@ from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 from packaging.utils import canonicalize_name
 
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 LOCK = REPO / "requirements.lock"
 # The code a user runs; bench/ and scripts/ also use the paper's Keras stack (make keras-venv).

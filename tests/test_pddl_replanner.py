@@ -5,9 +5,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from src.policies.pddl import Decision, PDDLReplanner, build_problem, parse_domain, problem_pddl
+from src.policies.pddl import PDDLReplanner, build_problem, parse_domain, problem_pddl
 from src.task import world
 from src.task.events import Event
+from tests.helpers import obs_of, run_episode, to_world
 
 GRID = 10
 MAX_STEPS = 100
@@ -15,44 +16,10 @@ SEEDS = range(6)
 NO_FAILURES = world.FailureModel(0.0, 0.0, 0.0)
 
 
-def obs_of(state: world.WorldState) -> dict:
-    """The learned planner's observation dict for a world state."""
-    return {"cube_a": state.a, "cube_b": state.b, "gripper_full": state.held != world.NONE, "temp": state.temp}
-
-
-def to_world(decision: Decision) -> tuple[int, world.Cell | None]:
-    """A decision as `world.apply_action`'s (action id, place cell)."""
-    action = world.ACTIONS.index(decision.action)
-    if action == world.PLACE:
-        return action, (decision.x, decision.y)
-    assert decision.x is None and decision.y is None, decision
-    return action, None
-
-
 @pytest.fixture(scope="module")
 def planner():
     with PDDLReplanner() as p:
         yield p
-
-
-def run_episode(planner: PDDLReplanner, state: world.WorldState, rng, failures, disturb_p: float):
-    """Closed loop until End or MAX_STEPS.
-
-    Returns the final state, whether End was said, the number of steps after which the world did not do
-    what a deterministic model predicts, and the number of disturbances among them.
-    """
-    planner.reset()
-    surprises = disturbances = 0
-    for _ in range(MAX_STEPS):
-        action, cell = to_world(planner.act(obs_of(state)))
-        if action == world.END:
-            return state, True, surprises, disturbances
-        state, event = world.apply_action(state, action, cell, rng, failures)
-        assert event != Event.INVALID, f"planner chose an impossible action {action} {cell} in {state}"
-        state, moved = world.disturb(state, rng, world.FailureModel(0.0, 0.0, disturb_p))
-        surprises += event in (Event.PICK_SLIP, Event.MISPLACE) or moved
-        disturbances += moved
-    return state, False, surprises, disturbances
 
 
 @pytest.mark.parametrize("disturb_p", [0.0, 0.1])
@@ -180,7 +147,7 @@ _EPISODE_SCRIPT = """
 import numpy as np
 from src.policies.pddl import PDDLReplanner
 from src.task import world
-from tests.test_pddl_replanner import obs_of, run_episode
+from tests.helpers import obs_of, run_episode, to_world
 with PDDLReplanner() as planner:
     for seed in range(3):
         state = world.WorldState(10, a=(1, 1), b=(8, 8), temp=(5, 5), a0=(1, 1), b0=(8, 8))

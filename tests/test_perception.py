@@ -107,7 +107,7 @@ def test_a_bad_perception_setting_is_one_line_and_exit_2(tiny_checkpoint, tmp_pa
     import subprocess
     import sys
 
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     for bad, named in (
         (["env.perception.detector=sonar"], "env.perception.detector='sonar' is not allowed; one of: color, learned"),

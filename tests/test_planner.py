@@ -19,8 +19,7 @@ from src.task.decision import Decision
 from src.task.events import Event
 from src.task.observation import REPORT_LABELS, observation_dict
 from src.task.world import FailureModel
-from tests import warm
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 
 def _obs_dicts(ep):
@@ -144,7 +143,7 @@ def test_a_checkpoint_of_a_newer_format_is_refused_with_one_line(tiny_checkpoint
     torch.save(ckpt, newer)
     with pytest.raises(CheckpointError, match=f"checkpoint format {CHECKPOINT_FORMAT + 1}, newer"):
         Planner.from_checkpoint(newer)
-    proc = warm.run(
+    proc = subprocess.run(
         [sys.executable, "evaluate.py", f"checkpoint={newer}", "eval.episodes=2", f"hydra.run.dir={tmp_path}/o",
          f"paths.mlruns_dir={tmp_path}/mlruns"],
         cwd=REPO, capture_output=True, text=True, timeout=300,

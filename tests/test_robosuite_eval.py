@@ -3,33 +3,28 @@
 from __future__ import annotations
 
 import json
-import os
-import sys
 
 import imageio.v2 as imageio
 import pytest
 from mlflow.tracking import MlflowClient
+from omegaconf import open_dict
 
-from tests import warm
-from tests.conftest import REPO
+from src.evaluation.run import run_evaluation
+from tests.helpers import compose_eval
 
 # evaluate.py on the arm.
 pytestmark = pytest.mark.slow
 
 
 def _evaluate(tmp_path, name: str, *overrides: str) -> dict:
-    out = tmp_path / name
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    proc = warm.run(
-        [sys.executable, "evaluate.py", *overrides, f"hydra.run.dir={out}", f"paths.mlruns_dir={tmp_path}/mlruns"],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads((out / "summary.json").read_text())
+    """What ``python evaluate.py <overrides>`` runs, in this process, into ``tmp_path/name`` and the store
+    ``tmp_path/mlruns``; the summary it wrote."""
+    cfg = compose_eval(list(overrides), tmp_path / name)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(tmp_path / name)
+        cfg.paths.mlruns_dir = str(tmp_path / "mlruns")
+    run_evaluation(cfg)
+    return json.loads((tmp_path / name / "summary.json").read_text())
 
 
 TIMING_KEYS = ("wall_s", "latency_ns_median", "primitive_wall_s")
@@ -44,7 +39,7 @@ def _episode_rows(out) -> list[dict]:
 @pytest.mark.renders
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_arm_and_grid_write_the_same_summary_and_workers_do_not_change_the_episodes(tiny_checkpoint, tmp_path):
+def test_arm_and_grid_write_one_summary_and_workers_keep_the_episodes(tiny_checkpoint, tmp_path):
     """The arm writes the grid's summary plus its own fields, with baselines, sweeps and a video; and each
     worker builds its own env with episode i seeded by (eval.seed, i), so two workers give the episodes that one
     worker gives (video and sweeps on or off, other policies evaluated beside it or not)."""

@@ -16,9 +16,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from src.config.sweeps import sweep_jobs
-from tests import warm
-from tests.conftest import REPO, compose_train
-from tests.helpers import EPOCH_SLEEP, FAULT, needs_affinity, one_core, wait_until
+from tests.helpers import EPOCH_SLEEP, FAULT, REPO, compose_train, needs_affinity, one_core, wait_until
 
 # The SLURM tests submit real jobs, requeue one and read the queue: on a cluster of the suite's own only (CI starts
 # one, `bash .ci/slurm.sh start`, and sets SWAP_TEST_SLURM=1), never a shared cluster that a login node reaches.
@@ -56,7 +54,7 @@ def _multirun_args(tmp: Path, experiment: str, *overrides: str, tiny=TINY) -> li
 
 def _multirun(tmp: Path, experiment: str, *overrides: str, timeout=900) -> subprocess.CompletedProcess:
     args = _multirun_args(tmp, experiment, *overrides)
-    return warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
 def test_the_failure_sweep_preset_expands_to_its_five_jobs():
@@ -72,9 +70,9 @@ def test_the_failure_sweep_preset_expands_to_its_five_jobs():
     [
         ("data.failure_p=0.1,1.5", "2 of 4 sweep jobs are invalid, so none was started: [seed=0 data.failure_p=1.5]"),
         ("hydra/launcher=processes hydra.launcher.n_jobs=0", "n_jobs=0"),
-        ("hydra/launcher=ray", "hydra/launcher='ray' is not a known option; allowed: basic, joblib, processes"),
+        ("hydra/launcher=ray", "hydra/launcher='ray' is not a known option; allowed: basic, processes"),
         ("hydra/sweeper=nope", "hydra/sweeper='nope'"),
-        ("hydra/launcher=processes,joblib", "Hydra cannot sweep"),
+        ("hydra/launcher=processes,basic", "Hydra cannot sweep"),
         ("hydra/launcher=null", "hydra/launcher needs an option: one of basic"),
         ("~hydra/launcher", "~hydra/launcher is not allowed"),
         ("hydra/launcher=processes hydra.launcher.n_jobs=abc", "'abc' of type 'str' could not be converted"),
@@ -125,7 +123,7 @@ def _runs(tmp: Path, experiment: str):
 
 
 @needs_affinity
-def test_the_processes_launchers_n_jobs_minus_one_is_the_cores_this_process_may_use():
+def test_processes_launcher_n_jobs_minus_one_is_the_usable_cores():
     """``hydra.launcher.n_jobs=-1`` runs one job per core the sweep may use (its CPU affinity: a SLURM allocation,
     taskset), not per core of the machine (the calling thread's affinity is narrowed for the check, then put back)."""
     from hydra_plugins.swap_cubes_launcher.processes_launcher import ProcessesLauncher
@@ -137,11 +135,11 @@ def test_the_processes_launchers_n_jobs_minus_one_is_the_cores_this_process_may_
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_a_failing_joblib_job_fails_alone(tmp_path):
-    """eps=-1 passes the config checks and fails in torch.optim.Adam: on two joblib workers that job's run is
-    FAILED, the other FINISHED, and the sweep exits nonzero."""
+def test_a_failing_sweep_job_fails_alone(tmp_path):
+    """eps=-1 passes the config checks and fails in torch.optim.Adam: on two processes-launcher jobs at once that
+    job's run is FAILED, the other FINISHED, and the sweep exits nonzero."""
     proc = _multirun(
-        tmp_path, "fs", "model.optimizer.eps=1e-8,-1.0", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"
+        tmp_path, "fs", "model.optimizer.eps=1e-8,-1.0", "hydra/launcher=processes", "hydra.launcher.n_jobs=2"
     )
     assert proc.returncode != 0, "a failed job is reported, not swallowed"
     status = {float(r.data.params["model/optimizer/eps"]): r.info.status for r in _runs(tmp_path, "fs")}
@@ -150,11 +148,11 @@ def test_a_failing_joblib_job_fails_alone(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resumes(tmp_path):
+def test_a_killed_sweep_job_fails_alone_is_marked_killed_and_resumes(tmp_path):
     """Three jobs on hydra/launcher=processes, two at a time. A kill -9 of job #1 in its second epoch: #0 finishes
     with every metric, #2 starts, and the sweep marks #1's run KILLED itself. Then a SIGTERM to the sweep stops #2,
     whose run closes as KILLED. The summary line names both and the sweep exits 143; resume=true then finishes #1
-    in that same MLflow run. (On joblib the same kill ends every running job: README, Sweeps.)"""
+    in that same MLflow run."""
     tiny = [o for o in TINY if not o.startswith("trainer.max_epochs")] + ["trainer.max_epochs=2", FAULT]
     args = _multirun_args(tmp_path, "pk", "data.failure_p=0.0,0.1,0.2", "hydra/launcher=processes", tiny=tiny)
     log = tmp_path / "sweep.log"
@@ -167,7 +165,9 @@ def test_a_killed_job_of_a_processes_sweep_fails_alone_is_marked_killed_and_resu
         return run and run.info.status
 
     with log.open("w") as out:
-        proc = warm.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"})
+        proc = subprocess.Popen(
+            args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"}
+        )
         sweep = tmp_path / "sweep"
         wait_for("job 1's first epoch", (sweep / "1" / "checkpoints" / "last.ckpt").exists)
         os.kill(int((sweep / "1" / ".lock").read_text()), signal.SIGKILL)
@@ -213,7 +213,7 @@ def _submitit_job_span(log: Path) -> tuple[datetime, datetime]:
 @ON_THE_TEST_CLUSTER
 @pytest.mark.slow
 @pytest.mark.skipif(not SLURM_TEST_CLUSTER, reason=SLURM_SKIP)
-def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_study(tmp_path):
+def test_optuna_runs_two_trials_at_once_as_slurm_jobs(tmp_path):
     """hparams_search=optuna with n_jobs=2 through a real SLURM controller (.ci/slurm.sh starts one in CI): two
     trials of one study at once (one CPU each: what CI's 2-CPU node runs at once), the study in a database
     (PostgreSQL in CI), each trial a SLURM job logging to a real tracking server (PostgreSQL behind it in CI). Two
@@ -221,7 +221,7 @@ def test_an_optuna_search_runs_two_trials_at_once_as_slurm_jobs_sharing_one_stud
     artifact store, their metrics the study's values."""
     import optuna
 
-    from tests.servers import backend_store, drop_store, free_port, start_server
+    from tests.helpers import backend_store, drop_store, free_port, start_server
 
     port, store, storage = free_port(), backend_store(tmp_path), backend_store(tmp_path, "optuna")
     server = start_server(tmp_path, port, store)
@@ -286,7 +286,7 @@ def test_a_requeued_slurm_job_comes_back_into_its_own_run(tmp_path):
         FAULT,
         tiny=[*TINY, "trainer.max_epochs=4"],
     )
-    sweep = warm.Popen(
+    sweep = subprocess.Popen(
         args,
         cwd=REPO,
         stdout=subprocess.DEVNULL,
@@ -336,7 +336,7 @@ def test_submitit_local_runs_two_jobs(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_an_optuna_search_killed_after_a_trial_goes_on_to_n_trials_in_its_study(tmp_path):
+def test_a_killed_optuna_search_goes_on_to_n_trials(tmp_path):
     """hparams_search=optuna with a sqlite storage, n_trials=3: kill -9 of the sweep in trial 1's training, after
     trial 0 finished. The same command again marks trial 1 FAIL (its sweep is gone), runs trials 2 and 3, and stops:
     three finished trials in the one study, each one FINISHED MLflow run whose metric is the trial's value, and the
@@ -364,7 +364,9 @@ def test_an_optuna_search_killed_after_a_trial_goes_on_to_n_trials_in_its_study(
             return []
 
     with log.open("w") as out:
-        proc = warm.Popen(args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"})
+        proc = subprocess.Popen(
+            args, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, EPOCH_SLEEP: "1"}
+        )
         wait_until(
             lambda: states() == ["COMPLETE", "RUNNING"] and (tmp_path / "sweep/1/checkpoints/last.ckpt").exists(),
             proc,
@@ -375,7 +377,7 @@ def test_an_optuna_search_killed_after_a_trial_goes_on_to_n_trials_in_its_study(
         proc.wait(timeout=60)
     assert states() == ["COMPLETE", "RUNNING"]
 
-    again = warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=900)
+    again = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0, again.stderr[-3000:]
     study = optuna.load_study(study_name="swap-cubes", storage=storage)
     assert [t.state.name for t in study.trials] == ["COMPLETE", "FAIL", "COMPLETE", "COMPLETE"]

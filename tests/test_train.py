@@ -12,9 +12,7 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from src.training.run import run_training
-from tests import warm
-from tests.conftest import REPO, compose_train
-from tests.helpers import needs_affinity, one_core, wait_until
+from tests.helpers import REPO, compose_train, needs_affinity, one_core, one_line_error
 
 EPOCH_METRICS = [
     f"{split}/{name}"
@@ -78,88 +76,6 @@ def test_seed_fixes_metrics(tmp_path, tiny_overrides):
     assert keys and all(runs[0][k] == runs[1][k] for k in keys)
     other = run_training(compose_train([*tiny_overrides, "~logger", "seed=1"], tmp_path / "s1"))
     assert any(other[k] != runs[0][k] for k in keys)
-
-
-def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path, tiny_overrides):
-    from src.data.datamodule import SwapDataModule
-    from src.data.encoding import DiscreteEncoder
-
-    def dm():
-        return SwapDataModule(DiscreteEncoder(10), n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path))
-
-    first = dm()
-    first.setup()
-    assert set(first.cache_status.values()) == {"built"}
-    second = dm()
-    second.setup()
-    assert set(second.cache_status.values()) == {"hit"}
-    assert torch.equal(first.splits["train"].obs, second.splits["train"].obs)
-    victim = sorted(tmp_path.glob("*.npz"))[0]
-    victim.write_bytes(victim.read_bytes()[:-20] + b"x" * 20)
-    third = dm()
-    third.setup()
-    assert "rebuilt" in third.cache_status.values()
-    assert torch.equal(first.splits["train"].obs, third.splits["train"].obs)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("label,value,through", [("action", 4, "train.py"), ("action", 7, "run_training"),
-                                                 ("place", 10, "run_training")])  # fmt: skip
-def test_a_cache_with_out_of_range_labels_and_a_recomputed_checksum_is_refused_with_no_run(
-    tmp_path, label, value, through
-):
-    """Labels edited in the cache, its SHA-256 recomputed: train.py says which file and what, exits 2, logs no run.
-    One case goes through the command line; the others through what it runs (`run_training`), which raises the
-    `ConfigError` that train.py prints as that line."""
-    import hashlib
-    import json
-
-    import numpy as np
-
-    args = [sys.executable, "train.py", "debug=tiny", "data.n_train=8", "data.n_val=4", "data.n_test=4", "data.n_long=2",
-            f"paths.cache_dir={tmp_path}/cache", f"paths.mlruns_dir={tmp_path}/mlruns", f"hydra.run.dir={tmp_path}/o"]  # fmt: skip
-    from src.data.cache import config_key
-    from src.training.builder import build
-
-    _, dm, _ = build(compose_train(["debug=tiny", "data.n_train=8", "data.n_val=4", "data.n_test=4", "data.n_long=2"],
-                                   tmp_path))  # fmt: skip
-    dm.setup()  # builds the cache train.py will read
-
-    npz = tmp_path / "cache" / f"{config_key(dm.split_config('train'))}.npz"
-    with np.load(npz) as f:
-        arrays = {k: f[k].copy() for k in f.files}
-    if label == "action":
-        arrays["action"][0, 1] = value
-    else:
-        from src.task.world import PLACE
-
-        row, step = np.argwhere(arrays["action"] == PLACE)[0]
-        arrays["place"][row, step, 0] = value
-    with npz.open("wb") as f:
-        np.savez(f, **arrays)
-    meta_path = npz.with_suffix(".json")
-    meta = json.loads(meta_path.read_text())
-    meta["sha256"] = hashlib.sha256(npz.read_bytes()).hexdigest()
-    meta_path.write_text(json.dumps(meta))
-
-    if through == "train.py":
-        proc = warm.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 2, proc.stderr[-2000:]
-        lines = [line for line in proc.stderr.splitlines() if line.strip()]
-        assert len(lines) == 1, proc.stderr[-2000:]
-        message = lines[0]
-    else:
-        from src.config.errors import ConfigError
-        from src.training.run import run_training
-
-        cfg = compose_train(["debug=tiny", "data.n_train=8", "data.n_val=4", "data.n_test=4", "data.n_long=2"],
-                            tmp_path)  # fmt: skip
-        with pytest.raises(ConfigError) as refused:
-            run_training(cfg)
-        message = str(refused.value)
-        assert "\n" not in message
-    assert str(npz) in message and f"include {value}" in message and "must be in" in message, message
-    assert not (tmp_path / "mlruns").exists(), "no MLflow store or run is created"
 
 
 @pytest.mark.slow
@@ -242,29 +158,26 @@ def test_bad_input_fails_fast_with_one_line(override, key, tmp_path):
          f"hydra.run.dir={tmp_path}/out"],
         cwd=REPO, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert proc.returncode == 2, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and key in lines[0], proc.stderr
-    assert "allowed" in lines[0] or "must be" in lines[0]
+    line = one_line_error(proc)
+    assert key in line and ("allowed" in line or "must be" in line)
     assert not mlruns.exists(), "no MLflow store or run is created"
     assert not (tmp_path / "c").exists(), "no data is generated"
 
 
 @pytest.mark.parametrize("override,key", BAD_INPUTS)
 def test_every_bad_input_is_refused_before_anything_exists(override, key, tmp_path, monkeypatch):
-    """What train.py runs for each, in-process: the group check, then composition and `train.train`'s checks."""
+    """What train.py runs for each, in-process: the group check, then composition and `run_training`'s checks."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
     import src.training.run
-    import train as entry
     from src.config.checks import check_group_overrides
     from src.config.errors import ConfigError
 
-    def must_not_run(cfg, *_):
+    def must_not_run(*_):
         raise AssertionError(f"{override} passed the checks and would train")
 
-    monkeypatch.setattr(src.training.run, "run_training", must_not_run)
+    monkeypatch.setattr(src.training.run, "_run", must_not_run)
     paths = [
         f"paths.mlruns_dir={tmp_path}/mlruns",
         f"paths.cache_dir={tmp_path}/cache",
@@ -275,7 +188,7 @@ def test_every_bad_input_is_refused_before_anything_exists(override, key, tmp_pa
         GlobalHydra.instance().clear()
         with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
             cfg = compose(config_name="train", overrides=[override, *paths])
-        entry.train(cfg)
+        run_training(cfg)
     message = str(info.value)
     assert key in message and ("allowed" in message or "must be" in message) and "\n" not in message, message
     assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()
@@ -319,7 +232,7 @@ def test_two_cpu_processes_make_one_run_with_the_metrics_of_one_process(tmp_path
     process's on the same data and global batch (each process takes its half of every batch)."""
     data = ["debug=tiny", "data.n_train=32", "data.n_val=16", "data.batch_size=8", "trainer.max_epochs=3", "test=false"]
     data += ["callbacks=rollout", "callbacks.grid_rollout.episodes=20"]
-    proc = warm.run(
+    proc = subprocess.run(
         [sys.executable, "train.py", *data, "trainer=ddp_cpu", "trainer.devices=2", "threads=1",
          f"paths.mlruns_dir={tmp_path}/mlruns", f"paths.cache_dir={tmp_path}/cache", f"hydra.run.dir={tmp_path}/ddp",
          "logger.experiment_name=ddp"],
@@ -348,64 +261,14 @@ def test_two_cpu_processes_make_one_run_with_the_metrics_of_one_process(tmp_path
         assert not far, f"{key}: two processes vs one {far}"
 
 
-PARENT_SCRIPT = """
-import multiprocessing, os, sys, time
-sys.path.insert(0, sys.argv[2])
-
-
-def child(path):
-    from src.callbacks.lifecycle import EndWithParentProcess
-
-    EndWithParentProcess().setup(None, None, "fit")
-    with open(path, "w") as f:
-        f.write(str(os.getpid()))
-    time.sleep(300)
-
-
-if __name__ == "__main__":
-    p = multiprocessing.get_context("spawn").Process(target=child, args=(sys.argv[1],))
-    p.start()
-    p.join()
-"""
-
-
-def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
-    """What a ddp_spawn worker or a processes-launcher job does when train.py or the sweep gets kill -9."""
-    import signal
-    import time
-
-    import psutil
-
-    script, pid_file = tmp_path / "parent.py", tmp_path / "child.pid"
-    script.write_text(PARENT_SCRIPT)
-    parent = subprocess.Popen([sys.executable, str(script), str(pid_file), str(REPO)])
-    wait_until(lambda: pid_file.exists() and pid_file.read_text(), parent, "the child's start", timeout=120)
-    child = psutil.Process(int(pid_file.read_text()))
-    os.kill(parent.pid, signal.SIGKILL)
-    parent.wait()
-    deadline = time.monotonic() + 30
-
-    def gone() -> bool:  # ended: reaped, or a zombie where no init reaps orphans (some containers)
-        try:
-            return child.status() == psutil.STATUS_ZOMBIE
-        except psutil.NoSuchProcess:
-            return True
-
-    while not gone():
-        if time.monotonic() > deadline:
-            child.kill()
-            raise AssertionError("the child went on running after its parent was killed")
-        time.sleep(0.1)
-
-
 @pytest.mark.skipif(torch.cuda.is_available(), reason="the refusal is for machines where torch sees no GPU")
 @pytest.mark.parametrize("preset", ["gpu", "ddp"])
-def test_a_gpu_preset_where_torch_sees_no_gpu_is_refused_in_one_line(preset, tmp_path):
+def test_a_gpu_preset_without_a_gpu_is_refused_in_one_line(preset, tmp_path):
     from src.config.errors import ConfigError
-    from src.training.validation import validate_train_config
+    from src.training.checks import check_train_config
 
     with pytest.raises(ConfigError, match="trainer.accelerator=gpu is not allowed here: torch sees no CUDA") as info:
-        validate_train_config(compose_train([f"trainer={preset}"], tmp_path))
+        check_train_config(compose_train([f"trainer={preset}"], tmp_path))
     assert "\n" not in str(info.value)
 
 
@@ -458,7 +321,7 @@ def test_threads_null_is_the_cores_this_process_may_use_not_the_machines():
         torch.set_num_threads(threads)
 
 
-def test_a_run_goes_to_its_configured_store_whatever_mlflow_variables_the_shell_sets(tmp_path, monkeypatch):
+def test_a_run_goes_to_its_store_whatever_mlflow_variables_the_shell_sets(tmp_path, monkeypatch):
     """A user's shell may point MLflow elsewhere (a team server, a registry, an experiment, a run of its own): the
     run, its experiment and its registered model go where ``logger.*`` says, and nothing is sent to the shell's
     server (nothing listens on port 9)."""
@@ -481,28 +344,29 @@ def test_a_run_goes_to_its_configured_store_whatever_mlflow_variables_the_shell_
     assert [v.run_id for v in client.search_model_versions("name='shell-check'")] == [run.info.run_id]
 
 
-def test_a_sigterm_whose_raise_numpy_clears_still_stops_at_the_next_check():
-    """SigtermInterrupts' handler raises at the next bytecode, which can be Python code that NumPy calls while it
-    looks up an operand's special methods; NumPy clears whatever error that lookup raised, so the raise is lost (an
-    `evaluate.py` ran all its 1,000 LSTM episodes after a SIGTERM so). The loops' `check` stops there instead."""
-    import signal
+def test_config_checks_name_the_key(tmp_path):
+    """Training keys that used to crash after the run existed, now refused up front (in-process: fast)."""
+    from src.config.errors import ConfigError
+    from src.training.run import run_training
 
-    import numpy as np
-
-    from src.tracking.runs import SigtermInterrupts
-
-    class SignalsInLookup(type):
-        def __getattr__(cls, name):  # NumPy asks the operand's type for __array_ufunc__ and the like
-            os.kill(os.getpid(), signal.SIGTERM)  # handled before os.kill returns: the handler raises here
-            raise AttributeError(name)
-
-    class Operand(metaclass=SignalsInLookup):
-        pass
-
-    with SigtermInterrupts() as sigterm:
-        np.zeros(3) == Operand()  # noqa: B015 -- returns: the KeyboardInterrupt raised in the lookup was cleared
-        assert sigterm.received
-        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
-            sigterm.check()
-    with SigtermInterrupts() as quiet:
-        quiet.check()  # no SIGTERM, no interrupt
+    cases = [
+        ("seed=99999999999", "seed"),
+        ("model.optimizer.lr=-1", "model.optimizer.lr"),
+        ("data.grid_size=40000", "data.grid_size"),
+        ("data.long_failure_p=0", "data.long_failure_p"),
+        ("logger.tracking_uri=garbage://x", "logger.tracking_uri"),
+    ]
+    for override, key in cases:
+        cfg = compose_train(["debug=tiny", override], tmp_path)
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            run_training(cfg)
+    for key, value in (
+        ("paths.cache_dir", "/proc/self/nocache"),
+        ("logger.tracking_uri", "sqlite:////proc/self/x/m.db"),
+    ):
+        cfg = compose_train(["debug=tiny"], tmp_path)
+        node, leaf = key.rsplit(".", 1)
+        cfg[node.split(".")[0]][leaf] = value
+        with pytest.raises(ConfigError, match="not writable"):
+            run_training(cfg)
+    assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()

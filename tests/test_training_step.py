@@ -12,7 +12,7 @@ import torch
 
 from src.data.datamodule import SwapDataModule
 from src.models.metrics import step_stats
-from tests.conftest import small_training_setup
+from tests.helpers import small_training_setup
 
 MODELS = ["lstm1", "lstm2", "lstm3", "lstm3_wide", "gru3"]
 HEADS = ["classification", "regression"]

@@ -7,6 +7,6 @@ job:
   chdir: false
 callbacks:
   prepare_mlflow_store:
-    _target_: src.callbacks.mlflow_store.PrepareMlflowStore
+    _target_: src.callbacks.sweep.PrepareMlflowStore
   mark_lost_job_killed:
-    _target_: src.training.lost_jobs.MarkLostJobKilled
+    _target_: src.callbacks.sweep.MarkLostJobKilled

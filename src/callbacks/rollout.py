@@ -8,7 +8,7 @@ import lightning as L
 
 from src.data.encoding import encoder_from_config
 from src.envs.grid import GridWorld
-from src.evaluation.evaluate import evaluate_batch, evaluate_policy
+from src.evaluation.episodes import evaluate_batch, evaluate_policy
 from src.policies.lstm import BatchPlanner, Planner
 from src.task.world import failure_model
 

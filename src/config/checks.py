@@ -1,7 +1,7 @@
 """Generic checks of config values, each raising a one-line `ConfigError` naming the key and what is allowed.
 
 The project-specific validation (which keys, which choices) lives beside the code that reads them:
-`src.training.validation` and `src.evaluation.validation`.
+`src.training.checks` and `src.evaluation.checks`.
 """
 
 from __future__ import annotations

@@ -139,7 +139,7 @@ def _check_sweeper(sweeper) -> None:
         ) from exc
 
 
-def validate_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:
+def check_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:
     """Compose and ``validate`` every job; one `ConfigError` lists every bad job, and nothing has run."""
     other = [a for a in argv if a.split("=")[0] in ONE_MODE_FLAGS]
     if other and any(a in MULTIRUN_FLAGS for a in argv):

@@ -1,7 +1,9 @@
 """The evaluation run behind ``evaluate.py``: policies x conditions in one env -> summaries -> MLflow.
 
-The grid and the arm go through the same steps: build the env from ``cfg.env``, evaluate every policy on the
-same seeded episodes (`evaluate_policy`), sweep, write the reports, log the run.
+`evaluate_command` is what ``evaluate.py``'s ``main`` calls; `run_evaluation` is what it runs, and what the tests
+call in-process. The grid and the arm go through the same steps: build the env from ``cfg.env``, evaluate every
+policy on the same seeded episodes (`evaluate_policy`), sweep, write the reports, log the run. Light to import:
+torch and MLflow load after the start-up checks, so a bad value fails at once.
 """
 
 from __future__ import annotations
@@ -10,32 +12,36 @@ import logging
 import signal
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import hydra
-import torch
 from hydra.errors import InstantiationException
 from omegaconf import DictConfig, OmegaConf
 
 from src.config.cores import usable_cores
-from src.config.errors import ConfigError
+from src.config.errors import ConfigError, exit_on_config_error
 from src.envs.base import EnvConfigError
-from src.evaluation.evaluate import evaluate_batch, evaluate_policy
+from src.evaluation.checks import check_eval_config
+from src.evaluation.episodes import evaluate_batch, evaluate_policy
 from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
 from src.evaluation.resume import EPISODES_FILE, Resumed, load_resumable, mark_finished, resume_dir, start_output
-from src.evaluation.validation import validate_eval_config
-from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 from src.policies.expert import BatchExpert, ExpertPolicy
-from src.policies.lstm import BatchPlanner, Planner
 from src.task.world import WIDE_FIELDS, FailureModel, failure_model
-from src.tracking.runs import EvaluationRun, SigtermInterrupts
+
+if TYPE_CHECKING:
+    from src.policies.lstm import Planner
+    from src.tracking.runs import EvaluationRun
 
 log = logging.getLogger(__name__)
 
 
 def load_planner(checkpoint, cfg: DictConfig) -> Planner:
     """The checkpoint (a path or ``runs:/<id>``) as a `Planner`; any problem with it is a `ConfigError`."""
+    from src.policies.checkpoint import CheckpointError, resolve_checkpoint
+    from src.policies.lstm import Planner
+
     if checkpoint is None or str(checkpoint) == "":
         raise ConfigError("checkpoint is not set; pass checkpoint=<path to a .ckpt file> or checkpoint=runs:/<run id>")
     tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
@@ -73,6 +79,8 @@ def swept(failures: FailureModel, key: str, value: float) -> FailureModel:
 def eval_device(device: str) -> str:
     """``eval.device`` as a torch device: auto is CUDA where torch sees a GPU, else the CPU."""
     if device == "auto":
+        import torch
+
         return "cuda" if torch.cuda.is_available() else "cpu"
     return device
 
@@ -101,6 +109,8 @@ def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConf
     """One policy in one condition. With ``eval.batched`` (grid only), the network and the expert step all
     episodes as one batch (other episodes for the seed, the same distribution, no per-episode records or
     latencies); the PDDL replanner always runs one episode at a time."""
+    from src.policies.lstm import BatchPlanner, Planner
+
     if e.get("batched") and isinstance(policy, Planner | ExpertPolicy):
         if isinstance(policy, Planner):
             batch = BatchPlanner(policy, eval_device(e.get("device", "auto")))
@@ -118,21 +128,33 @@ def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> Episode
         workers = usable_cores() if env.name != "grid" else 1
     if workers <= 1:
         return None
-    recipes = {}
+    from src.policies.lstm import Planner
+
+    builders = {}
     for name, policy in policies.items():
         if isinstance(policy, Planner):
-            recipes[name] = ("checkpoint", policy.metadata["checkpoint_path"])
+            builders[name] = ("checkpoint", policy.metadata["checkpoint_path"])
         else:
-            recipes[name] = ("expert", env.grid_size) if name == "expert" else ("pddl",)
+            builders[name] = ("expert", env.grid_size) if name == "expert" else ("pddl",)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    return EpisodePool(int(workers), env_cfg, env.grid_size, recipes, out_dir)
+    return EpisodePool(int(workers), env_cfg, env.grid_size, builders, out_dir)
+
+
+def evaluate_command(cfg: DictConfig) -> None:
+    """`run_evaluation` as a command runs it: a user's bad value is one line and exit status 2."""
+    exit_on_config_error(run_evaluation, cfg)
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
     """Every policy on the same seeded episodes, then the sweeps; the summary is rewritten, and the MLflow run
     gets the metrics, as each policy and sweep point finishes. SIGTERM or Ctrl-C keeps what is done (summary,
-    MLflow run KILLED; SIGTERM exits 143); a crash keeps it too (FAILED)."""
-    validate_eval_config(cfg)
+    MLflow run KILLED; SIGTERM exits 143); a crash keeps it too (FAILED). Checked before torch, MLflow and robosuite
+    load (seconds)."""
+    check_eval_config(cfg)
+    import torch
+
+    from src.tracking.runs import SigtermInterrupts
+
     planner = load_planner(cfg.checkpoint, cfg)
     extra = {label: load_planner(path, cfg) for label, path in (cfg.eval.compare_checkpoints or {}).items()}
     threads = cfg.threads or usable_cores()
@@ -310,6 +332,8 @@ def open_evaluation_run(
 ) -> EvaluationRun | None:
     """The evaluation's MLflow run (None with ``logger`` off), tagged with the training run it evaluates; with
     ``resume_run_id``, the interrupted evaluation's run."""
+    from src.tracking.runs import EvaluationRun
+
     if cfg.get("logger") is None:
         return None
     tags = {"run_type": "eval", "env": env_name}

@@ -1,13 +1,10 @@
-"""Resuming an interrupted training run: which runs match this config, where each one continues, and who owns it.
+"""Resuming an interrupted training run: which runs match this config, and where each one continues.
 
-Every run directory holds ``run.json`` (the run key, the keyed config, the MLflow run id) and, while a process
-works in it, an exclusive lock on ``.lock``. The lock is how two processes never attach to one run, and how a
-RUNNING run whose process died (kill -9) is told from a live one.
+A run directory's ``run.json`` and lock are `src.tracking.run_dirs`'.
 """
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import json
 import logging
@@ -15,15 +12,14 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from src.config.errors import ConfigError
 from src.policies.checkpoint_path import CheckpointError
+from src.tracking.run_dirs import RUN_FILE, mark_killed_if_orphaned, read_run_file, run_status, same_store
 
 log = logging.getLogger(__name__)
 
-RUN_FILE = "run.json"  # in each run's output dir: what `resume` needs to find and continue it
-LOCK_FILE = ".lock"
 # Keys that do not change what a run computes, left out of the resume key.
 _VOLATILE = ("paths", "resume", "ckpt_path", "threads", "hydra")
 
@@ -60,80 +56,11 @@ def config_differences(old: dict, new: dict) -> list[str]:
     return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
 
 
-class RunDirLock:
-    """An exclusive, non-blocking lock on a run directory, held for as long as this process works in it."""
-
-    def __init__(self, run_dir: Path):
-        self.path = Path(run_dir) / LOCK_FILE
-        self._f = None
-
-    def acquire(self) -> bool:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        f = open(self.path, "a+")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            f.close()
-            return False
-        f.seek(0)
-        f.truncate()
-        f.write(str(os.getpid()))
-        f.flush()
-        self._f = f
-        return True
-
-    def owner(self) -> str:
-        try:
-            return self.path.read_text().strip() or "?"
-        except OSError:
-            return "?"
-
-    def release(self) -> None:
-        if self._f is not None:
-            self._f.close()  # closing drops the flock
-            self._f = None
-
-    def is_held_elsewhere(self) -> bool:
-        if not self.path.exists():
-            return False
-        if self.acquire():
-            self.release()
-            return False
-        return True
-
-
 def _run_files(cfg: DictConfig) -> list[Path]:
     files = []
     for root in cfg.paths.resume_search_dirs:
         files += list(Path(root).glob(f"**/{RUN_FILE}")) if Path(root).is_dir() else []
     return sorted(files, key=lambda p: p.stat().st_mtime, reverse=True)
-
-
-def _read_run_file(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):  # a damaged or half-copied run.json: not a run this process can continue
-        log.warning("ignoring unreadable %s", path)
-        return None
-
-
-def _same_store(cfg: DictConfig, info: dict) -> bool:
-    return cfg.get("logger") is not None and info.get("tracking_uri") in (None, cfg.logger.tracking_uri)
-
-
-def _run_status(cfg: DictConfig, info: dict) -> str | None:
-    """The MLflow status of the run.json's run in this config's store; None when it has no run there."""
-    if not info.get("mlflow_run_id") or not _same_store(cfg, info):
-        return None
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
-
-    try:
-        return MlflowClient(cfg.logger.tracking_uri).get_run(info["mlflow_run_id"]).info.status
-    except MlflowException as exc:
-        if exc.error_code == "RESOURCE_DOES_NOT_EXIST":  # the run was deleted from the store
-            return None
-        raise
 
 
 def mark_orphans_killed(cfg: DictConfig) -> list[str]:
@@ -147,28 +74,16 @@ def mark_orphans_killed(cfg: DictConfig) -> list[str]:
     return [run_id for run_file in _run_files(cfg) if (run_id := mark_killed_if_orphaned(cfg, run_file.parent))]
 
 
-def mark_killed_if_orphaned(cfg: DictConfig, run_dir: Path) -> str | None:
-    """The run of ``run_dir`` marked KILLED if it is RUNNING and no process holds its lock; its id, or None."""
-    from mlflow.tracking import MlflowClient
-
-    info = _read_run_file(run_dir / RUN_FILE) if (run_dir / RUN_FILE).is_file() else None
-    if info is None or _run_status(cfg, info) != "RUNNING" or RunDirLock(run_dir).is_held_elsewhere():
-        return None
-    MlflowClient(cfg.logger.tracking_uri).set_terminated(info["mlflow_run_id"], "KILLED")
-    log.warning("MLflow run %s was left RUNNING by a dead process; marked KILLED", info["mlflow_run_id"])
-    return info["mlflow_run_id"]
-
-
 def find_resumable(cfg: DictConfig, key: str) -> Path:
     """The last.ckpt of the newest unfinished run with this run key, or a ConfigError."""
     for run_file in _run_files(cfg):
-        info = _read_run_file(run_file)
+        info = read_run_file(run_file)
         ckpt = run_file.parent / "checkpoints" / "last.ckpt"
         if info is None or info.get("run_key") != key or not ckpt.is_file():
             continue
-        if cfg.get("logger") is not None and not _same_store(cfg, info):
+        if cfg.get("logger") is not None and not same_store(cfg, info):
             continue  # a run of another MLflow store: resuming it here would fail
-        if _run_status(cfg, info) == "FINISHED":
+        if run_status(cfg, info) == "FINISHED":
             continue
         return ckpt
     raise ConfigError(
@@ -182,10 +97,10 @@ def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
     run_file = ckpt.parent.parent / RUN_FILE
     if not run_file.is_file():
         raise ConfigError(f"ckpt_path={str(ckpt)!r} is not in a train.py run directory (no {RUN_FILE} beside it)")
-    info = _read_run_file(run_file)
+    info = read_run_file(run_file)
     if info is None:
         raise ConfigError(f"ckpt_path={str(ckpt)!r}: its {RUN_FILE} is unreadable; start a new run")
-    if cfg.get("logger") is not None and not _same_store(cfg, info):
+    if cfg.get("logger") is not None and not same_store(cfg, info):
         raise ConfigError(
             f"ckpt_path={str(ckpt)!r} belongs to a run in the MLflow store {info['tracking_uri']}, "
             f"not {cfg.logger.tracking_uri}; pass that logger.tracking_uri (or paths.mlruns_dir)"
@@ -197,7 +112,7 @@ def check_checkpoint_run(ckpt: Path, cfg: DictConfig) -> None:
             f"ckpt_path={str(ckpt)!r} belongs to a run with another config (differs in {named}); "
             "pass the same overrides as that run, or start a new run without ckpt_path"
         )
-    if _run_status(cfg, info) == "FINISHED":
+    if run_status(cfg, info) == "FINISHED":
         raise ConfigError(
             f"ckpt_path={str(ckpt)!r} belongs to MLflow run {info['mlflow_run_id']}, which is "
             "FINISHED; a finished run is never modified (start a new run instead)"
@@ -214,9 +129,13 @@ def requeued_checkpoint(cfg: DictConfig) -> Path | None:
 
 
 def resume_target(cfg: DictConfig, check_checkpoint: Callable[[Path], None]) -> tuple[Path | None, str | None]:
-    """(checkpoint to continue from, its MLflow run id) for resume=true or ckpt_path=..., else (None, None).
-    ``check_checkpoint`` (the recipe's) raises `CheckpointError` for a file its run cannot continue from; the run id
-    is the run directory's (`RUN_FILE`), whichever model the run trains."""
+    """(checkpoint to continue from, its MLflow run id) for a requeued SLURM job, resume=true or ckpt_path=..., else
+    (None, None). ``check_checkpoint`` (the model kind's) raises `CheckpointError` for a file its run cannot continue
+    from; the run id is the run directory's (`RUN_FILE`), whichever model the run trains."""
+    requeued = requeued_checkpoint(cfg)
+    if requeued is not None:  # SLURM runs this job again: it goes on from its own last checkpoint
+        with open_dict(cfg):
+            cfg.ckpt_path = str(requeued)
     if cfg.get("ckpt_path"):
         ckpt = Path(str(cfg.ckpt_path))
         if not ckpt.is_file():
@@ -230,5 +149,5 @@ def resume_target(cfg: DictConfig, check_checkpoint: Callable[[Path], None]) -> 
         check_checkpoint(ckpt)
     except CheckpointError as exc:
         raise ConfigError(f"ckpt_path: {exc}") from exc
-    info = _read_run_file(ckpt.parent.parent / RUN_FILE) or {}
+    info = read_run_file(ckpt.parent.parent / RUN_FILE) or {}
     return ckpt, info.get("mlflow_run_id")

@@ -1,63 +1,92 @@
-"""The training run behind ``train.py``: config -> data -> model -> Trainer -> MLflow."""
+"""The training run behind ``train.py`` and ``train_perception.py``: config -> data -> model -> Trainer -> MLflow.
+
+`train_command` is what an entry point's ``main`` calls; `run_training` is what it runs, and what the tests and
+``bench/`` call in-process. Light to import: Lightning, torch and MLflow load after the start-up checks, so a bad
+value fails at once.
+"""
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import signal
+import sys
 from pathlib import Path
 
-import hydra
-import lightning as L
-import torch
 from omegaconf import DictConfig, open_dict
 
-from src.callbacks.lifecycle import EndWithParentProcess
-from src.callbacks.timing import FIT_SECONDS, FitTimer
 from src.config.cores import usable_cores
-from src.config.errors import ConfigError
-from src.tracking.runs import (
-    SigtermInterrupts,
-    close_failed_run,
-    finish_training_run,
-    log_config,
-    open_training_logger,
-)
-from src.tracking.store import server_gone, start_system_metrics
-from src.training.recipes import PLANNER, Recipe
-from src.training.resume import RUN_FILE, RunDirLock, keyed_config, mark_orphans_killed, resume_target, run_key
+from src.config.errors import ConfigError, exit_on_config_error
+from src.training.model_kinds import PLANNER, ModelKind
+from src.training.resume import keyed_config, mark_orphans_killed, resume_target, run_key
 
 log = logging.getLogger(__name__)
 
 
 def set_threads(threads: int | None) -> int:
+    import torch
+
     n = threads or usable_cores()
     torch.set_num_threads(n)
     return n
 
 
-def run_training(cfg: DictConfig, recipe: Recipe = PLANNER) -> dict[str, float]:
-    """Validate, then data -> model -> Trainer -> fit -> test -> MLflow; return the final metrics.
+def train_command(cfg: DictConfig, kind: ModelKind = PLANNER) -> float | None:
+    """`run_training` as a command runs it: a user's bad value is one line and exit status 2, a tracking server that
+    stopped answering one line and exit status 1 (not the user's mistake). Returns the value an optimising sweeper
+    maximises (``optimized_metric``), or None."""
+    from src.tracking.store import TrackingServerUnavailable
 
-    Everything that can be wrong with the config is checked before any data or run exists. A resumed run
-    continues in its own directory and MLflow run, so it ends with one last.ckpt, one best.ckpt and one
-    metric history, as an uninterrupted run would. The MLflow run is FINISHED only once the test metrics and
-    the best checkpoint are in it; a kill before that leaves it resumable.
+    try:
+        metrics = exit_on_config_error(run_training, cfg, kind)
+    except TrackingServerUnavailable as err:  # nothing to add to the line
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    objective = cfg.get("optimized_metric")
+    return metrics.get(objective) if objective else None
+
+
+def run_training(cfg: DictConfig, kind: ModelKind = PLANNER) -> dict[str, float]:
+    """Check, then data -> model -> Trainer -> fit -> test -> MLflow; return the final metrics.
+
+    Everything that can be wrong with the config is checked before any data or run exists, and before Lightning
+    loads. A resumed run (``resume=true``, ``ckpt_path=``, a requeued SLURM job) continues in its own directory and
+    MLflow run, so it ends with one last.ckpt, one best.ckpt and one metric history, as an uninterrupted run would.
+    The MLflow run is FINISHED only once the test metrics and the best checkpoint are in it; a kill before that
+    leaves it resumable. A tracking server that stops answering raises `TrackingServerUnavailable`.
     """
-    recipe.validate(cfg)
-    with SigtermInterrupts() as sigterm:
-        try:
-            return _run(cfg, sigterm, recipe)
-        except (KeyboardInterrupt, SystemExit) as exc:
-            # Lightning turns an interrupt in its test loop into exit(1); a SIGTERM exits 128 + 15 wherever it lands.
-            if sigterm.received:
-                raise SystemExit(128 + signal.SIGTERM) from exc
+    kind.check(cfg)
+    resume_ckpt, resume_run_id = resume_target(cfg, kind.check_checkpoint)
+    from src.tracking.runs import SigtermInterrupts
+    from src.tracking.store import bound_http_retries, server_unavailable
+
+    tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
+    bound_http_retries(tracking_uri)
+    try:
+        with SigtermInterrupts() as sigterm:
+            try:
+                return _run(cfg, sigterm, kind, resume_ckpt, resume_run_id)
+            except (KeyboardInterrupt, SystemExit) as exc:
+                # Lightning turns an interrupt in its test loop into exit(1); a SIGTERM exits 128 + 15 wherever it lands.
+                if sigterm.received:
+                    raise SystemExit(128 + signal.SIGTERM) from exc
+                raise
+    except Exception as exc:
+        gone = server_unavailable(exc, tracking_uri)
+        if gone is None:
             raise
+        raise gone from exc
 
 
-def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[str, float]:
-    resume_ckpt, resume_run_id = resume_target(cfg, recipe.check_checkpoint)
+def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, resume_run_id: str | None) -> dict:
+    import hydra
+    import lightning as L
+
+    from src.callbacks.lifecycle import EndWithParentProcess
+    from src.callbacks.timing import FitTimer
+    from src.tracking.run_dirs import RunDirLock, write_run_file
+    from src.tracking.runs import close_failed_run, log_config, open_training_logger
+    from src.tracking.store import server_gone, start_system_metrics
+
     mark_orphans_killed(cfg)
     key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
     threads = set_threads(cfg.get("threads"))
@@ -83,7 +112,7 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[st
             "wait for it to end, or start a new run"
         )
     try:
-        datamodule, model = recipe.build(cfg)
+        datamodule, model = kind.build(cfg)
         datamodule.setup()  # data generated or read, and checked, before any MLflow run exists
 
         logger = open_training_logger(cfg, resume_run_id, out_dir)
@@ -95,22 +124,20 @@ def _run(cfg: DictConfig, sigterm: SigtermInterrupts, recipe: Recipe) -> dict[st
         if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
             log_config(logger, cfg)
             logger.log_hyperparams({"runtime/threads": threads})
-        # run.json is how resume=true and ckpt_path= find and check this run; written atomically.
+        # run.json is how resume=true and ckpt_path= find and check this run.
         info = {
             "run_key": key,
             "config": keyed,
             "mlflow_run_id": logger.run_id if logger else None,
             "tracking_uri": cfg.logger.tracking_uri if logger else None,
         }
-        tmp = out_dir / f".{RUN_FILE}.tmp"
-        tmp.write_text(json.dumps(info, default=str))
-        os.replace(tmp, out_dir / RUN_FILE)
+        write_run_file(out_dir, info)
         monitor = None
         if logger is not None and cfg.logger.get("system_metrics"):
             monitor = start_system_metrics(logger.run_id, cfg.logger.tracking_uri, resumed=resume_run_id is not None)
         try:
             return _fit_and_test(
-                cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, recipe
+                cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, kind
             )
         except BaseException as exc:
             if monitor is not None:
@@ -135,11 +162,14 @@ def interrupted(exc: BaseException) -> bool:
     )
 
 
-def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, recipe) -> dict:
+def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, kind) -> dict:
     """Fit, test the best checkpoint on the test and long splits, upload it, and close the run FINISHED.
 
     A resumed run whose epochs were all done (killed while testing) fits nothing and goes straight to the test.
     """
+    from src.callbacks.timing import FIT_SECONDS
+    from src.tracking.runs import finish_training_run
+
     sigterm.check()  # a SIGTERM whose raise was lost in what ran before (SigtermInterrupts)
     sigterm.deferred = True  # inside fit, Lightning's own handler stops cleanly at the next batch
     try:
@@ -181,9 +211,9 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
             datamodule,
             best,
             Path(trainer.default_root_dir),
-            lambda path: recipe.log_model(cfg, logger.run_id, path, metrics),
-            figures=recipe.figures,
-            model_tag=recipe.model_tag,
+            lambda path: kind.log_model(cfg, logger.run_id, path, metrics),
+            figures=kind.figures,
+            model_tag=kind.model_tag,
         )
         metrics["run_id"] = logger.run_id
     log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in set(datamodule.splits) - {"train"}})

@@ -12,10 +12,8 @@ What holds where (docs/reproducibility.md):
 - **On any machine, to a tolerance.** The fixed-seed run's final validation accuracies stay within
   `TRAINING_TOLERANCE` of every record (measured across instruction sets: docs/reproducibility.md).
 
-It drives only the entry points (``train.py``, ``evaluate.py``), so it runs unchanged across a change of layout. The
-tests start them through their warm start (tests/warm.py), which must give the record's bits too; ``--save`` and
-``--store-checkpoint`` record cold starts, the commands a user runs. Where each record was made:
-docs/reproducibility.md.
+It drives only the entry points (``train.py``, ``evaluate.py``), as a user runs them, so it runs unchanged across a
+change of layout. Where each record was made: docs/reproducibility.md.
 """
 
 from __future__ import annotations
@@ -29,8 +27,6 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-
-from tests import warm
 
 GOLDEN = Path(__file__).resolve().parent
 REPO = GOLDEN.parents[1]
@@ -137,9 +133,7 @@ def path_value(path: Path) -> str:
 def _run(script: str, tmp: Path, name: str, *overrides: str, kernels: dict[str, str] | None = None) -> None:
     cmd = [sys.executable, str(REPO / script), *overrides, f"hydra.run.dir={path_value(tmp / name)}",
            f"paths.cache_dir={path_value(tmp / 'cache')}", f"paths.mlruns_dir={path_value(tmp / 'mlruns')}"]  # fmt: skip
-    # own_settings: the runs under other kernels share a warm server started with them, not a cold start each.
-    warm.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True,
-             own_settings=True)  # fmt: skip
+    subprocess.run(cmd, cwd=REPO, env={**os.environ, **(kernels or {})}, check=True, capture_output=True, text=True)
 
 
 def _untimed(summary: dict) -> dict:
@@ -193,7 +187,6 @@ def main() -> None:
     p.add_argument("--store-checkpoint", action="store_true",
                    help="also replace the stored checkpoint and its outcomes (changes every machine's check)")  # fmt: skip
     args = p.parse_args()
-    os.environ["SWAP_TEST_COLD"] = "1"  # a record comes from the commands as a user runs them (tests/warm.py)
     with tempfile.TemporaryDirectory() as d:
         result = record(Path(d))
         if args.store_checkpoint:

@@ -17,7 +17,7 @@ DEVICES = ("auto", "cpu", "cuda")
 NOT_POLICY_KEYS = ("condition", "sweeps", "mlflow_run_id")  # summary.json's other top-level keys
 
 
-def validate_eval_config(cfg: DictConfig) -> None:
+def check_eval_config(cfg: DictConfig) -> None:
     """Raise `ConfigError` for the first invalid ``eval.*`` key, checkpoint path that is no file, or
     ``env.observer`` / ``env.perception`` key of the arm (the env's other keys need its scene: they are checked as
     it is built)."""

@@ -1,9 +1,9 @@
-"""What differs between the models the one training run (`src.training.run`) trains: the planner (``train.py``,
-`PLANNER`) and the learned board encoder of the camera observer (``train_perception.py``, `BOARD_ENCODER`).
+"""The kinds of model the one training run (`src.training.run`) trains: the planner (``train.py``, `PLANNER`) and
+the learned board encoder of the camera observer (``train_perception.py``, `BOARD_ENCODER`).
 
 Seeding, resume, the run directory's lock, MLflow, fit, test and a finished run's contents are the run's own; a
-recipe gives the start-up checks, the builder and the model logged at the end. Light to import: each part loads
-what it needs when called, so that an entry point's config check runs before Lightning loads.
+model kind gives the start-up checks, the builder and the model logged at the end. Light to import: each part
+loads what it needs when called, so that an entry point's config check runs before Lightning loads.
 """
 
 from __future__ import annotations
@@ -16,20 +16,20 @@ from omegaconf import DictConfig
 
 
 @dataclass(frozen=True)
-class Recipe:
-    validate: Callable[[DictConfig], None]  # raises ConfigError for the first bad key
+class ModelKind:
+    check: Callable[[DictConfig], None]  # raises ConfigError for the first bad key
     build: Callable[[DictConfig], tuple]  # (datamodule, LightningModule), not set up
     log_model: Callable[[DictConfig, str, Path, dict], None]  # (cfg, run id, best checkpoint, metrics)
-    # Raises CheckpointError for a file this recipe's run cannot continue from (resume, ckpt_path, a requeue).
+    # Raises CheckpointError for a file this kind's run cannot continue from (resume, ckpt_path, a requeue).
     check_checkpoint: Callable[[Path], None]
     figures: bool = True  # the paper's figures (the planner's curves)
     model_tag: str = "planner_model"  # the run's tag that holds the logged model's URI
 
 
-def _validate_planner(cfg: DictConfig) -> None:
-    from src.training.validation import validate_train_config
+def _check_planner(cfg: DictConfig) -> None:
+    from src.training.checks import check_train_config
 
-    validate_train_config(cfg)
+    check_train_config(cfg)
 
 
 def _build_planner(cfg: DictConfig) -> tuple:
@@ -70,10 +70,10 @@ def _log_planner(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> Non
         client.set_tag(run_id, "planner_model", info.model_uri)
 
 
-def _validate_board_encoder(cfg: DictConfig) -> None:
-    from src.training.validation import validate_perception_config
+def _check_board_encoder(cfg: DictConfig) -> None:
+    from src.training.checks import check_perception_config
 
-    validate_perception_config(cfg)
+    check_perception_config(cfg)
 
 
 def _build_board_encoder(cfg: DictConfig) -> tuple:
@@ -140,9 +140,9 @@ def encoder_requirements() -> list[str]:
             f"numpy=={version('numpy')}"]  # fmt: skip
 
 
-PLANNER = Recipe(_validate_planner, _build_planner, _log_planner, _check_planner_checkpoint)
-BOARD_ENCODER = Recipe(
-    _validate_board_encoder,
+PLANNER = ModelKind(_check_planner, _build_planner, _log_planner, _check_planner_checkpoint)
+BOARD_ENCODER = ModelKind(
+    _check_board_encoder,
     _build_board_encoder,
     _log_board_encoder,
     _check_board_encoder_checkpoint,

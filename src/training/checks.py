@@ -25,7 +25,7 @@ MAX_GRID_SIZE = 256
 MAX_SEED = 2**32 - 1  # numpy's and Lightning's seed range
 
 
-def validate_train_config(cfg: DictConfig) -> None:
+def check_train_config(cfg: DictConfig) -> None:
     """Raise `ConfigError` for the first invalid key of a training config."""
     for key in (
         "data.failure_p",
@@ -105,7 +105,7 @@ def _check_run(cfg: DictConfig) -> None:
         check_logger(cfg)
 
 
-def validate_perception_config(cfg: DictConfig) -> None:
+def check_perception_config(cfg: DictConfig) -> None:
     """Raise `ConfigError` for the first invalid key of a ``train_perception`` config (the learned encoder)."""
     from src.envs.arm import SUPPORTED_ROBOTS
 
