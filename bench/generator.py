@@ -11,7 +11,7 @@ GROUPS = ("generator",)
 
 
 def run(record: Recorder, repeats: int = 5) -> None:
-    from src.data.datamodule import SwapDataModule
+    from src.data.datamodule import ExpertDataModule
     from src.data.encoding import DiscreteEncoder
     from src.data.generator import generate_episodes, generate_padded_batched
     from src.task.world import FailureModel
@@ -33,7 +33,7 @@ def run(record: Recorder, repeats: int = 5) -> None:
             f"{n} episodes per call; goal >= 50,000/s",
         )
     for generator in ("reference", "batched"):
-        dm = SwapDataModule(DiscreteEncoder(10), cache_dir=None, generator=generator)
+        dm = ExpertDataModule(DiscreteEncoder(10), cache_dir=None, generator=generator)
         for split in ("train", "long"):
             ts = []
             for _ in range(3):

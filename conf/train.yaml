@@ -1,6 +1,7 @@
 # Training entry point: `python train.py [group=option] [key=value]`; `-m` for sweeps.
 defaults:
   - _self_
+  - task: swap
   - data: default
   - encoding: discrete
   - model: lstm3

@@ -1,10 +1,11 @@
-"""The batched world is `src.data.world` on arrays: the same outcome, row by row, for the same draws.
+"""The batched world is `src.task.world` on arrays: the same outcome, row by row, for the same draws.
 
 The scalar functions draw from an ``rng``; here they get a stand-in whose ``random()`` and
 ``integers(n)`` replay given uniforms (``integers(n) = floor(u * n)``, as `batch_world` maps a
 uniform to a choice). Every branch is hit: slips, misplaces (with 0..8 free neighbours), invalid
-picks and places, End, disturbances of either cube; and the widened failure model's options (misplaces two
-cells away or onto key cells, drops on the way, finishing places, goal disturbances) one by one.
+picks and places, End, disturbances of any cube; and the widened failure model's options (misplaces two
+cells away or onto key cells, drops on the way, finishing places, goal disturbances) one by one. Each check runs
+on swap states (two cubes) and on states of 2 to 5 cubes in 5 slots, with one or two TEMP cells (a permute task).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from src.policies.expert import ExpertPolicy
 from src.task import batch_world as bw
 from src.task import world
 from src.task.events import Event
+from src.task.spec import TaskSpec, cycle_type
 from src.task.world import FailureModel, WorldState
 
 G = 6  # a small grid: cubes are often next to each other and to the edges
@@ -64,21 +66,68 @@ def _random_states(n: int, rng: np.random.Generator) -> list[WorldState]:
         elif r < 0.3 and a != a0:
             b = a0
         held = int(rng.choice([world.NONE, world.CUBE_A, world.CUBE_B]))
-        states.append(WorldState(G, a, b, t, a0, b0, held))
+        states.append(WorldState.swap(G, a, b, t, a0, b0, held))
     return states
+
+
+SLOTS = 5  # the permute states' cube slots
+
+
+def _random_cube_states(n: int, rng: np.random.Generator) -> list[WorldState]:
+    """States of 2 to SLOTS cubes with one or two TEMP cells: cubes often on their goals, on other starts, on a
+    TEMP, as episodes of every failure model make them."""
+    states = []
+    for _ in range(n):
+        k, t = int(rng.integers(2, SLOTS + 1)), int(rng.integers(1, 3))
+        cells = [divmod(int(c), G) for c in rng.choice(G * G, size=2 * k + t, replace=False)]
+        starts, temps, elsewhere = cells[:k], cells[k : k + t], cells[k + t :]
+        perm = rng.permutation(k)
+        goals = [starts[j] for j in perm]
+        cubes = []
+        for i in range(k):
+            r = rng.random()
+            options = [goals[i], starts[i], temps[int(rng.integers(t))], starts[int(rng.integers(k))], elsewhere[i]]
+            choice = options[0 if r < 0.35 else 1 if r < 0.6 else 2 if r < 0.7 else 3 if r < 0.8 else 4]
+            cubes.append(choice if choice not in cubes else elsewhere[i] if elsewhere[i] not in cubes else None)
+        if None in cubes:
+            continue
+        held = int(rng.integers(-1, k))
+        states.append(WorldState(G, tuple(cubes), tuple(starts), tuple(goals), tuple(temps), held))
+    return states
+
+
+def _states(kind: str, n: int, rng) -> list[WorldState]:
+    return _random_states(n, rng) if kind == "swap" else _random_cube_states(n, rng)
+
+
+def _batch(states: list[WorldState]) -> bw.BatchState:
+    return bw.BatchState.from_states(states, slots=max(s.n for s in states))
+
+
+def _tasked(states: list[WorldState]) -> dict[int, list[int]]:
+    """The states' indexes by TEMP count: a batch holds one TEMP count."""
+    by = {}
+    for i, s in enumerate(states):
+        by.setdefault(len(s.temps), []).append(i)
+    return by
+
+
+KINDS = ["swap", "cubes"]
+PERMUTE = TaskSpec("permute", (2, 3, 4, 5), "any", 1)
 
 
 def _random_decisions(states, rng):
     actions, places = [], []
     for s in states:
-        action = int(rng.integers(4))
+        action = int(rng.integers(4 if s.n == 2 and len(s.temps) == 1 else world.num_actions(SLOTS) + 1))
         r = rng.random()
         if r < 0.1:
             place = None
         elif r < 0.2:
             place = (int(rng.integers(-1, G + 1)), int(rng.integers(-1, G + 1)))  # maybe off the grid
         elif r < 0.3:
-            place = s.b if s.held == world.CUBE_A else s.a  # on the other cube: invalid
+            others = [s.cubes[i] for i in s.resting()]
+            place = others[int(rng.integers(len(others)))] if others else None  # on another cube: invalid
         else:
             place = divmod(int(rng.integers(G * G)), G)
         actions.append(action)
@@ -86,21 +135,32 @@ def _random_decisions(states, rng):
     return actions, places
 
 
-def test_batch_state_round_trips_and_observes_like_world_state():
-    states = _random_states(200, np.random.default_rng(0))
-    batch = bw.BatchState.from_states(states)
-    assert [batch.row(i) for i in range(len(states))] == states
-    assert (batch.observation() == np.array([s.observation() for s in states])).all()
-    assert (batch.is_swapped() == np.array([s.is_swapped() for s in states])).all()
+@pytest.mark.parametrize("kind", KINDS)
+def test_batch_state_round_trips_and_observes_like_world_state(kind):
+    states = _states(kind, 300, np.random.default_rng(0))
+    for rows in _tasked(states).values():
+        mine = [states[i] for i in rows]
+        batch = _batch(mine)
+        assert [batch.row(i) for i in range(len(mine))] == mine
+        layout = world.SWAP_LAYOUT if kind == "swap" else bw.ObsLayout(SLOTS + 1, len(mine[0].temps))
+        assert (batch.observation(layout) == np.array([s.observation(layout) for s in mine])).all()
+        assert (batch.is_solved() == np.array([s.is_solved() for s in mine])).all()
 
 
-def test_expert_actions_equal_world_expert_action():
-    states = _random_states(2000, np.random.default_rng(1))
-    action, place = bw.expert_actions(bw.BatchState.from_states(states))
-    for i, s in enumerate(states):
-        a, p = world.expert_action(s)
-        assert action[i] == a
-        assert place[i] == (-1 if p is None else p[0] * G + p[1])
+@pytest.mark.parametrize("kind", KINDS)
+def test_expert_actions_equal_world_expert_action(kind):
+    states = _states(kind, 3000, np.random.default_rng(1))
+    spec = TaskSpec() if kind == "swap" else PERMUTE
+    seen = set()
+    for rows in _tasked(states).values():
+        mine = [states[i] for i in rows]
+        action, place = bw.expert_actions(_batch(mine), spec)
+        for i, s in enumerate(mine):
+            a, p = world.expert_action(s, spec)
+            assert action[i] == a, (s, a, action[i])
+            assert place[i] == (-1 if p is None else p[0] * G + p[1]), (s, p, place[i])
+            seen.add(a if a in (world.PLACE, world.END) else "pick")
+    assert {"pick", world.PLACE} <= seen and (kind == "swap" or world.END in seen)
 
 
 def _finishing_decisions(states, actions, places, rng):
@@ -113,28 +173,37 @@ def _finishing_decisions(states, actions, places, rng):
                 places[i] = s.a0
 
 
+@pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize(
     "failures",
     [FailureModel(p, p, 0.0) for p in (0.0, 0.5, 1.0)] + list(WIDE.values()),
     ids=["p0", "p0.5", "p1"] + list(WIDE),
 )
-def test_apply_actions_equals_world_apply_action(failures):
+def test_apply_actions_equals_world_apply_action(failures, kind):
     rng = np.random.default_rng(2)
     p_fail = failures.place_fail_p
-    states = _random_states(3000, rng)
+    states = _states(kind, 3000, rng)
     actions, places = _random_decisions(states, rng)
-    _finishing_decisions(states, actions, places, rng)
+    if kind == "swap":
+        _finishing_decisions(states, actions, places, rng)
+    else:  # a fifth of the places: onto the held cube's goal (which finishes where the others are home)
+        for i, s in enumerate(states):
+            if actions[i] == world.PLACE and s.held != world.NONE and rng.random() < 0.2:
+                places[i] = s.goals[s.held]
     u_fail, u_choice = rng.random(len(states)), rng.random(len(states))
-    place_xy = np.array([p if p is not None else (-1, -1) for p in places])
-    nxt, event = bw.apply_actions(
-        bw.BatchState.from_states(states), np.array(actions), place_xy, failures, u_fail, u_choice
-    )
     seen = set()
-    for i, s in enumerate(states):
-        expected, ev = world.apply_action(s, actions[i], places[i], ReplayRng([u_fail[i]], [u_choice[i]]), failures)
-        assert nxt.row(i) == expected, (i, s, actions[i], places[i])
-        assert event[i] == ev
-        seen.add(ev)
+    for rows in _tasked(states).values():
+        mine = [states[i] for i in rows]
+        place_xy = np.array([places[i] if places[i] is not None else (-1, -1) for i in rows])
+        nxt, event = bw.apply_actions(
+            _batch(mine), np.array([actions[i] for i in rows]), place_xy, failures, u_fail[rows], u_choice[rows]
+        )
+        for j, i in enumerate(rows):
+            replay = ReplayRng([u_fail[i]], [u_choice[i]])
+            expected, ev = world.apply_action(states[i], actions[i], places[i], replay, failures)
+            assert nxt.row(j) == expected, (i, states[i], actions[i], places[i])
+            assert event[j] == ev
+            seen.add(ev)
     want = {Event.OK, Event.INVALID} | ({Event.PICK_SLIP, Event.MISPLACE} if p_fail > 0 else set())
     assert seen == want | ({Event.CARRY_DROP} if failures.carry_drop_p else set())
 
@@ -170,7 +239,7 @@ def test_each_widening_option_changes_where_a_place_landing_lands():
     assert any(c in s.key_cells() for s, _, c, e in wide if e == Event.MISPLACE)
 
     # The same state and target, many draws: one landing cell with misplace_same_cell, several without.
-    s = WorldState(G, (2, 2), (4, 4), (0, 5), (2, 2), (4, 4), held=world.CUBE_A)
+    s = WorldState.swap(G, (2, 2), (4, 4), (0, 5), (2, 2), (4, 4), held=world.CUBE_A)
     for same, want in ((True, 1), (False, 7)):  # 8 neighbours less A's start
         fm = FailureModel(0.0, 1.0, 0.0, misplace_same_cell=same)
         rng = np.random.default_rng(11)
@@ -185,7 +254,7 @@ def test_each_widening_option_changes_where_a_place_landing_lands():
         assert cell != target and min(_chebyshev(cell, q) for q in path) <= 1
 
     # finish_fail_p: the place completing the swap fails at its own rate, any other at place_fail_p (0).
-    done = WorldState(G, (2, 2), (1, 1), (0, 5), (1, 1), (2, 2), held=world.CUBE_A)
+    done = WorldState.swap(G, (2, 2), (1, 1), (0, 5), (1, 1), (2, 2), held=world.CUBE_A)
     rng = np.random.default_rng(13)
     fm = FailureModel(0.0, 0.0, 0.0, finish_fail_p=0.5)
     finish = [world.apply_action(done, world.PLACE, (2, 2), rng, fm)[1] for _ in range(2000)]
@@ -206,7 +275,7 @@ def test_misplace_lands_where_world_would_for_every_choice():
         places.append(place if place != other else s.temp if s.temp != other else s.a0)
     u = rng.random(len(states))
     nxt, event = bw.apply_actions(
-        bw.BatchState.from_states(states),
+        _batch(states),
         np.full(len(states), world.PLACE),
         np.array(places),
         failures,
@@ -219,40 +288,76 @@ def test_misplace_lands_where_world_would_for_every_choice():
     assert (event == Event.MISPLACE).mean() > 0.9
 
 
+@pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("goal_p", [0.0, 0.6])
-def test_disturb_equals_world_disturb(goal_p):
+def test_disturb_equals_world_disturb(goal_p, kind):
     rng = np.random.default_rng(4)
     failures = FailureModel(0.0, 0.0, 0.5, disturb_goal_p=goal_p)
-    states = _random_states(3000, rng)
-    u = rng.random((bw.step_draws(failures) - 2, len(states)))
-    nxt, moved = bw.disturb(bw.BatchState.from_states(states), failures, u)
-    goal_moves = 0
-    for i, s in enumerate(states):
-        # The replayed draws in world.disturb's order: whether and which cube and where; then the goal draws.
-        randoms, choices = [u[0, i]], [u[1, i], u[2, i]] if u[0, i] < 0.5 else []
-        if goal_p:
-            randoms += [u[3, i], u[4, i]]
-            choices += [u[5, i], u[6, i]]
-        expected, was_moved = world.disturb(s, ReplayRng(randoms, choices), failures)
-        assert nxt.row(i) == expected and moved[i] == was_moved
-        goal_moves += was_moved and u[0, i] >= 0.5
-    assert 0.4 < moved.mean() < (0.6 if not goal_p else 0.9)
+    states = _states(kind, 3000, rng)
+    goal_moves = total = 0
+    moved_rate = []
+    for rows in _tasked(states).values():
+        mine = [states[i] for i in rows]
+        batch = _batch(mine)
+        k = batch.slots
+        u = rng.random((bw.step_draws(failures, k) - 2, len(mine)))
+        nxt, moved = bw.disturb(batch, failures, u)
+        moved_rate.append(moved)
+        for i, s in enumerate(mine):
+            # The replayed draws in world.disturb's order: whether and which cube and where; then the goal draws.
+            randoms, choices = [u[0, i]], [u[1, i], u[2, i]] if u[0, i] < 0.5 else []
+            if goal_p:
+                randoms += [u[3 + c, i] for c in range(s.n)]
+                choices += [u[3 + k + c, i] for c in range(s.n)]
+            expected, was_moved = world.disturb(s, ReplayRng(randoms, choices), failures)
+            assert nxt.row(i) == expected and moved[i] == was_moved
+            goal_moves += was_moved and u[0, i] >= 0.5
+            total += 1
+    rate = np.concatenate(moved_rate).mean()
+    assert 0.4 < rate < (0.6 if not goal_p else 0.95)
     assert (goal_moves > 100) == bool(goal_p)
 
 
-def test_apply_actions_rejects_unknown_action_ids():
-    s = bw.BatchState.from_states(_random_states(2, np.random.default_rng(5)))
-    with pytest.raises(ValueError, match="action must be one of"):
-        bw.apply_actions(s, np.array([0, 7]), np.zeros((2, 2), int), FailureModel(), np.zeros(2), np.zeros(2))
+def test_apply_actions_rejects_negative_action_ids():
+    s = _batch(_random_states(2, np.random.default_rng(5)))
+    with pytest.raises(ValueError, match="action must be action ids >= 0"):
+        bw.apply_actions(s, np.array([0, -2]), np.zeros((2, 2), int), FailureModel(), np.zeros(2), np.zeros(2))
 
 
 def test_initial_states_are_distinct_and_uniform():
-    s = bw.sample_initial_states(60_000, 10, np.random.default_rng(6))
-    assert ((s.a != s.b) & (s.a != s.temp) & (s.b != s.temp)).all()
-    for cells in (s.a, s.b, s.temp):
+    s = bw.sample_initial_states(TaskSpec(), 60_000, 10, np.random.default_rng(6))
+    a, b, temp = s.cubes[:, 0], s.cubes[:, 1], s.temps[:, 0]
+    assert ((a != b) & (a != temp) & (b != temp)).all()
+    assert (s.goals == s.starts[:, ::-1]).all(), "the swap: each cube's goal is the other's start"
+    for cells in (a, b, temp):
         counts = np.bincount(cells, minlength=100)
         # 600 expected per cell; 5 sigma of a binomial is ~122.
         assert counts.min() > 600 - 125 and counts.max() < 600 + 125
+
+
+@pytest.mark.parametrize("goals", ["derangement", "any", ((2,), (3,)), ((2, 2), (4,))], ids=str)
+def test_permute_initial_states_draw_the_goal_family(goals):
+    """Distinct cells, goals a permutation of the starts, the cube counts drawn uniformly, and the family's
+    cycle types only: no fixed point for derangement, some for any; a listed cycle type with fixed points."""
+    sizes = (4, 5) if goals == ((2, 2), (4,)) else (2, 3, 4, 5)
+    spec = TaskSpec("permute", sizes, goals, 2)
+    spec.check(10)
+    s = bw.sample_initial_states(spec, 20_000, 10, np.random.default_rng(9))
+    counts = np.bincount(s.n, minlength=6)[min(sizes) :]
+    p = 1 / len(sizes)
+    assert (abs(counts - 20_000 * p) < 5 * np.sqrt(20_000 * p * (1 - p))).all()
+    types = set()
+    for i in range(0, 20_000, 7):
+        row = s.row(i)
+        cells = [*row.starts, *row.temps]
+        assert len(set(cells)) == len(cells) and sorted(row.goals) == sorted(row.starts) and row.cubes == row.starts
+        types.add(cycle_type([row.starts.index(g) for g in row.goals]))
+    if goals == "derangement":  # every cube moves: the cycles cover all n cubes
+        assert {(2,), (3,), (2, 2), (4,), (3, 2), (5,)} == types
+    elif goals == "any":
+        assert () in types and (5,) in types and (2,) in types
+    else:
+        assert types == set(goals)
 
 
 @pytest.mark.parametrize(
@@ -266,7 +371,7 @@ def test_initial_states_are_distinct_and_uniform():
 )
 def test_batched_episodes_are_expert_episodes(failures):
     """The expert, fed each recorded observation sequence, makes exactly the recorded decisions,
-    and every episode ends swapped."""
+    and every episode ends swapped (a permute task's: `test_permute_episodes_are_expert_episodes`)."""
     d = generate_padded_batched(1500, 10, failures, seed=7, max_len=60)
     expert = ExpertPolicy(10)
     for i in range(len(d["lengths"])):
@@ -314,3 +419,32 @@ def test_batched_generator_is_seeded_and_keeps_the_length_window():
     assert all((one[k] == two[k]).all() for k in one)
     assert not (one["obs"] == other["obs"]).all()
     assert one["lengths"].min() >= 31 and one["lengths"].max() <= 100 and len(one["lengths"]) == 300
+
+
+@pytest.mark.parametrize("generator", ["reference", "batched"])
+def test_permute_episodes_are_expert_episodes(generator):
+    """A permute task's episodes (2 to 5 cubes, the widened model with people): the expert, fed each recorded
+    observation, makes the recorded decision, and every episode ends with each cube on its goal."""
+    from src.data.generator import GENERATORS
+    from src.task.spec import ObsLayout
+
+    spec = TaskSpec("permute", (2, 3, 4, 5), "derangement", 2)
+    failures = FailureModel(0.3, 0.3, 0.05, 2, True, False, carry_drop_p=0.1, disturb_goal_p=0.02)
+    d = GENERATORS[generator](400, 10, failures, [7, 1], 1, 200, task=spec)
+    layout = ObsLayout(5, 2)
+    expert = ExpertPolicy(10, spec)
+    for i in range(len(d["lengths"])):
+        n = int(d["lengths"][i])
+        for t in range(n):
+            row = [int(v) for v in d["obs"][i, t]]
+            k = sum(1 for j in range(5) if row[2 * j] >= 0)
+            obs = {
+                "cubes": [tuple(row[2 * j : 2 * j + 2]) for j in range(k)],
+                "goals": [tuple(row[layout.goal_column(j) : layout.goal_column(j) + 2]) for j in range(k)],
+                "temps": [tuple(row[layout.temp_column(j) : layout.temp_column(j) + 2]) for j in range(2)],
+                "held": None if row[layout.held_column] < 0 else row[layout.held_column],
+            }
+            dec = expert.act(obs)
+            assert dec.action_id == d["action"][i, t] and (dec.place or (-1, -1)) == tuple(d["place"][i, t])
+        assert obs["cubes"] == obs["goals"] and obs["held"] is None, "ends with every cube home"
+    assert not (d["event"] == Event.INVALID).any()

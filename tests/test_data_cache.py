@@ -15,11 +15,11 @@ from tests.helpers import REPO, compose_train, one_line_error
 
 
 def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path, tiny_overrides):
-    from src.data.datamodule import SwapDataModule
+    from src.data.datamodule import ExpertDataModule
     from src.data.encoding import DiscreteEncoder
 
     def dm():
-        return SwapDataModule(DiscreteEncoder(10), n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path))
+        return ExpertDataModule(DiscreteEncoder(10), n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path))
 
     first = dm()
     first.setup()

@@ -8,6 +8,7 @@ import pytest
 from src.data.generator import generate_episodes, run_expert_episode
 from src.task import world
 from src.task.events import Event
+from src.task.spec import TaskSpec
 from src.task.world import CUBE_A, CUBE_B, END, PICK_A, PICK_B, PLACE, FailureModel, WorldState
 
 
@@ -37,7 +38,7 @@ def test_every_episode_swaps_and_keeps_cells_consistent(disturb_p):
 def test_initial_cells_are_distinct_and_temp_is_free():
     rng = np.random.default_rng(1)
     for _ in range(2000):
-        s = world.sample_initial_state(10, rng)
+        s = world.sample_initial_state(TaskSpec(), 10, rng)
         assert len({s.a, s.b, s.temp}) == 3
 
 
@@ -110,7 +111,7 @@ def test_length_window_is_respected():
 
 def test_apply_action_rejects_impossible_decisions():
     rng = np.random.default_rng(0)
-    s = WorldState(grid_size=5, a=(0, 0), b=(4, 4), temp=(2, 2), a0=(0, 0), b0=(4, 4))
+    s = WorldState.swap(5, (0, 0), (4, 4), (2, 2), (0, 0), (4, 4))
     none = FailureModel(0.0, 0.0, 0.0)
     assert world.apply_action(s, PLACE, (1, 1), rng, none) == (s, Event.INVALID)  # nothing held
     held = world.apply_action(s, PICK_B, None, rng, none)[0]

@@ -1,6 +1,5 @@
-"""The PDDL/pyperplan FF-Replan baseline solves the symbolic swap world in closed loop and replans on failures."""
-
-from dataclasses import replace
+"""The PDDL FF-Replan baseline (Fast Downward) solves the symbolic world in closed loop, the swap and N cubes, and
+replans on failures; the open-loop plan does not."""
 
 import numpy as np
 import pytest
@@ -8,6 +7,7 @@ import pytest
 from src.policies.pddl import PDDLReplanner, build_problem, parse_domain, problem_pddl
 from src.task import world
 from src.task.events import Event
+from src.task.spec import TaskSpec
 from tests.helpers import obs_of, run_episode, to_world
 
 GRID = 10
@@ -28,11 +28,11 @@ def test_solves_seeded_episodes_with_failures(planner, disturb_p):
     total_surprises = total_disturbances = 0
     for seed in SEEDS:
         rng = np.random.default_rng(seed)
-        state = world.sample_initial_state(GRID, rng)
+        state = world.sample_initial_state(TaskSpec(), GRID, rng)
         replans_before = planner.n_replans
         final, ended, surprises, disturbances = run_episode(planner, state, rng, failures, disturb_p)
         assert ended, f"seed {seed}: no End within {MAX_STEPS} steps"
-        assert final.is_swapped(), f"seed {seed}: said End in {final}"
+        assert final.is_solved(), f"seed {seed}: said End in {final}"
         # Every failure or disturbance changes the next observation (a slip leaves the gripper empty,
         # a misplace or a disturbance moves a cube to another cell), and nothing else does: FF-Replan
         # must replan exactly once per such step.
@@ -46,7 +46,7 @@ def test_solves_seeded_episodes_with_failures(planner, disturb_p):
 
 def test_nominal_episode_is_six_actions_and_end(planner):
     rng = np.random.default_rng(123)
-    state = world.sample_initial_state(GRID, rng)
+    state = world.sample_initial_state(TaskSpec(), GRID, rng)
     planner.reset()
     replans_before = planner.n_replans
     decisions = []
@@ -59,14 +59,14 @@ def test_nominal_episode_is_six_actions_and_end(planner):
         state, event = world.apply_action(state, action, cell, rng, NO_FAILURES)
         assert event == Event.OK
     assert len(decisions) == world.MIN_EPISODE_LEN
-    assert state.is_swapped()
+    assert state.is_solved()
     assert planner.n_replans == replans_before
     # Both cubes end on the other's start cell, so the last place targets one of them.
     assert (decisions[-2].x, decisions[-2].y) in {state.a0, state.b0}
 
 
 def test_replans_after_pick_slip(planner):
-    state = world.WorldState(GRID, a=(1, 1), b=(8, 8), temp=(5, 5), a0=(1, 1), b0=(8, 8))
+    state = world.WorldState.swap(GRID, (1, 1), (8, 8), (5, 5), (1, 1), (8, 8))
     rng = np.random.default_rng(0)
     planner.reset()
     before = planner.n_replans
@@ -80,7 +80,7 @@ def test_replans_after_pick_slip(planner):
 
 
 def test_replans_after_misplace_and_tracks_the_held_cube(planner):
-    state = world.WorldState(GRID, a=(1, 1), b=(8, 8), temp=(5, 5), a0=(1, 1), b0=(8, 8))
+    state = world.WorldState.swap(GRID, (1, 1), (8, 8), (5, 5), (1, 1), (8, 8))
     rng = np.random.default_rng(0)
     planner.reset()
     before = planner.n_replans
@@ -98,7 +98,7 @@ def test_replans_after_misplace_and_tracks_the_held_cube(planner):
             break
         state, event = world.apply_action(state, action, cell, rng, NO_FAILURES)
         assert event == Event.OK
-    assert state.is_swapped()
+    assert state.is_solved()
     # One replan for the misplace, then none: the gripper only says "full", so had the planner believed
     # it held the other cube, its model would have moved the wrong cube on Place and the world would
     # have disagreed.
@@ -110,14 +110,14 @@ def test_replans_after_misplace_and_tracks_the_held_cube(planner):
 
 
 def test_replans_when_a_person_moves_a_cube(planner):
-    state = world.WorldState(GRID, a=(1, 1), b=(8, 8), temp=(5, 5), a0=(1, 1), b0=(8, 8))
+    state = world.WorldState.swap(GRID, (1, 1), (8, 8), (5, 5), (1, 1), (8, 8))
     rng = np.random.default_rng(0)
     planner.reset()
     before = planner.n_replans
     for _ in range(4):  # A to TEMP, B to A's start (or the mirror plan)
         state, event = world.apply_action(state, *to_world(planner.act(obs_of(state))), rng, NO_FAILURES)
         assert event == Event.OK
-    moved = replace(state, a=(0, 9)) if state.a != state.b0 else replace(state, b=(0, 9))
+    moved = state.moved(0, (0, 9)) if state.a != state.b0 else state.moved(1, (0, 9))
     decision = planner.act(obs_of(moved))
     assert planner.n_replans == before + 1
     assert decision.action == ("PickA" if moved.a == (0, 9) else "PickB")
@@ -133,14 +133,68 @@ def test_problem_has_only_the_cells_that_matter():
     from src.policies.pddl import _State
 
     domain = parse_domain()
-    nominal = build_problem(domain, _State((1, 1), (8, 8)), (1, 1), (8, 8), (5, 5))
+    nominal = build_problem(domain, _State(((1, 1), (8, 8))), ((8, 8), (1, 1)), ((5, 5),))
     assert len(list(nominal.objects(nominal.user_type("cell")))) == 3
-    displaced = build_problem(domain, _State((0, 9), (8, 7), "b"), (1, 1), (8, 8), (5, 5))
+    displaced = build_problem(domain, _State(((0, 9), (8, 7)), 1), ((8, 8), (1, 1)), ((5, 5),))
     assert len(list(displaced.objects(displaced.user_type("cell")))) == 5
     text = problem_pddl(displaced)
-    assert "(holding b)" in text
+    assert "(holding k1)" in text
     assert text.count("(handempty)") == 1  # a cube is held: handempty is only in the goal
     assert "(free c8_7)" in text  # the held cube's last cell is free
+
+
+def _cubes_episode(planner, state, rng, failures, max_steps=200, blind=False):
+    """A permute task's closed loop: (final state, whether End was said, the failures and disturbances seen); a
+    ``blind`` planner may ask for what the state does not allow."""
+    from src.task.observation import observation_dict
+
+    surprises = 0
+    planner.reset()
+    for _ in range(max_steps):
+        decision = planner.act(observation_dict(state, spec=planner.task))
+        if decision.action == "End":
+            return state, True, surprises
+        state, event = world.apply_action(state, decision.action_id, decision.place, rng, failures)
+        assert blind or event != Event.INVALID, (decision, state)
+        state, moved = world.disturb(state, rng, failures)
+        surprises += event in (Event.PICK_SLIP, Event.MISPLACE, Event.CARRY_DROP) or moved
+    return state, False, surprises
+
+
+@pytest.mark.parametrize("n", [3, 6])
+def test_replans_n_cubes_to_their_goals_through_failures(n):
+    """FF-Replan on N cubes: every seeded episode (the widened failure model, people) ends with each cube home,
+    and it replans once per step the world did not follow its model."""
+    from src.policies.pddl import PDDLReplanner
+
+    spec = TaskSpec("permute", (n,), "derangement", 1)
+    failures = world.FailureModel(0.2, 0.2, 0.05, misplace_radius=2, carry_drop_p=0.05)
+    with PDDLReplanner(spec) as planner:
+        total = 0
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            state = world.sample_initial_state(spec, GRID, rng)
+            before = planner.n_replans
+            final, ended, surprises = _cubes_episode(planner, state, rng, failures)
+            assert ended and final.is_solved(), (seed, final)
+            assert planner.n_replans - before == surprises
+            total += surprises
+    assert total > 0
+
+
+def test_the_open_loop_plan_never_replans_and_fails_after_a_slip():
+    """One plan at the start, followed blind: without failures it solves the task; after a slipped pick it goes
+    on with its plan (a Place with nothing held), never replans, and ends unsolved."""
+    from src.policies.pddl import PDDLReplanner
+
+    spec = TaskSpec("permute", (3,), "derangement", 1)
+    with PDDLReplanner(spec, replan=False) as planner:
+        state = world.sample_initial_state(spec, GRID, np.random.default_rng(4))
+        final, ended, _ = _cubes_episode(planner, state, np.random.default_rng(0), NO_FAILURES)
+        assert ended and final.is_solved()
+        slips = world.FailureModel(1.0, 0.0, 0.0)  # every pick slips
+        final, ended, _ = _cubes_episode(planner, state, np.random.default_rng(0), slips, blind=True)
+        assert ended and not final.is_solved() and planner.n_replans == 0
 
 
 _EPISODE_SCRIPT = """
@@ -150,7 +204,7 @@ from src.task import world
 from tests.helpers import obs_of, run_episode, to_world
 with PDDLReplanner() as planner:
     for seed in range(3):
-        state = world.WorldState(10, a=(1, 1), b=(8, 8), temp=(5, 5), a0=(1, 1), b0=(8, 8))
+        state = world.WorldState.swap(10, (1, 1), (8, 8), (5, 5), (1, 1), (8, 8))
         decisions = []
         act = planner.act
         planner.act = lambda obs: decisions.append(act(obs)) or decisions[-1]

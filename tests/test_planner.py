@@ -18,6 +18,7 @@ from src.task import world
 from src.task.decision import Decision
 from src.task.events import Event
 from src.task.observation import REPORT_LABELS, observation_dict
+from src.task.spec import TaskSpec
 from src.task.world import FailureModel
 from tests.helpers import REPO
 
@@ -211,6 +212,6 @@ def test_success_rejects_end_before_the_swap():
 
 
 def test_observation_dict_matches_world_observation():
-    s = world.sample_initial_state(10, np.random.default_rng(0))
+    s = world.sample_initial_state(TaskSpec(), 10, np.random.default_rng(0))
     d = observation_dict(s)
     assert (*d["cube_a"], *d["cube_b"], int(d["gripper_full"]), *d["temp"]) == s.observation()

@@ -18,6 +18,7 @@ from src.envs.arm import primitives as P  # noqa: E402
 from src.envs.arm.observer import SceneObserver  # noqa: E402
 from src.envs.arm.scene import SwapCubes  # noqa: E402
 from src.task.events import Event  # noqa: E402
+from src.task.spec import TaskSpec  # noqa: E402
 from src.task.world import (  # noqa: E402
     ACTIONS,
     CUBE_A,
@@ -79,11 +80,11 @@ def test_reset_draws_like_the_symbolic_world():
         rng = np.random.default_rng(123)
         for _ in range(3):
             e.reset()
-            want = sample_initial_state(e.grid_size, rng)
+            want = sample_initial_state(TaskSpec(), e.grid_size, rng)
             assert (e.a0, e.b0, e.temp) == (want.a0, want.b0, want.temp)
             np.testing.assert_allclose(e.cube_pose("A").pos[:2], e.cell_to_world(want.a)[:2], atol=1e-6)
             np.testing.assert_allclose(e.cube_pose("B").pos[:2], e.cell_to_world(want.b)[:2], atol=1e-6)
-        assert not e.is_swapped()
+        assert not e.is_solved()
     finally:
         e.close()
 
@@ -107,7 +108,7 @@ def test_encoder_reports_tipped_off_grid_and_nan(env):
     first = enc()
     assert first.failure is None
     assert first.obs == {"cube_a": (2, 2), "cube_b": (6, 6), "gripper_full": False, "temp": (0, 9)}
-    assert first.vector == (2, 2, 6, 6, 0, 0, 9)
+    assert first.cells == [(2, 2), (6, 6)] and first.held == -1
 
     # A on an edge (45 degrees about x), at rest: tipped.
     a_joint = env.cube_a.joints[0]
@@ -157,7 +158,7 @@ def test_scripted_expert_completes_the_swap(env):
         trace.append((action, cell, out.reason, out.steps))
         assert out.success, trace
     assert [a for a, *_ in trace] == [0, 2, 1, 2, 0, 2]  # PickA Place PickB Place PickA Place
-    assert env.is_swapped()
+    assert env.is_solved()
     assert env.reward() == pytest.approx(1.0)
     final = enc()
     assert final.obs["cube_a"] == env.b0 and final.obs["cube_b"] == env.a0 and not final.obs["gripper_full"]

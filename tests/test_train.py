@@ -83,7 +83,7 @@ def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_ke
     """data.generator=batched: the same short recipe learns as well as on the reference data (its
     episodes differ, its distribution does not), and its splits never collide with the reference
     generator's cache entries."""
-    from src.data.datamodule import SwapDataModule
+    from src.data.datamodule import ExpertDataModule
     from src.data.encoding import DiscreteEncoder
 
     acc = {}
@@ -102,7 +102,10 @@ def test_batched_generator_trains_like_the_reference_and_caches_under_its_own_ke
         acc[gen] = run_training(compose_train(overrides, tmp_path / gen))["val/action_acc"]
     assert acc["batched"] > 0.75 and abs(acc["batched"] - acc["reference"]) < 0.06, acc
     kw = dict(n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path / "c"))
-    ref, bat = SwapDataModule(DiscreteEncoder(10), **kw), SwapDataModule(DiscreteEncoder(10), generator="batched", **kw)
+    ref, bat = (
+        ExpertDataModule(DiscreteEncoder(10), **kw),
+        ExpertDataModule(DiscreteEncoder(10), generator="batched", **kw),
+    )
     ref.setup()
     bat.setup()
     assert set(bat.cache_status.values()) == {"built"}

@@ -10,7 +10,7 @@ import lightning as L
 import pytest
 import torch
 
-from src.data.datamodule import SwapDataModule
+from src.data.datamodule import ExpertDataModule
 from src.models.metrics import step_stats
 from tests.helpers import small_training_setup
 
@@ -24,7 +24,7 @@ def _module_and_data(tmp_path, model: str, arg_head: str, scheduler: str = "none
     )
 
 
-def _reference_fit(module, dm: SwapDataModule, epochs: int) -> list[torch.Tensor]:
+def _reference_fit(module, dm: ExpertDataModule, epochs: int) -> list[torch.Tensor]:
     """The step written out in plain PyTorch: the net's heads, `step_stats`, zero_grad, backward, the
     config's torch.optim.Adam; the scheduler stepped per epoch."""
     net = module.net

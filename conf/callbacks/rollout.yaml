@@ -16,6 +16,8 @@ grid_rollout:
     carry_drop_p: ${data.carry_drop_p}
     disturb_goal_p: ${data.disturb_goal_p}
   max_steps: 100
+  # The training data's task.
+  task: ${task}
   # All episodes as one batch (about 50x faster than one at a time; other episodes for the seed, the
   # same distribution). false: one at a time through GridWorld, as before.
   batched: true

@@ -1,6 +1,6 @@
 # The expert dataset generator (src/data). Splits are cached under paths.cache_dir, keyed by a
 # hash of these settings, so a rerun does not regenerate.
-_target_: src.data.datamodule.SwapDataModule
+_target_: src.data.datamodule.ExpertDataModule
 grid_size: 10
 # Probability that an action fails (paper: 0.2). pick_fail_p / place_fail_p override it per kind.
 failure_p: 0.2

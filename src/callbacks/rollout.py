@@ -10,6 +10,7 @@ from src.data.encoding import encoder_from_config
 from src.envs.grid import GridWorld
 from src.evaluation.episodes import evaluate_batch, evaluate_policy
 from src.policies.lstm import BatchPlanner, Planner
+from src.task.spec import as_spec
 from src.task.world import failure_model
 
 
@@ -20,7 +21,8 @@ class GridRollout(L.Callback):
     ``callbacks.model_checkpoint.monitor=rollout/success_rate`` selects on closed-loop success).
     The episodes are the same every time (``seed``), so epochs are compared on equal terms.
 
-    ``failures``: the widened model's settings (`world.WIDE_FIELDS`), as the training data's by default.
+    ``failures``: the widened model's settings (`world.WIDE_FIELDS`), as the training data's by default; ``task``:
+    the training data's task (None: the swap).
 
     ``batched=True`` steps all episodes as one batch (`evaluate_batch`: the same distribution, other
     episodes than one at a time for a seed), about 50x faster, so thousands of episodes cost a fraction
@@ -37,7 +39,9 @@ class GridRollout(L.Callback):
         seed: int = 12345,
         batched: bool = False,
         failures: dict | None = None,
+        task=None,
     ):
+        self.task = as_spec(task)
         self.episodes, self.every = episodes, every_n_epochs
         self.failures = failure_model(failure_p, disturb_p=disturb_p, **(failures or {}))
         self.max_steps, self.seed, self.batched = max_steps, seed, batched
@@ -57,11 +61,13 @@ class GridRollout(L.Callback):
         encoder = encoder_from_config(pl_module.hparams.encoder_config)
         # A CPU copy in eval mode: the planner reads the weights as they are now, and training goes on
         # with the original.
-        planner = Planner(copy.deepcopy(pl_module.net).cpu(), encoder)
+        planner = Planner(copy.deepcopy(pl_module.net).cpu(), encoder, task=self.task)
         if self.batched:  # on the device the module trains on (the CPU copy above decides one episode at a time)
             batch = BatchPlanner(planner, pl_module.device)
-            summary = evaluate_batch(batch, self.episodes, self.failures, encoder.grid_size, self.max_steps, self.seed)
+            summary = evaluate_batch(
+                batch, self.episodes, self.failures, encoder.grid_size, self.max_steps, self.seed, self.task
+            )
         else:
-            env = GridWorld(encoder.grid_size, self.failures)
+            env = GridWorld(encoder.grid_size, self.failures, task=self.task)
             summary = evaluate_policy(planner, env, self.episodes, self.failures, self.max_steps, self.seed)
         return summary

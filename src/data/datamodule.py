@@ -19,7 +19,8 @@ from src.data.checks import split_problem
 from src.data.encoding import Encoder, with_reports, with_start_cells
 from src.data.generator import GENERATORS
 from src.task.events import INJECTED_FAILURES
-from src.task.world import MIN_EPISODE_LEN, PLACE, FailureModel, failure_model
+from src.task.spec import as_spec
+from src.task.world import PLACE, FailureModel, failure_model, min_episode_len
 
 log = logging.getLogger(__name__)
 
@@ -126,8 +127,9 @@ class RankShare(Sampler[list[int]]):
         return sum(self._kept(len(b)) for b in self.batches)
 
 
-class SwapDataModule(L.LightningDataModule):
-    """Train/val/test splits of length <= ``maxlen`` and a long split of unseen lengths.
+class ExpertDataModule(L.LightningDataModule):
+    """The expert's episodes of ``task`` (a `TaskSpec` or its config; None: the swap): train/val/test splits of
+    length <= ``maxlen`` and a long split of unseen lengths.
 
     The long split is drawn with its own failure and disturbance rates (``long_failure_p``,
     ``long_disturb_p``) and keeps only episodes of ``long_min_len``..``long_max_len`` steps, which
@@ -160,11 +162,13 @@ class SwapDataModule(L.LightningDataModule):
         seed: int = 0,
         cache_dir: str | None = None,
         generator: str = "reference",
+        task=None,
     ):
         super().__init__()
         if generator not in GENERATORS:
             raise ValueError(f"data.generator must be one of {list(GENERATORS)}, got {generator!r}")
         self.generator = generator
+        self.task = as_spec(task)
         self.encoder = encoder
         self.grid_size = grid_size
         # Where failures put a cube (the widened model, `FailureModel`): the same for every split.
@@ -192,8 +196,10 @@ class SwapDataModule(L.LightningDataModule):
         """Everything that determines a split's content (the cache key)."""
         long = split == "long"
         failures = self.long_failures if long else self.failures
-        lo, hi = self.long_range if long else (MIN_EPISODE_LEN, self.maxlen)
+        lo, hi = self.long_range if long else (min_episode_len(self.task), self.maxlen)
         extra = {} if self.generator == "reference" else {"generator": self.generator}  # reference keys unchanged
+        if not self.task.is_swap:  # the swap's keys stay as they were before tasks existed
+            extra["task"] = self.task.settings()
         return {
             **extra,
             "split": split,
@@ -208,13 +214,14 @@ class SwapDataModule(L.LightningDataModule):
     def build_split(self, split: str) -> dict[str, np.ndarray]:
         c = self.split_config(split)
         generate = GENERATORS[self.generator]
-        arrays = generate(c["n"], c["grid_size"], FailureModel(**c["failures"]), c["seed"], c["min_len"], c["max_len"])
+        failures = FailureModel(**c["failures"])
+        arrays = generate(c["n"], c["grid_size"], failures, c["seed"], c["min_len"], c["max_len"], task=self.task)
         return {k: arrays[k] for k in ("obs", "action", "place", "lengths", "event")}
 
     def arrays(self, split: str) -> dict[str, np.ndarray]:
         config = self.split_config(split)
         arrays, status = load_or_build(self.cache_dir, config, lambda: self.build_split(split))
-        problem = split_problem(arrays, self.grid_size) if status == "hit" or __debug__ else None
+        problem = split_problem(arrays, self.grid_size, self.task) if status == "hit" or __debug__ else None
         if problem and status == "hit":
             path = f"{self.cache_dir}/{config_key(config)}.npz"
             raise ConfigError(f"dataset cache {path} ({split} split) is not allowed: {problem}; delete it to rebuild")

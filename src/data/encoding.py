@@ -1,12 +1,20 @@
-"""Observation encoders: integer observations [..., 7] -> network inputs [..., input_size].
+"""Observation encoders: integer observations [..., F] (a task's `ObsLayout`) -> network inputs [..., input_size].
 
 Both the datamodule and the online planner encode through these classes, so a checkpoint's
-encoder is rebuilt exactly from its stored config. With ``failure_signal`` an encoder reads an 8th
-column, the executor's report of the last action (a code into `src.task.observation.REPORTS`), and
-appends it one-hot; without, any 8th column is ignored. With ``start_cells`` it reads the episode's start
-cells of A and B (their goals, swapped) from 4 columns at the end, appended by the datamodule
-(`with_start_cells`) and the planners from the first observation after a reset, and encodes them as it
+encoder is rebuilt exactly from its stored config.
+
+The swap's (7 integers): ``discrete`` (the paper's one-hot) and ``continuous`` (scaled to [0, 1]). With
+``failure_signal`` an encoder reads an 8th column, the executor's report of the last action (a code into
+`src.task.observation.REPORTS`), and appends it one-hot; without, any 8th column is ignored. With ``start_cells`` it
+reads the episode's start cells of A and B (their goals, swapped) from 4 columns at the end, appended by the
+datamodule (`with_start_cells`) and the planners from the first observation after a reset, and encodes them as it
 encodes the observation's cells: the network no longer has to remember them over the episode.
+
+A permute task's (`ObsLayout` with K cube slots and T TEMP cells, the report last when ``failure_signal``):
+``slots``, the paper's layout widened to K slots (each slot's cell and goal one-hot and a present bit, the held
+cube one-hot, the TEMP cells one-hot, the report), for a network of a fixed K; and ``set``, one token per cube
+(its cell and goal one-hot, a held bit, a present bit) followed by the TEMP cells and the report, for a network
+that reads any number of tokens (`src.models.networks.SetRecurrentNet`).
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ import torch
 import torch.nn.functional as F
 
 from src.task.observation import REPORTS, report_codes
+from src.task.spec import ObsLayout, as_spec
 from src.task.world import OBS_DIM
 
 COORD_COLUMNS = (0, 1, 2, 3, 5, 6)  # ax, ay, bx, by, tx, ty
@@ -26,6 +35,8 @@ class Encoder:
     """Base class; ``name`` is what the ``encoding=`` config group and checkpoints call it."""
 
     name: str = ""
+    # The task family whose observations it reads: the swap's 7 values, or a permute task's layout.
+    reads_swap: bool = True
 
     def __init__(self, grid_size: int, failure_signal: bool = False, start_cells: bool = False):
         self.grid_size = int(grid_size)
@@ -181,18 +192,145 @@ class ContinuousEncoder(Encoder):
         return (x * scale).round().long()
 
 
-ENCODERS = {cls.name: cls for cls in (DiscreteEncoder, ContinuousEncoder)}
+def _one_hot_cells(values: torch.Tensor, grid_size: int) -> torch.Tensor:
+    """[..., n] coordinates, -1 for none -> [..., n * grid_size] one-hots (all zeros for -1)."""
+    v = values.long()
+    return (F.one_hot(v.clamp(min=0), grid_size) * (v >= 0).unsqueeze(-1)).float().flatten(-2)
 
 
-def build_encoder(name: str, grid_size: int, failure_signal: bool = False, start_cells: bool = False) -> Encoder:
-    """The encoder called ``name``; a one-line ValueError lists the known ones otherwise."""
+def _one_hot_cells_np(values, grid_size: int) -> np.ndarray:
+    x = np.zeros(len(values) * grid_size, dtype=np.float32)
+    idx = [i * grid_size + int(v) for i, v in enumerate(values) if v >= 0]
+    x[idx] = 1.0
+    return x
+
+
+class CubesEncoder(Encoder):
+    """Base of the permute tasks' encoders: a `TaskSpec`'s `ObsLayout` in, ``slots`` cube slots (the most cubes
+    a training episode has) and ``n_temps`` TEMP cells."""
+
+    reads_swap = False
+
+    def __init__(self, grid_size: int, slots: int, n_temps: int = 1, failure_signal: bool = False):
+        super().__init__(grid_size, failure_signal, start_cells=False)
+        self.slots, self.n_temps = int(slots), int(n_temps)
+
+    def layout(self, width: int | None = None) -> ObsLayout:
+        """The layout of rows ``width`` columns wide (the report excluded), or of this encoder's slots."""
+        if width is None:
+            return ObsLayout(self.slots, self.n_temps)
+        return ObsLayout.of_width(width, self.n_temps)
+
+    def _split(self, obs: torch.Tensor) -> tuple[ObsLayout, torch.Tensor, torch.Tensor | None]:
+        report = obs[..., -1] if self.failure_signal else None
+        base = obs[..., :-1] if self.failure_signal else obs
+        return self.layout(base.shape[-1]), base.long(), report
+
+    def _report(self, report: torch.Tensor | None, like: torch.Tensor) -> list[torch.Tensor]:
+        return [] if report is None else [F.one_hot(report.long(), len(REPORTS)).to(like.dtype)]
+
+    def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
+        return self.encode(torch.tensor(obs, dtype=torch.long)).numpy()
+
+    def config(self) -> dict:
+        extra = {"failure_signal": True} if self.failure_signal else {}
+        return {"name": self.name, "grid_size": self.grid_size, "slots": self.slots, "n_temps": self.n_temps, **extra}
+
+
+class SlotsEncoder(CubesEncoder):
+    """The paper's one-hot layout widened to ``slots`` cubes: per slot its cell and goal one-hot and a present bit,
+    then the held cube one-hot, the TEMP cells one-hot and the report. Its size fixes the cube count."""
+
+    name = "slots"
+
+    @property
+    def input_size(self) -> int:
+        g, k = self.grid_size, self.slots
+        return k * (4 * g + 1) + k + 2 * g * self.n_temps + (len(REPORTS) if self.failure_signal else 0)
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        layout, base, report = self._split(obs)
+        if layout.slots != self.slots:
+            raise ValueError(f"observations of {layout.slots} cube slots; this encoder reads {self.slots}")
+        g, k = self.grid_size, self.slots
+        cubes = base[..., : 2 * k].unflatten(-1, (k, 2))
+        goals = base[..., layout.goal_column(0) :].unflatten(-1, (k, 2))
+        per_slot = torch.cat(
+            [_one_hot_cells(cubes, g), _one_hot_cells(goals, g),
+             (cubes[..., :1] >= 0).float()],
+            dim=-1,
+        ).flatten(-2)  # fmt: skip
+        held = base[..., layout.held_column]
+        held_hot = (F.one_hot(held.clamp(min=0), k) * (held >= 0).unsqueeze(-1)).float()
+        temps = _one_hot_cells(base[..., layout.temp_column(0) : layout.goal_column(0)], g)
+        return torch.cat([per_slot, held_hot, temps, *self._report(report, per_slot)], dim=-1)
+
+
+class SetEncoder(CubesEncoder):
+    """One token per cube slot, [cell one-hot (2 grid_size), goal one-hot (2 grid_size), held, present], then the
+    TEMP cells one-hot and the report: `token_size` x K + `global_size`, for any K (`SetRecurrentNet` reads the
+    count from the width)."""
+
+    name = "set"
+
+    @property
+    def token_size(self) -> int:
+        return 4 * self.grid_size + 2
+
+    @property
+    def global_size(self) -> int:
+        return 2 * self.grid_size * self.n_temps + len(REPORTS)
+
+    @property
+    def input_size(self) -> int:
+        """For this encoder's slots; a network built on it reads other counts too."""
+        return self.slots * self.token_size + self.global_size
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        layout, base, report = self._split(obs)
+        g, k = self.grid_size, layout.slots
+        cubes = base[..., : 2 * k].unflatten(-1, (k, 2))
+        goals = base[..., layout.goal_column(0) :].unflatten(-1, (k, 2))
+        slot = torch.arange(k, device=base.device)
+        held = (base[..., layout.held_column : layout.held_column + 1] == slot).float()
+        present = (cubes[..., 0] >= 0).float()
+        tokens = torch.cat(
+            [_one_hot_cells(cubes, g), _one_hot_cells(goals, g),
+             held.unsqueeze(-1), present.unsqueeze(-1)],
+            dim=-1,
+        ).flatten(-2)  # fmt: skip
+        temps = _one_hot_cells(base[..., layout.temp_column(0) : layout.goal_column(0)], g)
+        reports = self._report(report, tokens) or [torch.zeros((*temps.shape[:-1], len(REPORTS)), device=base.device)]
+        return torch.cat([tokens, temps, *reports], dim=-1)
+
+
+ENCODERS = {cls.name: cls for cls in (DiscreteEncoder, ContinuousEncoder, SlotsEncoder, SetEncoder)}
+
+
+def build_encoder(
+    name: str, grid_size: int, failure_signal: bool = False, start_cells: bool = False, task=None
+) -> Encoder:
+    """The encoder called ``name`` for ``task`` (a `TaskSpec` or its config; None: the swap); a one-line ValueError
+    lists the known ones, or names the task the encoder cannot read, otherwise."""
     if name not in ENCODERS:
         raise ValueError(f"encoding must be one of {sorted(ENCODERS)}, got {name!r}")
-    return ENCODERS[name](grid_size, failure_signal, start_cells)
+    spec = as_spec(task)
+    cls = ENCODERS[name]
+    readers = sorted(n for n, c in ENCODERS.items() if c.reads_swap == spec.is_swap)
+    if cls.reads_swap != spec.is_swap:
+        raise ValueError(f"encoding={name} does not read task={spec.name}'s observations; use one of {readers}")
+    if spec.is_swap:
+        return cls(grid_size, failure_signal, start_cells)
+    if start_cells:
+        raise ValueError(f"encoding.start_cells=true is the swap's; task={spec.name} gives each cube's goal")
+    return cls(grid_size, spec.n_max, spec.n_temps, failure_signal)
 
 
 def encoder_from_config(config: dict) -> Encoder:
     """The encoder an `Encoder.config()` dict (as a checkpoint stores it) describes."""
+    cls = ENCODERS[config["name"]]
+    if not cls.reads_swap:
+        return cls(config["grid_size"], config["slots"], config.get("n_temps", 1), config.get("failure_signal", False))
     return build_encoder(
         config["name"], config["grid_size"], config.get("failure_signal", False), config.get("start_cells", False)
     )

@@ -13,7 +13,10 @@ import numpy as np
 from src.task import batch_world as bw
 from src.task import world
 from src.task.events import Event
+from src.task.spec import TaskSpec, layout_of
 from src.task.world import END, FailureModel, WorldState
+
+SWAP = TaskSpec()
 
 NO_PLACE = -1  # place target on non-Place steps (and on padding)
 PAD_ACTION = -1  # action target on padding
@@ -23,7 +26,7 @@ PAD_ACTION = -1  # action target on padding
 class Episode:
     """One expert episode of length T.
 
-    obs: [T, 7] int, see `world.OBS_FIELDS`; action: [T] int; place: [T, 2] int (-1 off Place);
+    obs: [T, F] int, the task's `ObsLayout` (the swap's 7 `world.OBS_FIELDS`); action: [T] int; place: [T, 2] int (-1 off Place);
     event: [T] int (outcome of that step's action, an `Event` value); disturbed: [T] bool (a
     disturbance happened after that step); final: the state after End.
     """
@@ -40,14 +43,15 @@ class Episode:
 
 
 def run_expert_episode(
-    grid_size: int, rng: np.random.Generator, failures: FailureModel, max_steps: int = 10_000
+    grid_size: int, rng: np.random.Generator, failures: FailureModel, max_steps: int = 10_000, task: TaskSpec = SWAP
 ) -> Episode:
     """Roll the expert out from a fresh random start until End."""
-    state = world.sample_initial_state(grid_size, rng)
+    state = world.sample_initial_state(task, grid_size, rng)
+    layout = layout_of(task)
     obs, actions, places, events, disturbed = [], [], [], [], []
     for _ in range(max_steps):
-        obs.append(state.observation())
-        action, place = world.expert_action(state)
+        obs.append(state.observation(layout))
+        action, place = world.expert_action(state, task)
         actions.append(action)
         places.append(place if place is not None else (NO_PLACE, NO_PLACE))
         if action == END:
@@ -77,6 +81,7 @@ def generate_episodes(
     seed: int | list[int],
     min_len: int = world.MIN_EPISODE_LEN,
     max_len: int = 30,
+    task: TaskSpec = SWAP,
 ) -> list[Episode]:
     """``n`` expert episodes whose length lies in ``[min_len, max_len]`` (others are rejected)."""
     rng = np.random.default_rng(seed)
@@ -89,21 +94,21 @@ def generate_episodes(
                 f"could not draw {n} episodes of length {min_len}..{max_len} "
                 f"(kept {len(episodes)} of {attempts}); widen the length range or raise failure_p"
             )
-        ep = run_expert_episode(grid_size, rng, failures)
+        ep = run_expert_episode(grid_size, rng, failures, task=task)
         if min_len <= len(ep) <= max_len:
             episodes.append(ep)
     return episodes
 
 
-def pad_episodes(episodes: list[Episode], length: int) -> dict[str, np.ndarray]:
+def pad_episodes(episodes: list[Episode], length: int, width: int = world.OBS_DIM) -> dict[str, np.ndarray]:
     """Stack episodes into padded arrays.
 
-    Returns obs [N, L, 7] int16 (padding 0), action [N, L] int16 (padding -1), place [N, L, 2]
+    Returns obs [N, L, width] int16 (padding 0), action [N, L] int16 (padding -1), place [N, L, 2]
     int16 (-1 off Place and on padding), event [N, L] int8 and disturbed [N, L] bool (padding 0),
     lengths [N] int32.
     """
     n = len(episodes)
-    obs = np.zeros((n, length, world.OBS_DIM), dtype=np.int16)
+    obs = np.zeros((n, length, width), dtype=np.int16)
     action = np.full((n, length), PAD_ACTION, dtype=np.int16)
     place = np.full((n, length, 2), NO_PLACE, dtype=np.int16)
     event = np.zeros((n, length), dtype=np.int8)
@@ -124,27 +129,28 @@ def pad_episodes(episodes: list[Episode], length: int) -> dict[str, np.ndarray]:
 
 
 def simulate_batch(
-    n: int, grid_size: int, failures: FailureModel, rng: np.random.Generator, max_steps: int
+    n: int, grid_size: int, failures: FailureModel, rng: np.random.Generator, max_steps: int, task: TaskSpec = SWAP
 ) -> dict[str, np.ndarray]:
     """Run the expert in ``n`` episodes at once for up to ``max_steps`` decisions.
 
-    Returns obs [n, max_steps, 7], action [n, max_steps], place [n, max_steps, 2], event
+    Returns obs [n, max_steps, F], action [n, max_steps], place [n, max_steps, 2], event
     [n, max_steps], disturbed [n, max_steps] (padded as `pad_episodes` pads, past each episode's
     End), and lengths [n] (0 for an episode that did not say End within ``max_steps``).
     """
     g = grid_size
-    obs = np.zeros((n, max_steps, world.OBS_DIM), dtype=np.int16)
+    layout = layout_of(task)
+    obs = np.zeros((n, max_steps, layout.width), dtype=np.int16)
     action = np.full((n, max_steps), PAD_ACTION, dtype=np.int16)
     place = np.full((n, max_steps, 2), NO_PLACE, dtype=np.int16)
     event = np.zeros((n, max_steps), dtype=np.int8)
     disturbed = np.zeros((n, max_steps), dtype=bool)
     lengths = np.zeros(n, dtype=np.int32)
-    s = bw.sample_initial_states(n, g, rng)
+    s = bw.sample_initial_states(task, n, g, rng)
     live = np.arange(n)  # output rows of the episodes still running; `s` holds only their states
     for t in range(max_steps):
-        a, p = bw.expert_actions(s)
-        p_xy = np.where(p[:, None] >= 0, s.xy(p), NO_PLACE)
-        obs[live, t] = s.observation()
+        a, p = bw.expert_actions(s, task)
+        p_xy = np.where(p[:, None] >= 0, s.xy(np.maximum(p, 0)), NO_PLACE)
+        obs[live, t] = s.observation(layout)
         action[live, t] = a
         place[live, t] = p_xy
         ended = a == END
@@ -154,7 +160,7 @@ def simulate_batch(
             break
         # Episodes that said End leave the batch (no action is applied, and no disturbance follows).
         s, a, p_xy, live = s.take(go), a[go], p_xy[go], live[go]
-        u = rng.random((bw.step_draws(failures), len(live)))
+        u = rng.random((bw.step_draws(failures, s.slots), len(live)))
         s, ev = bw.apply_actions(s, a, p_xy, failures, u[0], u[1])
         s, moved = bw.disturb(s, failures, u[2:])
         event[live, t] = ev
@@ -169,6 +175,7 @@ def generate_padded_batched(
     seed: int | list[int],
     min_len: int = world.MIN_EPISODE_LEN,
     max_len: int = 30,
+    task: TaskSpec = SWAP,
     chunk_cap: int = 16384,
 ) -> dict[str, np.ndarray]:
     """``n`` expert episodes of length ``min_len..max_len``, drawn many at a time, as padded arrays.
@@ -188,7 +195,7 @@ def generate_padded_batched(
             )
         # Size each round from the acceptance seen so far (deterministic for a seed).
         size = int(min(chunk_cap, (n - have) / max(rate, 1e-3) * 1.1 + 64))
-        batch = simulate_batch(size, grid_size, failures, rng, max_len)
+        batch = simulate_batch(size, grid_size, failures, rng, max_len, task)
         keep = (batch["lengths"] >= min_len) & (batch["lengths"] <= max_len)
         attempts += size
         rate = max((have + int(keep.sum())) / attempts, 1e-3)
@@ -205,10 +212,12 @@ def generate_padded_reference(
     seed: int | list[int],
     min_len: int = world.MIN_EPISODE_LEN,
     max_len: int = 30,
+    task: TaskSpec = SWAP,
 ) -> dict[str, np.ndarray]:
     """`generate_episodes` + `pad_episodes`: the reference generator's padded arrays."""
-    return pad_episodes(generate_episodes(n, grid_size, failures, seed, min_len, max_len), max_len)
+    episodes = generate_episodes(n, grid_size, failures, seed, min_len, max_len, task)
+    return pad_episodes(episodes, max_len, layout_of(task).width)
 
 
-# data.generator -> a function (n, grid_size, failures, seed, min_len, max_len) -> padded arrays.
+# data.generator -> a function (n, grid_size, failures, seed, min_len, max_len, task) -> padded arrays.
 GENERATORS = {"reference": generate_padded_reference, "batched": generate_padded_batched}

@@ -12,16 +12,19 @@ from src.envs.base import StepInfo
 from src.task import world
 from src.task.decision import Decision
 from src.task.observation import observation_dict, report_of
+from src.task.spec import TaskSpec, as_spec
 from src.task.world import FailureModel, WorldState
 
 
 class GridWorld:
-    """Seeded swap-cubes world (an `Env`). ``reset(seed)`` starts an episode; ``step(decision)`` applies one."""
+    """Seeded cubes world (an `Env`) of ``task`` (the swap by default). ``reset(seed)`` starts an episode;
+    ``step(decision)`` applies one."""
 
     name = "grid"
 
-    def __init__(self, grid_size: int = 10, failures: FailureModel | None = None, seed: int | None = None):
+    def __init__(self, grid_size: int = 10, failures: FailureModel | None = None, seed: int | None = None, task=None):
         self.grid_size = grid_size
+        self.task: TaskSpec = as_spec(task)
         self.failures = failures or FailureModel()
         self.rng = np.random.default_rng(seed)
         self.state: WorldState | None = None
@@ -30,8 +33,8 @@ class GridWorld:
         """New episode (cells as the generator samples them); returns the first observation."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        self.state = world.sample_initial_state(self.grid_size, self.rng)
-        return observation_dict(self.state)
+        self.state = world.sample_initial_state(self.task, self.grid_size, self.rng)
+        return observation_dict(self.state, spec=self.task)
 
     def step(self, decision: Decision) -> tuple[dict, StepInfo]:
         """Apply the decision, then maybe a disturbance (none after End)."""
@@ -41,8 +44,8 @@ class GridWorld:
         disturbed = False
         if not done:
             self.state, disturbed = world.disturb(self.state, self.rng, self.failures)
-        info = StepInfo(event=event, disturbed=disturbed, done=done, success=done and self.state.is_swapped())
-        return observation_dict(self.state, report_of(event, action)), info
+        info = StepInfo(event=event, disturbed=disturbed, done=done, success=done and self.state.is_solved())
+        return observation_dict(self.state, report_of(event, action), self.task), info
 
     def close(self) -> None:
         pass

@@ -10,9 +10,9 @@ from src.config.checks import check_failure_shape, check_int, check_logger, chec
 from src.config.errors import ConfigError
 from src.envs.arm.settings import check_observer
 from src.envs.base import EnvConfigError
+from src.policies.baselines import BASELINES
 from src.policies.checkpoint_path import CheckpointError, local_checkpoint
 
-BASELINES = ("expert", "pddl")
 DEVICES = ("auto", "cpu", "cuda")
 NOT_POLICY_KEYS = ("condition", "sweeps", "mlflow_run_id")  # summary.json's other top-level keys
 

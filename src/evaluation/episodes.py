@@ -13,6 +13,7 @@ from src.evaluation.parallel import EpisodePool
 from src.evaluation.rollout import rollout_batch, rollout_episode
 from src.evaluation.summary import summarize_batch, summarize_episodes
 from src.policies.base import BatchPolicy, Policy
+from src.task.spec import TaskSpec
 from src.task.world import FailureModel
 
 
@@ -69,7 +70,13 @@ def _one_episode(policy: Policy, env: Env, i: int, max_steps: int, seed: int, wa
 
 
 def evaluate_batch(
-    policy: BatchPolicy, episodes: int, failures: FailureModel, grid_size: int, max_steps: int = 100, seed: int = 0
+    policy: BatchPolicy,
+    episodes: int,
+    failures: FailureModel,
+    grid_size: int,
+    max_steps: int = 100,
+    seed: int = 0,
+    task: TaskSpec | None = None,
 ) -> dict:
-    """The summary of ``episodes`` grid episodes stepped as one batch (`rollout_batch`)."""
-    return summarize_batch(rollout_batch(policy, episodes, failures, grid_size, max_steps, seed))
+    """The summary of ``episodes`` grid episodes of ``task`` stepped as one batch (`rollout_batch`)."""
+    return summarize_batch(rollout_batch(policy, episodes, failures, grid_size, max_steps, seed, task))

@@ -21,22 +21,19 @@ MAX_POOL_RESTARTS = 3
 _WORKER: dict = {}  # this worker process's env, policies and settings (set by `_init_worker`)
 
 
-def _build_policy(recipe: tuple):
-    kind = recipe[0]
+def _build_policy(builder: tuple, task):
+    """A policy from its builder: ("checkpoint", path) or (baseline name, grid size)."""
+    kind = builder[0]
     if kind == "checkpoint":
         from src.policies.lstm import Planner
 
-        return Planner.from_checkpoint(recipe[1])
-    if kind == "expert":
-        from src.policies.expert import ExpertPolicy
+        return Planner.from_checkpoint(builder[1])
+    from src.policies.baselines import build_baseline
 
-        return ExpertPolicy(recipe[1])
-    from src.policies.pddl import PDDLReplanner
-
-    return PDDLReplanner()
+    return build_baseline(kind, builder[1], task)
 
 
-def _init_worker(env_cfg: dict, grid_size: int, recipes: dict, out_dir: str) -> None:
+def _init_worker(env_cfg: dict, grid_size: int, builders: dict, out_dir: str) -> None:
     import hydra
     import torch
     from threadpoolctl import threadpool_limits
@@ -45,7 +42,7 @@ def _init_worker(env_cfg: dict, grid_size: int, recipes: dict, out_dir: str) -> 
     threadpool_limits(1)
     _WORKER.update(
         env=hydra.utils.instantiate(env_cfg, grid_size=grid_size, _convert_="all"),
-        recipes=recipes,
+        builders=builders,
         policies={},
         out_dir=Path(out_dir),
     )
@@ -57,7 +54,7 @@ def _episode(name: str, failures: FailureModel, max_steps: int, seed: int, i: in
 
     env = _WORKER["env"]
     if name not in _WORKER["policies"]:
-        _WORKER["policies"][name] = _build_policy(_WORKER["recipes"][name])
+        _WORKER["policies"][name] = _build_policy(_WORKER["builders"][name], getattr(env, "task", None))
     env.failures = failures
     watch = video_watch(env, _WORKER["out_dir"]) if filmed else None
     if watch is None:
@@ -67,11 +64,11 @@ def _episode(name: str, failures: FailureModel, max_steps: int, seed: int, i: in
 
 
 class EpisodePool:
-    """``workers`` spawned processes, each with the env ``env_cfg`` describes and the policies of ``recipes``
+    """``workers`` spawned processes, each with the env ``env_cfg`` describes and the policies of ``builders``
     (name -> ("checkpoint", local path) | ("expert", grid size) | ("pddl",)), built on first use."""
 
-    def __init__(self, workers: int, env_cfg: dict, grid_size: int, recipes: dict, out_dir: Path):
-        self.workers, self.initargs = workers, (env_cfg, grid_size, recipes, str(out_dir))
+    def __init__(self, workers: int, env_cfg: dict, grid_size: int, builders: dict, out_dir: Path):
+        self.workers, self.initargs = workers, (env_cfg, grid_size, builders, str(out_dir))
         self.restarts = 0  # pools started again after a worker died, over this pool's life
         self._pool = self._start()
 

@@ -36,11 +36,14 @@ class Resumed:
 def identity(cfg: DictConfig) -> dict:
     """What decides an evaluation's episodes and results: the checkpoints, eval.* (but workers) and env.*."""
     flat = OmegaConf.to_container(cfg, resolve=True)
-    return {
+    found = {
         "checkpoint": str(cfg.checkpoint),
         "eval": {k: v for k, v in flat["eval"].items() if k not in NOT_IDENTITY},
         "env": {k: v for k, v in flat["env"].items() if k != "video"},
     }
+    if flat.get("task") is not None:  # a task named on the command line (none: the checkpoint's)
+        found["task"] = flat["task"]
+    return found
 
 
 def resume_dir(cfg: DictConfig, out_dir: Path) -> Path:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import hydra
 from hydra.errors import InstantiationException
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from src.config.cores import usable_cores
 from src.config.errors import ConfigError, exit_on_config_error
@@ -27,7 +27,9 @@ from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
 from src.evaluation.resume import EPISODES_FILE, Resumed, load_resumable, mark_finished, resume_dir, start_output
+from src.policies.baselines import build_baseline
 from src.policies.expert import BatchExpert, ExpertPolicy
+from src.task.spec import TaskError, TaskSpec, as_spec
 from src.task.world import WIDE_FIELDS, FailureModel, failure_model
 
 if TYPE_CHECKING:
@@ -52,6 +54,40 @@ def load_planner(checkpoint, cfg: DictConfig) -> Planner:
         raise ConfigError(f"checkpoint={str(checkpoint)!r}: {exc}") from exc
     planner.metadata["checkpoint_path"] = str(path)  # what worker processes load (runs:/ and models:/ resolved)
     return planner
+
+
+# The episode budget (eval.max_steps: null) of a task: the swap's 100 decisions, 50 per cube for a permute task.
+SWAP_MAX_STEPS, STEPS_PER_CUBE = 100, 50
+
+
+def eval_task(cfg: DictConfig, planner: Planner) -> TaskSpec:
+    """The task the evaluation runs: ``task`` if the config names one, else the checkpoint's; a `ConfigError` for
+    one the checkpoint cannot run (another task, more cubes than a slots network has, another TEMP count)."""
+    node = cfg.get("task")
+    try:
+        task = planner.task if node is None else as_spec(node)
+        task.check(planner.grid_size)
+    except (TaskError, TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
+    trained = planner.task
+    if trained.is_swap != task.is_swap:
+        what = "task=swap" if task.is_swap else f"task={task.name} with {task.n_max} cubes"
+        raise ConfigError(
+            f"checkpoint={str(cfg.checkpoint)!r} was trained on task={trained.name}; it cannot be evaluated on "
+            f"{what}: evaluate it on its own task (leave task out) or pass a checkpoint of that task"
+        )
+    lo, hi = planner.cube_range
+    if not task.is_swap and not lo <= min(task.n_cubes) <= task.n_max <= hi:
+        raise ConfigError(
+            f"task.n_cubes={list(task.n_cubes)} is not allowed for checkpoint={str(cfg.checkpoint)!r}: its network "
+            f"({planner.encoder.name} encoding) takes {lo} to {hi} cubes; use encoding=set for any count"
+        )
+    if not task.is_swap and task.n_temps != trained.n_temps:
+        raise ConfigError(
+            f"task.n_temps={task.n_temps} is not allowed for checkpoint={str(cfg.checkpoint)!r}: it was trained with "
+            f"{trained.n_temps}"
+        )
+    return task
 
 
 def failure_shape(e: DictConfig, planner: Planner) -> dict:
@@ -85,20 +121,15 @@ def eval_device(device: str) -> str:
     return device
 
 
-def build_baseline(name: str, grid_size: int):
-    if name == "expert":
-        return ExpertPolicy(grid_size)
-    from src.policies.pddl import PDDLReplanner  # unified-planning takes a second to import
-
-    return PDDLReplanner()
-
-
-def build_env(cfg: DictConfig, grid_size: int):
-    """``cfg.env`` instantiated for the checkpoint's grid; a scene that cannot be built is a `ConfigError`."""
+def build_env(cfg: DictConfig, grid_size: int, task: TaskSpec | None = None):
+    """``cfg.env`` instantiated for the checkpoint's grid and the task; a scene that cannot be built is a
+    `ConfigError`."""
     if cfg.env.get("grid_size") not in (None, grid_size):
         raise ConfigError(f"env.grid_size={cfg.env.grid_size} differs from the checkpoint's grid size {grid_size}")
+    settings = (task or TaskSpec()).settings()
+    extra = {"task": settings} if settings else {}  # the swap's env config stays as it was
     try:
-        return hydra.utils.instantiate(cfg.env, grid_size=grid_size, _convert_="all")
+        return hydra.utils.instantiate(cfg.env, grid_size=grid_size, _convert_="all", **extra)
     except InstantiationException as exc:  # Hydra wraps what the env raised
         if isinstance(exc.__cause__, EnvConfigError):
             raise ConfigError(str(exc.__cause__)) from exc
@@ -112,11 +143,12 @@ def evaluate_condition(policy, env, episodes: int, fm: FailureModel, e: DictConf
     from src.policies.lstm import BatchPlanner, Planner
 
     if e.get("batched") and isinstance(policy, Planner | ExpertPolicy):
+        task = getattr(env, "task", None)
         if isinstance(policy, Planner):
             batch = BatchPlanner(policy, eval_device(e.get("device", "auto")))
         else:
-            batch = BatchExpert(env.grid_size)
-        return evaluate_batch(batch, episodes, fm, env.grid_size, e.max_steps, e.seed)
+            batch = BatchExpert(env.grid_size, task)
+        return evaluate_batch(batch, episodes, fm, env.grid_size, e.max_steps, e.seed, task)
     return evaluate_policy(policy, env, episodes, fm, e.max_steps, e.seed, **episode_kwargs)
 
 
@@ -135,8 +167,11 @@ def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> Episode
         if isinstance(policy, Planner):
             builders[name] = ("checkpoint", policy.metadata["checkpoint_path"])
         else:
-            builders[name] = ("expert", env.grid_size) if name == "expert" else ("pddl",)
+            builders[name] = (name, env.grid_size)
     env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    task = getattr(env, "task", None)
+    if task is not None and not task.is_swap:
+        env_cfg["task"] = task.settings()
     return EpisodePool(int(workers), env_cfg, env.grid_size, builders, out_dir)
 
 
@@ -156,6 +191,10 @@ def run_evaluation(cfg: DictConfig) -> dict:
     from src.tracking.runs import SigtermInterrupts
 
     planner = load_planner(cfg.checkpoint, cfg)
+    task = eval_task(cfg, planner)
+    if cfg.eval.get("max_steps") is None:  # the task's budget, recorded as such
+        with open_dict(cfg):
+            cfg.eval.max_steps = SWAP_MAX_STEPS if task.is_swap else STEPS_PER_CUBE * task.n_max
     extra = {label: load_planner(path, cfg) for label, path in (cfg.eval.compare_checkpoints or {}).items()}
     threads = cfg.threads or usable_cores()
     torch.set_num_threads(threads)
@@ -170,9 +209,9 @@ def run_evaluation(cfg: DictConfig) -> dict:
         log.info("eval.resume=true: going on with the interrupted evaluation in %s", out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     policies = {"lstm": planner, **extra}
-    policies.update({name: build_baseline(name, planner.grid_size) for name in e.baselines or []})
+    policies.update({name: build_baseline(name, planner.grid_size, task) for name in e.baselines or []})
 
-    env = build_env(cfg, planner.grid_size)
+    env = build_env(cfg, planner.grid_size, task)
     if e.batched and env.name != "grid":
         env.close()
         raise ConfigError(f"eval.batched=true steps grid episodes as arrays; it does not run on env={env.name}")
@@ -187,6 +226,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
             "episodes": e.episodes,
             "max_steps": e.max_steps,
             "seed": e.seed,
+            **({"task": task.settings()} if not task.is_swap else {}),
             **({"robot": env.robot} if hasattr(env, "robot") else {}),
             **({"observer": env.observer_kind} if hasattr(env, "observer_kind") else {}),
             **({"detector": env.detector_kind} if getattr(env, "detector_kind", None) else {}),

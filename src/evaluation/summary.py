@@ -59,6 +59,16 @@ def summarize_episodes(episodes: list[dict], latencies_ns: np.ndarray) -> dict:
     for kind in INJECTED_FAILURES:
         summary[f"injected_{kind.label}"] = int(sum(e["injected"][kind.label] for e in episodes))
         summary[f"recovered_{kind.label}"] = int(sum(e["injected"][kind.label] for e in episodes if e["success"]))
+    if episodes and "n_cubes" in episodes[0]:
+        summary.update(
+            _task_extras(
+                np.array([e["n_cubes"] for e in episodes]),
+                np.array(["+".join(str(c) for c in e["cycle_type"]) for e in episodes]),
+                np.array([e["min_moves"] for e in episodes]),
+                np.array([e["moves"] for e in episodes]),
+                np.array([e["success"] for e in episodes], dtype=bool),
+            )
+        )
     deviations = [e["first_deviation"] for e in episodes if not e["success"] and e.get("first_deviation")]
     summary["failure_contexts"] = _count(d["after"] for d in deviations)
     summary["failure_steps"] = _count(str(d["step"]) for d in deviations)
@@ -111,12 +121,30 @@ def summarize_batch(r: dict) -> dict:
     for kind in INJECTED_FAILURES:
         summary[f"injected_{kind.label}"] = int(r[kind.label].sum())
         summary[f"recovered_{kind.label}"] = int(r[kind.label][r["success"]].sum())
+    if "n_cubes" in r:
+        summary.update(_task_extras(r["n_cubes"], r["cycle_type"], r["min_moves"], r["moves"], r["success"]))
     failed = ~r["success"]
     departed = failed & (r["deviation_step"] >= 0)
     summary["failure_contexts"] = _count(CONTEXTS[i] for i in r["deviation_after"][departed])
     summary["failure_steps"] = _count(str(i) for i in r["deviation_step"][departed])
     summary["failure_reasons"] = _count(OUTCOMES[i] for i in r["outcome"][failed])
     return summary
+
+
+def _task_extras(n_cubes, cycle_types, min_moves, moves, success) -> dict:
+    """A permute task's episodes: how many had each cube count and each cycle type (with their success rates),
+    the fewest moves their goals needed, and the moves (Place decisions) the successful ones took over that."""
+    by_type = {}
+    for label in sorted(set(cycle_types.tolist()), key=lambda t: (-sum(map(int, t.split("+") if t else [])), t)):
+        mine = cycle_types == label
+        by_type[label or "none"] = {"episodes": int(mine.sum()), "success_rate": float(success[mine].mean())}
+    excess = (moves - min_moves)[success]
+    return {
+        "n_cubes": {str(int(n)): int((n_cubes == n).sum()) for n in np.unique(n_cubes)},
+        "cycle_types": by_type,
+        "min_moves_mean": float(min_moves.mean()) if len(min_moves) else 0.0,
+        "excess_moves_mean": float(excess.mean()) if len(excess) else 0.0,
+    }
 
 
 def _count(items) -> dict[str, int]:

@@ -11,7 +11,7 @@ from torch import nn
 from src.models.metrics import epoch_metrics, step_stats
 from src.models.spec import SPEC_KEY, make_spec
 
-# The test stage runs two dataloaders, in this order (see `SwapDataModule.test_dataloader`).
+# The test stage runs two dataloaders, in this order (see `ExpertDataModule.test_dataloader`).
 TEST_PREFIXES = ("test", "long")
 # The checkpoint entry holding a finished training epoch's metrics that had not reached the logger yet.
 UNLOGGED_KEY = "unlogged_train_epoch"
@@ -27,7 +27,7 @@ class TeacherForcingModule(L.LightningModule):
     Logs per epoch, for prefix in train/val (and test/long in the test stage): loss, action_loss,
     arg_loss, action_acc, arg_acc (per coordinate), place_acc (both), seq_acc (whole sequence).
     The checkpoint carries what `src.policies.lstm.Planner` needs: the encoder and network configs (and the
-    training data's failure model, ``failure_config``, for evaluation).
+    training data's failure model, ``failure_config``, and task, ``task_config``, for evaluation).
     """
 
     def __init__(
@@ -40,6 +40,7 @@ class TeacherForcingModule(L.LightningModule):
         encoder_config: dict | None = None,
         net_config: dict | None = None,
         failure_config: dict | None = None,
+        task_config: dict | None = None,
     ):
         super().__init__()
         self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"], logger=False)
@@ -112,7 +113,9 @@ class TeacherForcingModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         run_id = getattr(self.logger, "run_id", None)
         hp = self.hparams
-        checkpoint[SPEC_KEY] = make_spec(hp.encoder_config, hp.net_config, run_id, hp.get("failure_config"))
+        checkpoint[SPEC_KEY] = make_spec(
+            hp.encoder_config, hp.net_config, run_id, hp.get("failure_config"), hp.get("task_config")
+        )
         # Lightning's checkpoint callbacks save after on_train_epoch_end has logged the epoch but before the logger
         # has received it: a run killed in between would resume after an epoch whose train/* metrics it lacks. They
         # ride in the checkpoint and are logged on resume.

@@ -1,9 +1,14 @@
-"""The planner network: a stacked recurrent core with three heads (action, place x, place y).
+"""The planner networks: a stacked recurrent core with three heads (action, place x, place y).
 
-The action head is always a softmax classifier. The place heads are either classifiers over the
-``grid_size`` cells (``arg_head="classification"``, the paper's discrete domain) or regressors of
-each coordinate scaled to [0, 1] (``arg_head="regression"``, with ``encoding=continuous`` a reconstruction of the
-paper's continuous model, Fig. 3: squared error, where Table I says cross-entropy).
+`RecurrentNet` reads one flat vector per step (the swap's encodings, and a permute task's ``slots``). Its action
+head is a softmax classifier over the action ids (the swap's four; a pick per cube slot, Place and End). The place
+heads are either classifiers over the ``grid_size`` cells (``arg_head="classification"``, the paper's discrete
+domain) or regressors of each coordinate scaled to [0, 1] (``arg_head="regression"``, with ``encoding=continuous`` a
+reconstruction of the paper's continuous model, Fig. 3: squared error, where Table I says cross-entropy).
+
+`SetRecurrentNet` reads one token per cube (``encoding=set``) through a set encoder (self-attention, no cube order)
+into the same recurrent core, and chooses which cube to pick with a pointer over the tokens; it runs on any number
+of cubes. Both give their action scores in the same id order, so one loss and one decoding serve both.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from src.task.world import NUM_ACTIONS
+from src.task.world import END, NUM_ACTIONS, PLACE
 
 CELLS = {"lstm": nn.LSTM, "gru": nn.GRU}
 ARG_HEADS = ("classification", "regression")
@@ -40,6 +45,7 @@ class RecurrentNet(nn.Module):
         dropout: float = 0.0,
         arg_head: str = "classification",
         init: str = "torch",
+        num_actions: int = NUM_ACTIONS,
     ):
         super().__init__()
         if cell not in CELLS:
@@ -51,14 +57,14 @@ class RecurrentNet(nn.Module):
         self.cell, self.arg_head, self.grid_size = cell, arg_head, int(grid_size)
         self.rnn = CELLS[cell](input_size, hidden_size, num_layers, batch_first=True, dropout=dropout)
         place_out = grid_size if arg_head == "classification" else 1
-        self.action_head = nn.Linear(hidden_size, NUM_ACTIONS)
+        self.action_head = nn.Linear(hidden_size, num_actions)
         self.x_head = nn.Linear(hidden_size, place_out)
         self.y_head = nn.Linear(hidden_size, place_out)
         if init == "keras":
             keras_init_(self)
 
     def forward(self, x: torch.Tensor, state=None):
-        """x: [B, T, input_size] -> (action [B, T, 4], px, py, state).
+        """x: [B, T, input_size] -> (action [B, T, num_actions], px, py, state).
 
         px, py: logits [B, T, G] (classification) or values in [0, 1] of shape [B, T, 1] (regression).
         ``state`` is the recurrent state to start from (None: zeros) and the one returned is the
@@ -113,3 +119,118 @@ def keras_init_(net: RecurrentNet) -> None:
         for head in (net.action_head, net.x_head, net.y_head):
             nn.init.xavier_uniform_(head.weight)
             head.bias.zero_()
+
+
+class SetRecurrentNet(nn.Module):
+    """A set encoder over the cubes' tokens, the recurrent core, and a pointer head: a planner for any cube count.
+
+    Each step's input is K tokens of ``token_size`` (``encoding=set``: a cube's cell and goal one-hot, its held
+    bit, its present bit; K from the input's width) and ``global_size`` more values (the TEMP cells and the report).
+    The tokens and a global token go through ``encoder_layers`` self-attention layers (``d_model`` wide, no
+    positions: the cubes' order does not matter); the global token, the held cube's token and the mean of the cube
+    tokens feed the recurrent core (``num_layers`` x ``hidden_size``, the paper's 3 x 50). Its output gives the
+    kind of action (pick, place, end), a pointer over the present cubes for a pick, and the place cell. The action
+    scores come as log-probabilities in the action-id order (`src.task.world.pick_action`): log p(pick) + log p(cube
+    | pick) per cube, log p(place), log p(end).
+    """
+
+    arg_head = "classification"
+
+    def __init__(
+        self,
+        token_size: int,
+        global_size: int,
+        grid_size: int,
+        cell: str = "lstm",
+        hidden_size: int = 50,
+        num_layers: int = 3,
+        d_model: int = 64,
+        heads: int = 4,
+        encoder_layers: int = 2,
+        dropout: float = 0.0,
+        arg_head: str = "classification",
+        init: str = "torch",
+    ):
+        super().__init__()
+        if cell not in CELLS:
+            raise ValueError(f"model.net.cell must be one of {sorted(CELLS)}, got {cell!r}")
+        if arg_head != "classification":
+            raise ValueError(f"model.arg_head must be classification for the set network, got {arg_head!r}")
+        if init not in INITS:
+            raise ValueError(f"model.net.init must be one of {list(INITS)}, got {init!r}")
+        self.cell, self.grid_size = cell, int(grid_size)
+        self.token_size, self.global_size, self.d_model = int(token_size), int(global_size), int(d_model)
+        self.token_embed = nn.Linear(token_size, d_model)
+        self.global_embed = nn.Linear(global_size, d_model)
+        layer = nn.TransformerEncoderLayer(
+            d_model, heads, dim_feedforward=2 * d_model, dropout=dropout, batch_first=True, norm_first=True
+        )
+        self.encoder = nn.TransformerEncoder(layer, encoder_layers, enable_nested_tensor=False)
+        self.rnn = CELLS[cell](3 * d_model, hidden_size, num_layers, batch_first=True, dropout=dropout)
+        self.kind_head = nn.Linear(hidden_size, 3)  # pick, place, end
+        self.query = nn.Linear(hidden_size, d_model)
+        self.key = nn.Linear(d_model, d_model)
+        # Where a place goes: the held cube's goal, or one of the TEMP cells (the global values start with them).
+        self.n_temps = (global_size - 3) // (2 * grid_size)
+        self.target_head = nn.Linear(hidden_size, 1 + self.n_temps)
+
+    def slots_of(self, width: int) -> int:
+        k, rest = divmod(width - self.global_size, self.token_size)
+        if rest or k < 2:
+            raise ValueError(f"an input of {width} values is not K tokens of {self.token_size} and {self.global_size}")
+        return k
+
+    def encode_set(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """x [..., F] -> (the recurrent core's input [..., 3 d_model], the cube tokens' outputs [..., K, d_model],
+        present [..., K] bool, the place targets' cells one-hot [..., 1 + T, 2 grid_size])."""
+        k = self.slots_of(x.shape[-1])
+        lead = x.shape[:-1]
+        tokens = x[..., : k * self.token_size].reshape(-1, k, self.token_size)
+        glob = x[..., k * self.token_size :].reshape(-1, self.global_size)
+        present = tokens[..., -1] > 0.5
+        held = tokens[..., -2:-1]
+        seq = torch.cat([self.global_embed(glob).unsqueeze(1), self.token_embed(tokens)], dim=1)
+        # The global token is always there, so every row attends to something.
+        pad = torch.cat([torch.zeros_like(present[:, :1]), ~present], dim=1)
+        out = self.encoder(seq, src_key_padding_mask=pad)
+        cubes = out[:, 1:] * present.unsqueeze(-1)
+        mean = cubes.sum(1) / present.sum(1, keepdim=True).clamp(min=1)
+        core_in = torch.cat([out[:, 0], (cubes * held).sum(1), mean], dim=-1)
+        g2 = 2 * self.grid_size
+        held_goal = (tokens[..., g2 : 2 * g2] * held).sum(1, keepdim=True)  # [R, 1, 2G]
+        temps = glob[:, : self.n_temps * g2].reshape(-1, self.n_temps, g2)
+        targets = torch.cat([held_goal, temps], dim=1)
+        return (
+            core_in.reshape(*lead, -1),
+            cubes.reshape(*lead, k, -1),
+            present.reshape(*lead, k),
+            targets.reshape(*lead, 1 + self.n_temps, g2),
+        )
+
+    def forward(self, x: torch.Tensor, state=None):
+        """x: [B, T, F] -> (action log-probabilities [B, T, K + 2], px, py log-probabilities [B, T, G], state)."""
+        core_in, cubes, present, targets = self.encode_set(x)
+        h, state = self.rnn(core_in, state)
+        return (*self.heads(h, cubes, present, targets), state)
+
+    def heads(self, h: torch.Tensor, cubes: torch.Tensor, present: torch.Tensor, targets: torch.Tensor):
+        """The core's output [..., H], the cube tokens [..., K, d] and the place targets [..., 1 + T, 2G] ->
+        (action log-probs [..., K + 2], px, py log-probs [..., G])."""
+        kind = torch.log_softmax(self.kind_head(h), dim=-1)
+        scores = (self.key(cubes) * self.query(h).unsqueeze(-2)).sum(-1) / self.d_model**0.5
+        pointer = torch.log_softmax(scores.masked_fill(~present, float("-inf")), dim=-1)
+        picks = kind[..., :1] + pointer  # [..., K]
+        k = picks.shape[-1]
+        ids = torch.full((*picks.shape[:-1], k + 2), float("-inf"), dtype=picks.dtype, device=picks.device)
+        ids[..., :2] = picks[..., :2]
+        ids[..., 4:] = picks[..., 2:]
+        ids[..., PLACE] = kind[..., 1]
+        ids[..., END] = kind[..., 2]
+        choice = torch.softmax(self.target_head(h), dim=-1).unsqueeze(-1)  # [..., 1 + T, 1]
+        cells = (choice * targets).sum(-2)  # [..., 2G]: each coordinate's probability
+        g = self.grid_size
+        px, py = (torch.log(cells[..., i * g : (i + 1) * g].clamp(min=1e-12)) for i in (0, 1))
+        return ids, px, py
+
+    def place_cells(self, px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
+        return torch.stack((px.argmax(-1), py.argmax(-1)), dim=-1)

@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from src.data.encoding import Encoder, encoder_from_config
-from src.models.networks import RecurrentNet
+from src.models.networks import RecurrentNet, SetRecurrentNet
 from src.models.spec import LEGACY_SPEC_KEY, SPEC_KEY, format_problem
 from src.policies.checkpoint_path import CheckpointError, local_checkpoint
 
@@ -102,10 +102,20 @@ def policy_spec(ckpt: dict) -> dict:
     return ckpt[SPEC_KEY]
 
 
-def net_from_checkpoint(ckpt: dict) -> tuple[RecurrentNet, Encoder]:
+# The networks a checkpoint's net config may name (its ``target``), by class name.
+NETWORKS = {cls.__name__: cls for cls in (RecurrentNet, SetRecurrentNet)}
+
+
+def net_from_checkpoint(ckpt: dict) -> tuple[RecurrentNet | SetRecurrentNet, Encoder]:
     spec = policy_spec(ckpt)
     net_kwargs = {k: v for k, v in spec["net"].items() if k not in ("target", "_target_")}
-    net = RecurrentNet(**net_kwargs)
+    target = str(spec["net"].get("target") or spec["net"].get("_target_") or "RecurrentNet").rsplit(".", 1)[-1]
+    if target not in NETWORKS:
+        raise CheckpointError(f"checkpoint's network {target!r} is not one of {sorted(NETWORKS)}")
+    try:
+        net = NETWORKS[target](**net_kwargs)
+    except TypeError as exc:
+        raise CheckpointError(f"checkpoint's network config does not build a {target}: {exc}") from exc
     state = {k.removeprefix("net."): v for k, v in ckpt["state_dict"].items() if k.startswith("net.")}
     try:
         net.load_state_dict(state)

@@ -6,8 +6,14 @@
     d = planner.act({"cube_a": (3, 4), "cube_b": (7, 1), "gripper_full": False, "temp": (0, 9)})
     d.action, d.x, d.y                                 # "Place", 2, 5   (x, y are None off Place)
 
+A checkpoint of a permute task (`task=permute`) takes N cubes and answers ``Pick`` with the cube's index:
+
+    d = planner.act({"cubes": [(3, 4), (7, 1), (5, 5)], "goals": [(7, 1), (5, 5), (3, 4)], "temps": [(0, 9)],
+                     "held": None, "last_report": "ok"})
+    d.action, d.cube                                   # "Pick", 0
+
 `act` steps the recurrent core by one observation and carries its state; it never re-runs the
-history. Observations use integer cells; the checkpoint's encoder (discrete or continuous) maps them.
+history. Observations use integer cells; the checkpoint's encoder maps them.
 """
 
 from __future__ import annotations
@@ -18,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from src.data.encoding import Encoder
-from src.models.networks import RecurrentNet
+from src.data.encoding import Encoder, SetEncoder
+from src.models.networks import RecurrentNet, SetRecurrentNet
 from src.policies.checkpoint import (
     CheckpointError,
     load_checkpoint,
@@ -29,7 +35,8 @@ from src.policies.checkpoint import (
 )
 from src.task import world
 from src.task.decision import Decision
-from src.task.observation import validate_observation
+from src.task.observation import validate_cubes_observation, validate_observation
+from src.task.spec import MAX_CUBES, MIN_CUBES, ObsLayout, TaskSpec
 
 
 class SingleStep:
@@ -103,20 +110,48 @@ class SingleStep:
         return np.split(logits, self.splits), new_state
 
 
+class TorchStep:
+    """One step of a `SetRecurrentNet` through torch (``inference_mode``), with `SingleStep`'s interface."""
+
+    def __init__(self, net: SetRecurrentNet):
+        self.net = net
+
+    def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
+        return int(x_out.argmax()), int(y_out.argmax())
+
+    def initial_state(self):
+        return None
+
+    def __call__(self, x: np.ndarray, state):
+        with torch.inference_mode():
+            action, px, py, state = self.net(torch.from_numpy(x).view(1, 1, -1), state)
+        return [action[0, 0].numpy(), px[0, 0].numpy(), py[0, 0].numpy()], state
+
+
 class Planner:
     """A trained network as an online planner (one episode at a time).
 
-    ``net`` maps [B, T, input_size] to three logit heads and a recurrent state; ``encoder`` maps the
-    7 observation integers to the network input. `act` runs one step through `SingleStep`.
+    ``net`` maps [B, T, input_size] to three heads and a recurrent state; ``encoder`` maps an observation's
+    integers to the network input. `act` runs one step through `SingleStep` (`TorchStep` for the set network).
+    ``task`` is the task it was trained on (`TaskSpec`; a checkpoint that records none is the swap's).
     """
 
-    def __init__(self, net: RecurrentNet, encoder: Encoder, metadata: dict | None = None):
+    def __init__(self, net, encoder: Encoder, metadata: dict | None = None, task: TaskSpec | None = None):
         self.net = net.eval()
         self.encoder = encoder
         self.grid_size = encoder.grid_size
         self.metadata = metadata or {}
-        self._step = SingleStep(self.net)
+        self.task = task or TaskSpec()
+        self._step = TorchStep(self.net) if isinstance(net, SetRecurrentNet) else SingleStep(self.net)
         self.reset()
+
+    @property
+    def cube_range(self) -> tuple[int, int]:
+        """The fewest and most cubes an observation may have: the swap's two; a set network's any task count; a
+        slots network's at most its slots."""
+        if self.task.is_swap:
+            return 2, 2
+        return MIN_CUBES, MAX_CUBES if isinstance(self.encoder, SetEncoder) else self.encoder.slots
 
     @classmethod
     def from_checkpoint(cls, ref: str | Path, encoding: str | None = None, tracking_uri: str | None = None) -> Planner:
@@ -131,12 +166,13 @@ class Planner:
                 f"checkpoint {str(ref)!r} was trained with encoding={encoder.name!r}, not the requested {encoding!r}"
             )
         meta = {k: v for k, v in policy_spec(ckpt).items() if k not in ("net",)}
-        return cls(net, encoder, meta)
+        return cls(net, encoder, meta, TaskSpec.from_settings(meta.get("task")))
 
     def reset(self) -> None:
-        """Start a new episode: forget the recurrent state (and the start cells, for an encoder that reads them)."""
+        """Start a new episode: forget the recurrent state (the start cells and goals too)."""
         self._state = self._step.initial_state()
         self._start: tuple[int, ...] | None = None
+        self._goals: list | None = None
 
     @property
     def state(self) -> list:
@@ -148,17 +184,40 @@ class Planner:
 
         A bad observation raises ValueError and leaves the recurrent state as it was.
         """
-        values = validate_observation(obs, self.grid_size, with_report=self.encoder.failure_signal)
-        if self.encoder.start_cells:  # the first observation of an episode shows both cubes on their start cells
-            if self._start is None:
-                self._start = values[:4]
-            values = (*values, *self._start)
-        x = self.encoder.encode_one(values)
+        x = self._encoded(obs)
         (action_logits, x_out, y_out), self._state = self._step(x, self._state)
         action = int(action_logits.argmax())
-        if action == world.PLACE:
-            return Decision("Place", *self._step.place_cell(x_out, y_out))
-        return Decision(world.ACTIONS[action])
+        place = self._step.place_cell(x_out, y_out) if action == world.PLACE else None
+        return Decision.of_action(action, place, swap=self.task.is_swap)
+
+    def _encoded(self, obs: dict) -> np.ndarray:
+        """The network input of one observation, validated (and the episode's start cells or goals kept)."""
+        with_report = self.encoder.failure_signal
+        if self.task.is_swap:
+            values = validate_observation(obs, self.grid_size, with_report=with_report)
+            if self.encoder.start_cells:  # the first observation of an episode shows both cubes on their start cells
+                if self._start is None:
+                    self._start = values[:4]
+                values = (*values, *self._start)
+            return self.encoder.encode_one(values)
+        values = validate_cubes_observation(obs, self.grid_size, self.task.n_temps, self.cube_range, with_report)
+        goals = [tuple(c) for c in obs["goals"]]
+        if self._goals is None:  # the first observation of an episode shows every cube on its start cell
+            if sorted(goals) != sorted(tuple(c) for c in obs["cubes"]):
+                raise ValueError(
+                    f"observation's goals {goals} are not a permutation of the cubes' start cells "
+                    f"{[tuple(c) for c in obs['cubes']]}; reset() before an episode, with every cube on its start"
+                )
+        elif goals != self._goals:
+            raise ValueError(f"observation's goals {goals} changed within the episode (they were {self._goals})")
+        n = len(goals)
+        row = np.asarray(values, dtype=np.int64)
+        if not isinstance(self.encoder, SetEncoder) and n < self.encoder.slots:  # a slots network: pad its slots
+            base = ObsLayout(n, self.task.n_temps).widen(row[: len(row) - with_report], self.encoder.slots)
+            row = np.concatenate([base, row[len(row) - with_report :]])
+        x = self.encoder.encode_one(tuple(int(v) for v in row))
+        self._goals = goals
+        return x
 
 
 class BatchPlanner:
@@ -173,7 +232,7 @@ class BatchPlanner:
     def __init__(self, planner: Planner, device: str | torch.device | None = None):
         self.device = torch.device(device or "cpu")
         self.net = planner.net if self.device.type == "cpu" else copy.deepcopy(planner.net).to(self.device)
-        self.encoder, self.grid_size = planner.encoder, planner.grid_size
+        self.encoder, self.grid_size, self.task = planner.encoder, planner.grid_size, planner.task
         self.state = self.start = None
 
     def reset(self, n: int) -> None:
@@ -185,6 +244,11 @@ class BatchPlanner:
             if self.start is None:
                 self.start = obs[:, :4].copy()
             obs = np.concatenate([obs, self.start], axis=1)
+        if not self.task.is_swap and not isinstance(self.encoder, SetEncoder):  # a slots network: pad its slots
+            report = obs[:, -1:] if self.encoder.failure_signal else obs[:, :0]
+            base = obs[:, : obs.shape[1] - report.shape[1]]
+            layout = ObsLayout.of_width(base.shape[1], self.task.n_temps)
+            obs = np.concatenate([layout.widen(base, self.encoder.slots), report], axis=1)
         with torch.inference_mode():
             x = self.encoder.encode(torch.from_numpy(obs.astype(np.int64)).to(self.device)).unsqueeze(1)  # [N, 1, F]
             a_logits, x_out, y_out, self.state = self.net(x, self.state)

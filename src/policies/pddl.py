@@ -1,37 +1,46 @@
-"""A classical-planning baseline: the swap task in PDDL, solved by pyperplan and replanned FF-Replan style.
+"""A classical-planning baseline: the task in PDDL, solved by Fast Downward, replanned FF-Replan style.
 
-The planner sees the same observation dict as the learned planner and answers with the same `Decision`.
-It keeps the current plan and the observation it expects after each action; whenever the world disagrees
-(a pick slipped, a place landed on a neighbouring cell, a person moved a cube) it throws the rest of the plan
-away and plans again from what it observes. That is FF-Replan (Yoon, Fern & Givan, 2007): a deterministic
-domain model, and replanning as the only answer to outcomes the model does not predict.
+The planner sees the same observation dict as the learned planner and answers with the same `Decision`, for the
+swap and for N cubes (`TaskSpec`). It keeps the current plan and the observation it expects after each action;
+whenever the world disagrees (a pick slipped, a place landed elsewhere, a person moved a cube) it throws the rest of
+the plan away and plans again from what it observes. That is FF-Replan (Yoon, Fern & Givan, 2007): a deterministic
+domain model, and replanning as the only answer to outcomes the model does not predict. With ``replan=False`` it is
+the open-loop plan: one plan made at the start and followed blind, the floor that shows what replanning buys.
 
-The domain is parsed once from `DOMAIN_PDDL` with unified-planning's `PDDLReader`; each (re)planning call
-clones it and adds only the cells that matter (where A and B are now, their start cells, TEMP: 3 to 5
-objects), which keeps grounding and search in the low milliseconds. `problem_pddl` renders such a problem
-back to PDDL text for inspection.
+The search is Fast Downward's greedy best-first search on the FF heuristic with preferred operators
+(`SEARCH_CONFIG`): breadth-first search, which the two-cube swap could afford, does not reach six cubes. Fast
+Downward is a program of its own (its driver ships in the ``up-fast-downward`` package), deterministic for a given
+problem, so every process makes the same plans; each call runs it in a directory of its own, so that planners in
+several processes never share its intermediate files. The domain is parsed once from `DOMAIN_PDDL` with
+unified-planning's `PDDLReader`; each (re)planning call clones it and adds only the cells that matter (where the
+cubes are now, their goals, the TEMP cells); `PDDLWriter` writes what Fast Downward reads, and `problem_pddl` renders
+a problem for inspection.
 """
 
 from __future__ import annotations
 
-import logging
+import importlib.util
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
 from typing import Any
 
-import up_pyperplan.engine as up_pyperplan_engine
-from unified_planning.engines import PlanGenerationResultStatus
 from unified_planning.io import PDDLReader, PDDLWriter
 from unified_planning.model import Problem
-from unified_planning.shortcuts import OneshotPlanner, get_environment
+from unified_planning.shortcuts import get_environment
 
 from src.task.decision import Decision
+from src.task.spec import TaskSpec
 
 Cell = tuple[int, int]
 
-# The swap task. A held cube is at no cell, so picking frees its cell; `free` is kept explicitly because
-# STRIPS has no negative preconditions here and a place must not stack cubes.
+# A held cube is at no cell, so picking frees its cell; `free` is kept explicitly because STRIPS has no negative
+# preconditions here and a place must not stack cubes.
 DOMAIN_PDDL = """\
-(define (domain swap-cubes)
+(define (domain cubes)
   (:requirements :strips :typing)
   (:types cube cell)
   (:predicates
@@ -48,29 +57,26 @@ DOMAIN_PDDL = """\
     :precondition (and (holding ?c) (free ?p))
     :effect (and (at ?c ?p) (handempty) (not (free ?p)) (not (holding ?c)))))
 """
+# Fast Downward's lazy greedy best-first search on h_FF with its preferred operators: FF's own recipe, without the
+# enforced hill-climbing that can fail.
+SEARCH_CONFIG = "let(hff,ff(),lazy_greedy([hff],preferred=[hff]))"
+# How long one plan may take (s): a state of six cubes plans in about 0.1 s, almost all of it the program's start.
+PLAN_TIMEOUT_S = 60
 
-# Successful plans come back with one of these statuses; anything else means no plan.
-_SOLVED = (PlanGenerationResultStatus.SOLVED_SATISFICING, PlanGenerationResultStatus.SOLVED_OPTIMALLY)
-
-# Cube object names in the PDDL problem, and the pick decision for each.
-_CUBES = ("a", "b")
-_PICK = {"a": "PickA", "b": "PickB"}
+# The swap's names of its two cubes' picks.
+_SWAP_PICKS = ("PickA", "PickB")
 
 
 @dataclass(frozen=True)
 class _State:
-    """What the planner believes about the world: resting cells of A and B, and which cube is held.
+    """What the planner believes about the world: each cube's resting cell, and which cube is held.
 
     A held cube keeps the cell it last rested on, as in the observation, so a state can be compared
     to an observation field by field.
     """
 
-    a: Cell
-    b: Cell
-    held: str | None = None
-
-    def cell(self, cube: str) -> Cell:
-        return self.a if cube == "a" else self.b
+    cubes: tuple[Cell, ...]
+    held: int | None = None
 
 
 def _cell_name(cell: Cell) -> str:
@@ -83,81 +89,69 @@ def _as_cell(value: Any) -> Cell:
     return int(x), int(y)
 
 
-class _DropPyperplanInfo(logging.Filter):
-    """pyperplan logs a dozen INFO lines per search through the root logger; over thousands of
-    episodes that floods evaluate.log and costs more time than the search itself."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return record.levelno > logging.INFO or "pyperplan" not in record.pathname
-
-
-_PYPERPLAN_FILTER = _DropPyperplanInfo()
-
-
-def _quiet_pyperplan() -> None:
-    """Install the filter on the root logger once, when a replanner is built (not at import)."""
-    root = logging.getLogger()
-    if _PYPERPLAN_FILTER not in root.filters:
-        root.addFilter(_PYPERPLAN_FILTER)
-
-
-def _sorted_grounding() -> None:
-    """Make pyperplan's grounded operator list sorted by name, once, when a replanner is built.
-
-    pyperplan grounds through sets of object names, so its operator order, and with it which of two
-    equally short plans a search returns (PickA or PickB first), follows Python's per-process string
-    hashing (PYTHONHASHSEED). With the operators sorted, breadth-first search returns the same plan in
-    every process; the heuristic searches stay hash-dependent (their relaxed-plan ties come from sets).
-    """
-    if getattr(up_pyperplan_engine._ground, "_sorted", False):
-        return
-    ground = up_pyperplan_engine._ground
-
-    def sorted_ground(*args, **kwargs):
-        task = ground(*args, **kwargs)
-        task.operators.sort(key=lambda op: op.name)
-        return task
-
-    sorted_ground._sorted = True
-    up_pyperplan_engine._ground = sorted_ground
-
-
 def _suppress_credits() -> None:
     # unified-planning prints an engine credits banner to stdout on every engine creation.
     get_environment().credits_stream = None
 
 
+@cache
+def fast_downward() -> Path:
+    """Fast Downward's driver script, as the ``up-fast-downward`` package ships it (found, not imported)."""
+    spec = importlib.util.find_spec("up_fast_downward")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("the PDDL baselines need Fast Downward: pip install up-fast-downward (in requirements.lock)")
+    return Path(spec.submodule_search_locations[0]) / "downward" / "fast-downward.py"
+
+
+def solve(problem: Problem, search_config: str = SEARCH_CONFIG) -> list[tuple[str, str, str]]:
+    """Fast Downward's plan for ``problem``: (action, cube, cell) names in order; a RuntimeError naming the
+    problem when it finds none."""
+    writer = PDDLWriter(problem)
+    with tempfile.TemporaryDirectory(prefix="fast-downward-") as tmp:
+        domain, task, plan = Path(tmp, "domain.pddl"), Path(tmp, "problem.pddl"), Path(tmp, "plan")
+        domain.write_text(writer.get_domain())
+        task.write_text(writer.get_problem())
+        cmd = [sys.executable, str(fast_downward()), "--sas-file", str(Path(tmp, "output.sas")), "--plan-file",
+               str(plan), str(domain), str(task), "--search", search_config]  # fmt: skip
+        done = subprocess.run(cmd, cwd=tmp, capture_output=True, text=True, timeout=PLAN_TIMEOUT_S)
+        if done.returncode != 0 or not plan.is_file():
+            raise RuntimeError(
+                f"Fast Downward found no plan (exit status {done.returncode}) for:\n{writer.get_problem()}"
+            )
+        steps = [line.strip("()\n").split() for line in plan.read_text().splitlines() if line.startswith("(")]
+    return [(step[0], step[1], step[2]) for step in steps]
+
+
 def parse_domain() -> Problem:
-    """The swap domain as a unified-planning problem with no objects, init or goal."""
+    """The cubes domain as a unified-planning problem with no objects, init or goal."""
     _suppress_credits()
     return PDDLReader().parse_problem_string(DOMAIN_PDDL)
 
 
-def build_problem(domain: Problem, state: _State, a0: Cell, b0: Cell, temp: Cell) -> Problem:
-    """The swap problem from `state`: objects are only the cells of A, B, their starts and TEMP."""
+def build_problem(domain: Problem, state: _State, goals: tuple[Cell, ...], temps: tuple[Cell, ...]) -> Problem:
+    """The problem from ``state``: every cube on its goal, the hand empty; the objects are the cubes and only the
+    cells that matter (the cubes' cells, their goals, the TEMP cells)."""
     problem = domain.clone()
-    problem.name = "swap"
+    problem.name = "cubes"
     cube_t, cell_t = problem.user_type("cube"), problem.user_type("cell")
     at, holding = problem.fluent("at"), problem.fluent("holding")
     handempty, free = problem.fluent("handempty"), problem.fluent("free")
 
-    cubes = {name: problem.add_object(name, cube_t) for name in _CUBES}
+    cubes = [problem.add_object(f"k{i}", cube_t) for i in range(len(state.cubes))]
     # dict.fromkeys dedups while keeping a stable order, so the same state always yields the same problem.
-    cells = {c: problem.add_object(_cell_name(c), cell_t) for c in dict.fromkeys((state.a, state.b, a0, b0, temp))}
-
+    cells = {c: problem.add_object(_cell_name(c), cell_t) for c in dict.fromkeys((*state.cubes, *goals, *temps))}
     occupied = set()
-    for name in _CUBES:
-        if state.held == name:
-            problem.set_initial_value(holding(cubes[name]), True)
+    for i, cell in enumerate(state.cubes):
+        if state.held == i:
+            problem.set_initial_value(holding(cubes[i]), True)
         else:
-            occupied.add(state.cell(name))
-            problem.set_initial_value(at(cubes[name], cells[state.cell(name)]), True)
+            occupied.add(cell)
+            problem.set_initial_value(at(cubes[i], cells[cell]), True)
     problem.set_initial_value(handempty, state.held is None)
     for cell, obj in cells.items():
         problem.set_initial_value(free(obj), cell not in occupied)
-
-    problem.add_goal(at(cubes["a"], cells[b0]))
-    problem.add_goal(at(cubes["b"], cells[a0]))
+    for i, goal in enumerate(goals):
+        problem.add_goal(at(cubes[i], cells[goal]))
     problem.add_goal(handempty)
     return problem
 
@@ -168,14 +162,8 @@ def problem_pddl(problem: Problem) -> str:
 
 
 class PDDLReplanner:
-    """FF-Replan over the swap domain, with the learned planner's `reset()` / `act(obs)` contract.
-
-    ``search`` and ``heuristic`` are pyperplan's. The default is breadth-first search: complete, shortest
-    plans, and on this domain's five-cell abstraction as fast as FF's enforced hill-climbing on h_FF
-    (``search="ehs", heuristic="hff"``), which is also offered. Only breadth-first search is reproducible
-    across processes (see `_sorted_grounding`), so a seeded evaluation gives the same metrics every time.
-    When ``search`` finds nothing (enforced hill-climbing is incomplete) the planner falls back to
-    ``fallback_search`` (complete) with the same heuristic, as FF falls back to best-first search.
+    """FF-Replan over the cubes domain (or, ``replan=False``, the open-loop plan), with the learned planner's
+    `reset()` / `act(obs)` contract, for ``task`` (None: the swap).
 
     Attributes:
         n_replans: plans made because an observation differed from the prediction (the first plan of an
@@ -185,29 +173,26 @@ class PDDLReplanner:
     Replan latency is measured where every policy's is, per decision (``latency_p99_us`` in the summary).
     """
 
-    def __init__(self, search: str = "bfs", heuristic: str = "hff", fallback_search: str = "wastar") -> None:
-        _quiet_pyperplan()
-        _sorted_grounding()
+    def __init__(self, task: TaskSpec | None = None, replan: bool = True, search_config: str = SEARCH_CONFIG):
+        self.task = task or TaskSpec()
+        self.replan = replan
+        self.search_config = search_config
         self._domain = parse_domain()
-        self._planner = OneshotPlanner(name="pyperplan", params={"search": search, "heuristic": heuristic})
-        self._fallback = OneshotPlanner(name="pyperplan", params={"search": fallback_search, "heuristic": heuristic})
         self.n_replans = 0
         self.n_plans = 0
         self.reset()
 
     def reset(self) -> None:
-        """Start a new episode: forget the start cells, the plan and the held cube. Counters keep running."""
-        self._a0: Cell | None = None
-        self._b0: Cell | None = None
-        self._plan: list[tuple[str, str, Cell]] = []
+        """Start a new episode: forget the goals, the plan and the held cube. Counters keep running."""
+        self._goals: tuple[Cell, ...] | None = None
+        self._temps: tuple[Cell, ...] = ()
+        self._plan: list[tuple[str, int, Cell]] = []
         self._expected: _State | None = None
-        self._held: str | None = None
-        self._last_pick: str | None = None
+        self._held: int | None = None
+        self._last_pick: int | None = None
 
     def close(self) -> None:
-        """Release the planning engines."""
-        self._planner.destroy()
-        self._fallback.destroy()
+        """Nothing to release: each plan is a Fast Downward run of its own."""
 
     def __enter__(self) -> PDDLReplanner:
         return self
@@ -215,28 +200,35 @@ class PDDLReplanner:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def act(self, obs: dict) -> Decision:
-        """The next decision for ``obs`` = {cube_a, cube_b, gripper_full, temp}."""
-        a, b, temp = _as_cell(obs["cube_a"]), _as_cell(obs["cube_b"]), _as_cell(obs["temp"])
-        full = bool(obs["gripper_full"])
-        if self._a0 is None:
-            self._a0, self._b0 = a, b
-
-        # The observation only says the gripper is full; which cube is in it is the one we last asked
+    def _observed(self, obs: dict) -> _State:
+        """The observation as a state (and, at an episode's first, its goals and TEMP cells)."""
+        if not self.task.is_swap:
+            cubes = tuple(_as_cell(c) for c in obs["cubes"])
+            if self._goals is None:
+                self._goals = tuple(_as_cell(c) for c in obs["goals"])
+                self._temps = tuple(_as_cell(c) for c in obs["temps"])
+            return _State(cubes, None if obs["held"] is None else int(obs["held"]))
+        a, b = _as_cell(obs["cube_a"]), _as_cell(obs["cube_b"])
+        if self._goals is None:
+            self._goals, self._temps = (b, a), (_as_cell(obs["temp"]),)
+        # The swap's observation only says the gripper is full; which cube is in it is the one we last asked
         # to pick (a pick that slipped leaves the gripper empty, so a full gripper means it succeeded).
-        if not full:
+        if not obs["gripper_full"]:
             self._held = None
         elif self._held is None:
             if self._last_pick is None:
                 raise ValueError("gripper is full but this planner never picked a cube: cannot tell which is held")
             self._held = self._last_pick
-        observed = _State(a, b, self._held)
+        return _State((a, b), self._held)
 
+    def act(self, obs: dict) -> Decision:
+        """The next decision for an observation (the swap's dict, or the N-cube one)."""
+        observed = self._observed(obs)
         if self._expected is None:
-            self._make_plan(observed, temp)
-        elif observed != self._expected:
+            self._make_plan(observed)
+        elif observed != self._expected and self.replan:
             self.n_replans += 1
-            self._make_plan(observed, temp)
+            self._make_plan(observed)
 
         if not self._plan:
             self._expected = observed
@@ -244,23 +236,18 @@ class PDDLReplanner:
             return Decision("End")
         kind, cube, cell = self._plan.pop(0)
         if kind == "pick":
-            self._expected = _State(observed.a, observed.b, cube)
+            self._expected = _State(observed.cubes, cube)
             self._last_pick = cube
-            return Decision(_PICK[cube])
-        self._expected = _State(cell if cube == "a" else observed.a, cell if cube == "b" else observed.b, None)
+            return Decision(_SWAP_PICKS[cube]) if self.task.is_swap else Decision("Pick", cube=cube)
+        cubes = list(observed.cubes)
+        cubes[cube] = cell
+        self._expected = _State(tuple(cubes), None)
         self._last_pick = None
         return Decision("Place", cell[0], cell[1])
 
-    def _make_plan(self, state: _State, temp: Cell) -> None:
-        problem = build_problem(self._domain, state, self._a0, self._b0, temp)
-        result = self._planner.solve(problem)
-        if result.status not in _SOLVED:
-            result = self._fallback.solve(problem)
+    def _make_plan(self, state: _State) -> None:
+        problem = build_problem(self._domain, state, self._goals, self._temps)
+        steps = solve(problem, self.search_config)
         self.n_plans += 1
-        if result.status not in _SOLVED:
-            raise RuntimeError(f"pyperplan found no plan ({result.status.name}) for:\n{problem_pddl(problem)}")
-        cells = {_cell_name(c): c for c in (state.a, state.b, self._a0, self._b0, temp)}
-        self._plan = [
-            (ai.action.name, ai.actual_parameters[0].object().name, cells[ai.actual_parameters[1].object().name])
-            for ai in result.plan.actions
-        ]
+        cells = {_cell_name(c): c for c in (*state.cubes, *self._goals, *self._temps)}
+        self._plan = [(kind, int(cube.removeprefix("k")), cells[cell]) for kind, cube, cell in steps]

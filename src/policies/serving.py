@@ -1,9 +1,11 @@
 """The planner as an MLflow pyfunc model: served by ``mlflow models serve``, loaded by ``mlflow.pyfunc.load_model``.
 
-Input: one episode's observations, one row per step, columns `world.OBS_FIELDS` (whole numbers) and, optionally,
-``last_report`` (the executor's report, one of `REPORT_LABELS`; required by a model trained with
-``encoding.failure_signal=true``, ignored by the others). Output: the
-decision at each step, columns ``action`` (one of `world.ACTIONS`), ``x`` and ``y`` (-1 off Place). The model
+Input: one episode's observations, one row per step. The swap: columns `world.OBS_FIELDS` (whole numbers) and,
+optionally, ``last_report`` (the executor's report, one of `REPORT_LABELS`; required by a model trained with
+``encoding.failure_signal=true``, ignored by the others); output: the decision at each step, columns ``action`` (one
+of `world.ACTIONS`), ``x`` and ``y`` (-1 off Place). A permute task: columns ``cubes``, ``goals``, ``temps`` (lists
+of [x, y] cells), ``held`` (a cube's index, or null) and ``last_report``, the N-cube observation of
+`src.task.observation`; output: ``action`` (Pick, Place or End), ``cube`` (-1 off Pick), ``x`` and ``y``. The model
 resets the planner and steps it through the rows in order: the decisions `Planner.act` makes when it sees
 those observations one by one.
 
@@ -26,10 +28,12 @@ from mlflow.protos.databricks_pb2 import INVALID_PARAMETER_VALUE
 from mlflow.types.schema import AnyType, ColSpec, Schema
 
 from src.policies.lstm import Planner
-from src.task.observation import REPORT_KEY, REPORT_LABELS
+from src.task.observation import CUBES_KEYS, REPORT_KEY, REPORT_LABELS
+from src.task.spec import TaskSpec
 from src.task.world import OBS_FIELDS
 
 OUTPUT_COLUMNS = ("action", "x", "y")
+CUBES_OUTPUT_COLUMNS = ("action", "cube", "x", "y")
 CHECKPOINT_ARTIFACT = "checkpoint"
 # The longest episode one request may hold, unless the model's config says otherwise: the longest episodes the
 # planner is scored on (data.long_max_len). A request holds one episode and is answered in one thread, so a
@@ -65,14 +69,52 @@ def _integer(value, field: str, step: int) -> int:
     return int(value)
 
 
-def signature() -> ModelSignature:
+def signature(task: TaskSpec | None = None) -> ModelSignature:
     # The observation columns are typed Any, not long: the scoring server casts a request's values to the schema's
     # type before `predict` sees them, and a cast to long turns 3.5 into 3 (double refuses int64 columns);
     # `decide_episode` checks each value and refuses any that is not a whole number.
+    report = ColSpec("string", REPORT_KEY, required=False)
+    if task is not None and not task.is_swap:
+        inputs = [
+            *(ColSpec(AnyType(), c) for c in CUBES_KEYS if c != "held"),
+            ColSpec(AnyType(), "held", required=False),
+        ]
+        outputs = [ColSpec("string", "action"), *(ColSpec("long", c) for c in CUBES_OUTPUT_COLUMNS[1:])]
+        return ModelSignature(inputs=Schema([*inputs, report]), outputs=Schema(outputs))
     return ModelSignature(
-        inputs=Schema([*(ColSpec(AnyType(), c) for c in OBS_FIELDS), ColSpec("string", REPORT_KEY, required=False)]),
+        inputs=Schema([*(ColSpec(AnyType(), c) for c in OBS_FIELDS), report]),
         outputs=Schema([ColSpec("string", "action"), ColSpec("long", "x"), ColSpec("long", "y")]),
     )
+
+
+def _cells(value, field: str, step: int) -> list:
+    """A row's list of [x, y] cells (as JSON gives them: lists of numbers), each coordinate a whole number."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, list | tuple):
+        raise ValueError(f"step {step}: {field}={value!r} must be a list of [x, y] cells")
+    cells = []
+    for i, cell in enumerate(value):
+        if isinstance(cell, np.ndarray):
+            cell = cell.tolist()
+        if not isinstance(cell, list | tuple) or len(cell) != 2:
+            raise ValueError(f"step {step}: {field}[{i}]={cell!r} must be an [x, y] cell")
+        cells.append(tuple(_integer(v, f"{field}[{i}]", step) for v in cell))
+    return cells
+
+
+def _cubes_observation(row: dict, step: int) -> dict:
+    """One request row of a permute task's model as the planner's observation dict."""
+    held = row.get("held")
+    if held is None or (isinstance(held, float) and np.isnan(held)):
+        held = None
+    else:
+        held = _integer(held, "held", step)
+    obs = {k: _cells(row[k], k, step) for k in ("cubes", "goals", "temps")}
+    obs["held"] = held
+    if isinstance(row.get(REPORT_KEY), str):
+        obs[REPORT_KEY] = row[REPORT_KEY]
+    return obs
 
 
 def decide_episode(planner: Planner, observations: pd.DataFrame, max_steps: int = DEFAULT_MAX_STEPS) -> pd.DataFrame:
@@ -84,6 +126,18 @@ def decide_episode(planner: Planner, observations: pd.DataFrame, max_steps: int 
             "(the model's max_steps)"
         )
     planner.reset()
+    if not planner.task.is_swap:
+        missing = [k for k in ("cubes", "goals", "temps") if k not in observations]
+        if missing:
+            raise ValueError(f"the request has no columns {missing}; a permute task's model takes {list(CUBES_KEYS)}")
+        decided = []
+        for step, row in enumerate(observations.to_dict("records")):
+            try:
+                d = planner.act(_cubes_observation(row, step))
+            except ValueError as e:
+                raise ValueError(e if str(e).startswith(f"step {step}:") else f"step {step}: {e}") from None
+            decided.append((d.action, -1 if d.cube is None else d.cube, *((-1, -1) if d.x is None else (d.x, d.y))))
+        return pd.DataFrame(decided, columns=list(CUBES_OUTPUT_COLUMNS))
     rows = []
     reports = observations[REPORT_KEY] if REPORT_KEY in observations else [None] * len(observations)
     rows_in = observations[list(OBS_FIELDS)].itertuples(index=False)
@@ -121,18 +175,32 @@ class PlannerModel(mlflow.pyfunc.PythonModel):
                 raise RefusedEpisode(str(e)) from None
 
 
+def input_example(task: TaskSpec | None = None) -> pd.DataFrame:
+    """One observation row of the task's request (a permute task's: three cubes on a 10x10 board)."""
+    if task is not None and not task.is_swap:
+        row = {"cubes": [[3, 4], [7, 1], [5, 5]], "goals": [[7, 1], [5, 5], [3, 4]], "temps": [[0, 9]] * task.n_temps,
+               "held": None, REPORT_KEY: REPORT_LABELS[0]}  # fmt: skip
+        row["temps"] = [[0, 9 - j] for j in range(task.n_temps)]
+        return pd.DataFrame([row])
+    return pd.DataFrame([[3, 4, 7, 1, 0, 0, 9, REPORT_LABELS[0]]], columns=[*OBS_FIELDS, REPORT_KEY])
+
+
 def log_planner_model(
-    checkpoint: Path, code_root: Path, registered_model_name: str | None = None, max_steps: int = DEFAULT_MAX_STEPS
+    checkpoint: Path,
+    code_root: Path,
+    registered_model_name: str | None = None,
+    max_steps: int = DEFAULT_MAX_STEPS,
+    task: TaskSpec | None = None,
 ):
     """Log the checkpoint as the active run's ``planner`` model (and register it), serving episodes of at most
     ``max_steps`` rows (``model_config``); returns MLflow's ModelInfo."""
-    example = pd.DataFrame([[3, 4, 7, 1, 0, 0, 9, REPORT_LABELS[0]]], columns=[*OBS_FIELDS, REPORT_KEY])
+    example = input_example(task)
     return mlflow.pyfunc.log_model(
         name="planner",
         python_model=PlannerModel(),
         artifacts={CHECKPOINT_ARTIFACT: str(checkpoint)},
         code_paths=[str(code_root)],  # the `src` package travels with the model, so any process can load it
-        signature=signature(),
+        signature=signature(task),
         input_example=example,
         registered_model_name=registered_model_name,
         model_config={"max_steps": int(max_steps)},

@@ -1,11 +1,12 @@
-"""The swap-cubes world: state, transitions with failures and disturbances, and the expert.
+"""The cubes world: state, transitions with failures and disturbances, and the expert, for any `TaskSpec`.
 
 This module is the single source of truth for the task's dynamics. The dataset generator
 (`src.data.generator`), the closed-loop grid world (`src.envs.grid`) and the arm's failure injection
 (`src.envs.arm.env`) all step this code, so a planner evaluated in closed loop meets exactly the world
 its training data came from.
 
-Cells are integer pairs ``(x, y)`` with ``0 <= x, y < grid_size``.
+Cells are integer pairs ``(x, y)`` with ``0 <= x, y < grid_size``. A state holds N cubes, each with its resting
+cell, its start and its goal, and the TEMP cells; the swap is N = 2 with the goals swapped and one TEMP.
 
 Timeline of one step: the planner sees an observation, chooses an action, the action is applied
 (and may fail), then a disturbance may move a resting cube, and the next observation is read.
@@ -19,23 +20,61 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 
 from src.task.events import Event
+from src.task.spec import ObsLayout, TaskSpec
 
 Cell = tuple[int, int]
 
-# Action ids: the order is part of the checkpoint contract (the action head's classes).
+# Action ids: the order is part of the checkpoint contract (the action head's classes). The swap's four keep their
+# ids; picking cube i >= 2 of a bigger task is id i + 2, so that Place and End keep theirs whatever the cube count.
 PICK_A, PICK_B, PLACE, END = 0, 1, 2, 3
-ACTIONS = ("PickA", "PickB", "Place", "End")
-NUM_ACTIONS = len(ACTIONS)
+ACTIONS = ("PickA", "PickB", "Place", "End")  # the swap's names of its four ids
+NUM_ACTIONS = len(ACTIONS)  # the swap's action head
 
-# Cube ids as used in ``WorldState.held``.
+# Cube ids as used in ``WorldState.held``; the swap calls cube 0 A and cube 1 B.
 NONE, CUBE_A, CUBE_B = -1, 0, 1
 
-# Observation layout: ax, ay, bx, by, gripper_full, tx, ty.
-OBS_FIELDS = ("ax", "ay", "bx", "by", "gripper_full", "tx", "ty")
+# The swap's observation layout: ax, ay, bx, by, gripper_full, tx, ty.
+SWAP_LAYOUT = ObsLayout(2, 1, swap=True)
+OBS_FIELDS = SWAP_LAYOUT.fields
 OBS_DIM = len(OBS_FIELDS)
 
-# The shortest possible episode: six nominal actions and End.
+# The shortest possible swap episode: six nominal actions and End.
 MIN_EPISODE_LEN = 7
+
+
+def pick_action(cube: int) -> int:
+    """The action id that picks cube ``cube``."""
+    return cube if cube < 2 else cube + 2
+
+
+def picked_cube(action):
+    """The cube a pick action id picks (arrays too); meaningless for Place and End."""
+    return (
+        np.where(action < 2, action, action - 2)
+        if isinstance(action, np.ndarray)
+        else (action if action < 2 else action - 2)
+    )
+
+
+def is_pick(action) -> bool:
+    return action != PLACE and action != END
+
+
+def num_actions(slots: int) -> int:
+    """The action head's classes for ``slots`` cubes: a pick per cube, Place and End."""
+    return max(slots, 2) + 2
+
+
+def min_episode_len(spec: TaskSpec) -> int:
+    """The shortest episode a task can have: the swap's seven steps; a permute task's End alone (its goals may
+    leave every cube home: ``goals=any``), else a pick and a place per cube that moves, and End."""
+    if spec.is_swap:
+        return MIN_EPISODE_LEN
+    if spec.goals == "any":
+        return 1
+    if spec.goals == "derangement":
+        return 2 * (min(spec.n_cubes) + 1) + 1
+    return 2 * min(sum(t) + 1 for t in spec.goals) + 1
 
 
 @dataclass(frozen=True)
@@ -52,9 +91,9 @@ class FailureModel:
       target land on the same wrong cell (an adversary's choice, not a random one);
     - ``carry_drop_p``: a place drops the cube on the way, near the straight path from its cell to the
       target (`Event.CARRY_DROP`); the gripper ends empty;
-    - ``finish_fail_p``: the failure rate of the place that would complete the swap (None: ``place_fail_p``);
+    - ``finish_fail_p``: the failure rate of the place that would complete the task (None: ``place_fail_p``);
     - ``disturb_goal_p``: after each action, each cube resting on its goal is moved by a person with this
-      probability, on top of ``disturb_p`` (whose person moves either resting cube).
+      probability, on top of ``disturb_p`` (whose person moves any one resting cube).
     """
 
     pick_fail_p: float = 0.2
@@ -100,35 +139,94 @@ def failure_model(
 class WorldState:
     """The full state of one episode.
 
-    ``a`` and ``b`` are the cells the cubes rest on; a held cube keeps the cell it last rested
-    on (that is what the robot observes). ``a0``/``b0`` are the start cells, ``temp`` the swap cell.
+    ``cubes`` are the cells the cubes rest on; a held cube keeps the cell it last rested on (that is what the
+    robot observes). ``starts`` and ``goals`` are each cube's start and goal cells (the goals a permutation of the
+    starts), ``temps`` the cells a cube may be parked on. The swap: two cubes A and B whose goals are each
+    other's start, and one TEMP; ``a``, ``b``, ``a0``, ``b0`` and ``temp`` name its cells.
     """
 
     grid_size: int
-    a: Cell
-    b: Cell
-    temp: Cell
-    a0: Cell
-    b0: Cell
+    cubes: tuple[Cell, ...]
+    starts: tuple[Cell, ...]
+    goals: tuple[Cell, ...]
+    temps: tuple[Cell, ...]
     held: int = NONE
 
-    def observation(self) -> tuple[int, ...]:
-        """The 7 integers the planner sees (see `OBS_FIELDS`)."""
-        return (*self.a, *self.b, int(self.held != NONE), *self.temp)
+    @classmethod
+    def swap(cls, grid_size: int, a: Cell, b: Cell, temp: Cell, a0: Cell, b0: Cell, held: int = NONE) -> WorldState:
+        """A swap state: A on ``a``, B on ``b``, with start cells ``a0`` and ``b0``."""
+        return cls(grid_size, (a, b), (a0, b0), (b0, a0), (temp,), held)
 
-    def is_swapped(self) -> bool:
-        """Both cubes rest on the other's start cell and the gripper is empty."""
-        return self.held == NONE and self.a == self.b0 and self.b == self.a0
+    @property
+    def n(self) -> int:
+        return len(self.cubes)
+
+    # The swap's names of its cells.
+    @property
+    def a(self) -> Cell:
+        return self.cubes[0]
+
+    @property
+    def b(self) -> Cell:
+        return self.cubes[1]
+
+    @property
+    def a0(self) -> Cell:
+        return self.starts[0]
+
+    @property
+    def b0(self) -> Cell:
+        return self.starts[1]
+
+    @property
+    def temp(self) -> Cell:
+        return self.temps[0]
+
+    def moved(self, cube: int, cell: Cell) -> WorldState:
+        """This state with ``cube`` resting on ``cell``."""
+        cubes = list(self.cubes)
+        cubes[cube] = cell
+        return replace(self, cubes=tuple(cubes))
+
+    def observation(self, layout: ObsLayout = SWAP_LAYOUT) -> tuple[int, ...]:
+        """The integers the planner sees, in ``layout``'s columns (the swap's 7 by default, `OBS_FIELDS`)."""
+        if layout.swap:
+            return (*self.a, *self.b, int(self.held != NONE), *self.temp)
+        pad = [(-1, -1)] * (layout.slots - self.n)
+        cubes = [v for c in (*self.cubes, *pad) for v in c]
+        goals = [v for c in (*self.goals, *pad) for v in c]
+        return (*cubes, self.held, *(v for t in self.temps for v in t), *goals)
+
+    def resting(self) -> list[int]:
+        """The cubes not held."""
+        return [i for i in range(self.n) if i != self.held]
+
+    def occupied(self, cell: Cell) -> bool:
+        """A cube rests on ``cell`` (a held cube's last cell is free)."""
+        return any(self.cubes[i] == cell for i in self.resting())
+
+    def home(self, cube: int) -> bool:
+        return self.held != cube and self.cubes[cube] == self.goals[cube]
+
+    def is_solved(self) -> bool:
+        """Every cube rests on its goal and the gripper is empty (the swap: both cubes swapped)."""
+        return self.held == NONE and self.cubes == self.goals
 
     def key_cells(self) -> set[Cell]:
-        return {self.a0, self.b0, self.temp}
+        """The start cells (which are the goals) and the TEMP cells."""
+        return {*self.starts, *self.temps}
 
 
-def sample_initial_state(grid_size: int, rng: np.random.Generator) -> WorldState:
-    """Distinct cells for A, B and TEMP, uniformly over the grid."""
-    flat = rng.choice(grid_size * grid_size, size=3, replace=False)
-    a, b, t = (divmod(int(i), grid_size) for i in flat)
-    return WorldState(grid_size=grid_size, a=a, b=b, temp=t, a0=a, b0=b)
+def sample_initial_state(spec: TaskSpec, grid_size: int, rng: np.random.Generator) -> WorldState:
+    """Distinct cells for the cubes and the TEMP cells, uniformly over the grid, and the episode's goals
+    (`TaskSpec.draw_permutation`); a task with several cube counts draws one first. The swap draws exactly its
+    three cells (A, B, TEMP)."""
+    n = spec.n_cubes[0] if len(spec.n_cubes) == 1 else spec.n_cubes[int(rng.integers(len(spec.n_cubes)))]
+    flat = rng.choice(grid_size * grid_size, size=n + spec.n_temps, replace=False)
+    cells = tuple(divmod(int(i), grid_size) for i in flat)
+    starts, temps = cells[:n], cells[n:]
+    perm = spec.draw_permutation(n, rng)
+    return WorldState(grid_size, starts, starts, tuple(starts[j] for j in perm), temps)
 
 
 def neighbours(cell: Cell, grid_size: int) -> list[Cell]:
@@ -167,22 +265,21 @@ def place_landing(
     (misplace below the place's failure rate, a drop in the ``carry_drop_p`` above it); a second (``integers``)
     picks the cell among the free candidates, and a drop reuses the first, rescaled, for the point of the path.
     The arm's injection (`src.envs.arm.primitives`) calls this too."""
-    held_cell, other = (state.a, state.b) if state.held == CUBE_A else (state.b, state.a)
-    finishing = place == (state.b0 if state.held == CUBE_A else state.a0) and other == (
-        state.a0 if state.held == CUBE_A else state.b0
-    )
+    held = state.held
+    others = {state.cubes[i] for i in state.resting()}
+    finishing = place == state.goals[held] and all(state.home(i) for i in state.resting())
     p = failures.place_fail_p
     if finishing and failures.finish_fail_p is not None:
         p = failures.finish_fail_p
     r = rng.random()
-    blocked = {other} if failures.misplace_onto_special else state.key_cells() | {other}
+    blocked = others if failures.misplace_onto_special else state.key_cells() | others
     if r < p:
         cand = [(place[0] + dx, place[1] + dy) for dx, dy in misplace_offsets(failures.misplace_radius)]
         free = _free(cand, blocked, state.grid_size)
         if free:
             return free[0 if failures.misplace_same_cell else int(rng.integers(len(free)))], Event.MISPLACE
     elif r < p + failures.carry_drop_p:
-        x, y = path_cell(held_cell, place, (r - p) / failures.carry_drop_p)
+        x, y = path_cell(state.cubes[held], place, (r - p) / failures.carry_drop_p)
         free = _free([(x + dx, y + dy) for dx, dy in DROP_OFFSETS], blocked | {place}, state.grid_size)
         if free:
             return free[int(rng.integers(len(free)))], Event.CARRY_DROP
@@ -199,70 +296,73 @@ def apply_action(
     """Apply one planner decision; return the next state and what happened.
 
     A pick may slip (gripper stays empty, the cube stays where it was). A place may land elsewhere
-    (`place_landing`: by default a free 8-neighbour of its target that is not a key cell, A/B start or
-    TEMP). Decisions that are
-    impossible in the state (pick while holding, place while empty, place on the other cube, End)
-    leave the state unchanged and return ``Event.INVALID`` (``Event.OK`` for End).
+    (`place_landing`: by default a free 8-neighbour of its target that is not a key cell, a start or a
+    TEMP). Decisions that are impossible in the state (pick while holding, pick of a cube the task does not
+    have, place while empty, place on another cube, End) leave the state unchanged and return ``Event.INVALID``
+    (``Event.OK`` for End).
     """
-    if action in (PICK_A, PICK_B):
-        if state.held != NONE:
-            return state, Event.INVALID
-        if rng.random() < failures.pick_fail_p:
-            return state, Event.PICK_SLIP
-        return replace(state, held=CUBE_A if action == PICK_A else CUBE_B), Event.OK
+    if action == END:
+        return state, Event.OK
     if action == PLACE:
         if state.held == NONE or place is None:
             return state, Event.INVALID
-        other = state.b if state.held == CUBE_A else state.a
-        if place == other or not (0 <= place[0] < state.grid_size and 0 <= place[1] < state.grid_size):
+        if state.occupied(place) or not (0 <= place[0] < state.grid_size and 0 <= place[1] < state.grid_size):
             return state, Event.INVALID
         place, event = place_landing(state, place, rng, failures)
-        if state.held == CUBE_A:
-            return replace(state, a=place, held=NONE), event
-        return replace(state, b=place, held=NONE), event
-    if action == END:
-        return state, Event.OK
-    raise ValueError(f"action must be one of {list(range(NUM_ACTIONS))}, got {action!r}")
+        return replace(state.moved(state.held, place), held=NONE), event
+    if not (isinstance(action, int | np.integer) and action >= 0):
+        raise ValueError(f"action must be an action id >= 0, got {action!r}")
+    if state.held != NONE or picked_cube(action) >= state.n:
+        return state, Event.INVALID
+    if rng.random() < failures.pick_fail_p:
+        return state, Event.PICK_SLIP
+    return replace(state, held=picked_cube(action)), Event.OK
 
 
 def _moved(state: WorldState, cube: int, rng: np.random.Generator) -> WorldState:
-    """``cube`` moved to a random free cell that is neither cube's nor a key cell (A/B start, TEMP)."""
-    blocked = state.key_cells() | {state.a, state.b}
+    """``cube`` moved to a random free cell that is no cube's cell and no key cell (a start or a TEMP)."""
+    blocked = state.key_cells() | set(state.cubes)
     g = state.grid_size
     free = [(x, y) for x in range(g) for y in range(g) if (x, y) not in blocked]
-    dest = free[int(rng.integers(len(free)))]
-    return replace(state, a=dest) if cube == CUBE_A else replace(state, b=dest)
+    return state.moved(cube, free[int(rng.integers(len(free)))])
 
 
 def disturb(state: WorldState, rng: np.random.Generator, failures: FailureModel) -> tuple[WorldState, bool]:
-    """What a person does between actions: with probability ``disturb_p`` they move one resting cube (either)
-    to a random free cell; then, with ``disturb_goal_p``, each cube resting on its goal is moved too.
+    """What a person does between actions: with probability ``disturb_p`` they move one resting cube (any) to a
+    random free cell; then, with ``disturb_goal_p``, each cube resting on its goal is moved too.
 
-    Destinations exclude both cubes' cells and the key cells (A/B start, TEMP), so a disturbance
-    never blocks the cell the plan needs next; the expert still has to react to it. With ``disturb_goal_p``
-    set, two uniforms and two ``integers`` are drawn every step, whatever the state (the batched world
-    draws them for every row).
+    Destinations exclude every cube's cell and the key cells (starts, TEMP cells), so a disturbance never blocks a
+    cell the plan needs; the expert still has to react to it. With ``disturb_goal_p`` set, a uniform and an
+    ``integers`` are drawn per cube every step, whatever the state (the batched world draws them for every row).
     """
     moved = False
     if failures.disturb_p > 0.0 and rng.random() < failures.disturb_p:
-        resting = [c for c in (CUBE_A, CUBE_B) if c != state.held]
+        resting = state.resting()
         state, moved = _moved(state, resting[int(rng.integers(len(resting)))], rng), True
     if failures.disturb_goal_p > 0.0:
-        hits = [rng.random() < failures.disturb_goal_p for _ in (CUBE_A, CUBE_B)]
-        for cube, hit in zip((CUBE_A, CUBE_B), hits, strict=True):
-            on_goal = state.held != cube and (state.a == state.b0 if cube == CUBE_A else state.b == state.a0)
+        hits = [rng.random() < failures.disturb_goal_p for _ in range(state.n)]
+        for cube, hit in enumerate(hits):
+            on_goal = state.home(cube)
             dest_draw = _moved(state, cube, rng)  # drawn whether or not it is used
             if hit and on_goal:
                 state, moved = dest_draw, True
     return state, moved
 
 
-def expert_action(state: WorldState) -> tuple[int, Cell | None]:
-    """The expert policy: the next action and, for Place, its target cell.
+def expert_action(state: WorldState, spec: TaskSpec | None = None) -> tuple[int, Cell | None]:
+    """The expert policy: the next action and, for Place, its target cell (`swap_expert_action` for the swap,
+    `chain_expert_action` for a permute task)."""
+    if spec is None or spec.is_swap:
+        return swap_expert_action(state)
+    return chain_expert_action(state)
+
+
+def swap_expert_action(state: WorldState) -> tuple[int, Cell | None]:
+    """The paper's expert for the swap: the next action and, for Place, its target cell.
 
     It follows the nominal plan (A to TEMP, B to A's start, A to B's start) and recovers as in
-    Listing 2 of the paper: a slipped pick is retried; a misplaced cube is picked and placed again.
-    After a disturbance it resumes from whatever the state is.
+    Listing 2 of the paper: a slipped pick is retried; a misplaced cube is picked and placed again where the plan
+    wanted it. After a disturbance it resumes from whatever the state is.
 
     A cell the plan needs can hold the other cube only in the widened failure model (`FailureModel`: B
     dropped or misplaced onto TEMP, A on A's start while B is held). Then A goes to B's start instead of
@@ -281,3 +381,35 @@ def expert_action(state: WorldState) -> tuple[int, Cell | None]:
     if state.b == state.a0 or state.a != state.temp:
         return PICK_A, None
     return PICK_B, None
+
+
+def _flat(cell: Cell, grid_size: int) -> int:
+    return cell[0] * grid_size + cell[1]
+
+
+def chain_expert_action(state: WorldState) -> tuple[int, Cell | None]:
+    """The expert of a permute task, reactive: the next action and, for Place, its target cell.
+
+    Holding a cube: place it on its goal if no cube rests there, else on the first free TEMP (a state the expert
+    itself never reaches with every TEMP taken gets the first free cell that is no key cell). Hand empty: End when
+    every cube is home; else pick a cube whose goal is free, which follows the chain of a cycle opened on TEMP and
+    brings back a cube a failure or a person put elsewhere; else every cube away from home sits on another's goal,
+    and picking one of them opens a cycle (it goes to TEMP). Among several, the one on the lowest cell
+    (``x * grid_size + y``), a choice that does not depend on how the cubes are numbered.
+    """
+    g = state.grid_size
+    if state.held != NONE:
+        goal = state.goals[state.held]
+        if not state.occupied(goal):
+            return PLACE, goal
+        for temp in state.temps:
+            if not state.occupied(temp):
+                return PLACE, temp
+        blocked = state.key_cells() | set(state.cubes)
+        return PLACE, next((x, y) for x in range(g) for y in range(g) if (x, y) not in blocked)
+    away = [i for i in range(state.n) if not state.home(i)]
+    if not away:
+        return END, None
+    chain = [i for i in away if not state.occupied(state.goals[i])]
+    cube = min(chain or away, key=lambda i: _flat(state.cubes[i], g))
+    return pick_action(cube), None

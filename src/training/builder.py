@@ -9,21 +9,35 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from src.data.datamodule import SwapDataModule
-from src.data.encoding import Encoder
+from src.data.datamodule import ExpertDataModule
+from src.data.encoding import CubesEncoder, Encoder, SetEncoder
 from src.data.frames import TEST_SPLITS, FrameDataModule
 from src.models.board_encoder import BoardEncoderModule
 from src.models.lit_module import TeacherForcingModule
+from src.task.spec import as_spec
+from src.task.world import num_actions
 
 
-def build(cfg: DictConfig) -> tuple[Encoder, SwapDataModule, TeacherForcingModule]:
+def net_inputs(encoder: Encoder) -> dict:
+    """What a network takes from its encoder: the set network its token and global sizes; a flat one its input
+    size and, for a permute task, an action per cube slot (the swap's network keeps its config as it was)."""
+    if isinstance(encoder, SetEncoder):
+        return {"token_size": encoder.token_size, "global_size": encoder.global_size}
+    if isinstance(encoder, CubesEncoder):
+        return {"input_size": encoder.input_size, "num_actions": num_actions(encoder.slots)}
+    return {"input_size": encoder.input_size}
+
+
+def build(cfg: DictConfig) -> tuple[Encoder, ExpertDataModule, TeacherForcingModule]:
     """(encoder, datamodule, module) of a composed training config. The datamodule is not set up (no data is
     generated or read yet); the network's weights are drawn from torch's global generator, as seeded by the caller.
     """
-    encoder = hydra.utils.instantiate(cfg.encoding)
-    datamodule = hydra.utils.instantiate(cfg.data, encoder=encoder)
+    task = as_spec(cfg.get("task"))
+    # The task as its settings: Hydra would try to turn a TaskSpec into a structured config.
+    encoder = hydra.utils.instantiate(cfg.encoding, task=task.settings())
+    datamodule = hydra.utils.instantiate(cfg.data, encoder=encoder, task=task.settings())
     net_config = OmegaConf.to_container(cfg.model.net, resolve=True)
-    net_config.update(input_size=encoder.input_size, grid_size=cfg.data.grid_size)
+    net_config.update(grid_size=cfg.data.grid_size, **net_inputs(encoder))
     net = hydra.utils.instantiate(net_config)
     # Stored in the checkpoint without _target_, so that instantiate leaves it a plain dict.
     net_config["target"] = net_config.pop("_target_")
@@ -36,6 +50,7 @@ def build(cfg: DictConfig) -> tuple[Encoder, SwapDataModule, TeacherForcingModul
         encoder_config=encoder.config(),
         net_config=net_config,
         failure_config=datamodule.failures.settings(),
+        **({"task_config": task.settings()} if not task.is_swap else {}),
         _convert_="all",
     )
     return encoder, datamodule, module

@@ -17,7 +17,11 @@ from src.config.errors import ConfigError
 from src.data.encoding import ENCODERS
 from src.data.generator import GENERATORS
 from src.models.networks import ARG_HEADS, CELLS, INITS
-from src.task.world import MIN_EPISODE_LEN
+from src.task.spec import TaskError, as_spec
+from src.task.world import min_episode_len
+
+# The network classes, by the encodings they read (model.net._target_).
+SET_NET = "src.models.networks.SetRecurrentNet"
 
 # Cells are stored as int16 in the dataset cache, and one-hot inputs grow as 6 x grid_size: 256 is far
 # beyond the paper's 10 and far inside both limits.
@@ -44,7 +48,9 @@ def check_train_config(cfg: DictConfig) -> None:
         raise ConfigError(
             f"data.grid_size={grid} is not allowed; data.grid_size must be an integer in [3, {MAX_GRID_SIZE}]"
         )
-    maxlen = check_int(cfg, "data.maxlen", MIN_EPISODE_LEN, " (the shortest episode has 7 steps)")
+    task = check_task(cfg, grid)
+    shortest = min_episode_len(task)
+    maxlen = check_int(cfg, "data.maxlen", shortest, f" (the shortest episode has {shortest} steps)")
     for key in ("data.n_train", "data.n_val", "data.n_test", "data.n_long", "data.batch_size", "data.eval_batch_size"):
         check_int(cfg, key, 1)
     if OmegaConf.select(cfg, "trainer.accumulate_grad_batches") is not None:
@@ -60,13 +66,14 @@ def check_train_config(cfg: DictConfig) -> None:
     if not get_key(cfg, "data.long_failure_p") and not get_key(cfg, "data.long_disturb_p"):
         raise ConfigError(
             f"data.long_failure_p={get_key(cfg, 'data.long_failure_p')!r} is not allowed with data.long_disturb_p=0: "
-            f"without failures or disturbances every episode has {MIN_EPISODE_LEN} steps, so no long "
+            f"without failures or disturbances every episode has {shortest} steps or fewer, so no long "
             f"({lo}+ steps) episode can be drawn; use a value in (0, 1)"
         )
     check_choice(cfg, "data.generator", GENERATORS)
     check_choice(cfg, "encoding.name", sorted(ENCODERS))
     check_choice(cfg, "encoding.failure_signal", [False, True])
     check_choice(cfg, "encoding.start_cells", [False, True])
+    _check_encoding_for_task(cfg, task)
     check_choice(cfg, "model.net.cell", sorted(CELLS))
     check_choice(cfg, "model.arg_head", list(ARG_HEADS))
     if get_key(cfg, "model.net.arg_head") != get_key(cfg, "model.arg_head"):
@@ -85,6 +92,37 @@ def check_train_config(cfg: DictConfig) -> None:
         raise ConfigError(
             f"scheduler has keys {sorted(scheduler)} but no scheduler; with scheduler=none drop them "
             "(e.g. ~scheduler.eta_min), or choose scheduler=cosine"
+        )
+
+
+def check_task(cfg: DictConfig, grid_size: int):
+    """The ``task`` node as a `TaskSpec` (none: the swap), or a `ConfigError` naming the setting."""
+    node = cfg.get("task")
+    if node is not None and not isinstance(node, DictConfig):
+        raise ConfigError(f"task={node!r} is not allowed; choose task=swap or task=permute")
+    try:
+        task = as_spec(node)
+        task.check(grid_size)
+    except (TaskError, TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
+    return task
+
+
+def _check_encoding_for_task(cfg: DictConfig, task) -> None:
+    """The encoding reads the task's observations, and the network reads the encoding."""
+    name = get_key(cfg, "encoding.name")
+    readers = sorted(n for n, c in ENCODERS.items() if c.reads_swap == task.is_swap)
+    if name not in readers:
+        raise ConfigError(f"encoding={name} is not allowed with task={task.name}; choose one of {readers}")
+    if not task.is_swap and get_key(cfg, "encoding.start_cells"):
+        raise ConfigError(
+            f"encoding.start_cells=true is not allowed with task={task.name}: its observations give each cube's goal"
+        )
+    set_net = OmegaConf.select(cfg, "model.net._target_") == SET_NET
+    if set_net != (name == "set"):
+        raise ConfigError(
+            f"encoding={name} with model={'set_lstm3' if set_net else 'a flat network'} is not allowed; the set "
+            "network (model=set_lstm3) reads encoding=set, and encoding=set needs it"
         )
 
 

@@ -60,8 +60,14 @@ def _log_planner(cfg: DictConfig, run_id: str, best: Path, metrics: dict) -> Non
     # The fluent run context is how MLflow 3 links a logged model to its run; leaving it marks the run
     # FINISHED, so everything else happens inside it.
     with mlflow.start_run(run_id=run_id):
+        from src.task.spec import as_spec
+
         info = log_planner_model(
-            best, REPO_ROOT / "src", registered_model_name=name, max_steps=int(cfg.data.long_max_len)
+            best,
+            REPO_ROOT / "src",
+            registered_model_name=name,
+            max_steps=int(cfg.data.long_max_len),
+            task=as_spec(cfg.get("task")),
         )
         if name and info.registered_model_version is not None:
             for key, value in metrics.items():

@@ -23,6 +23,7 @@ from src.task import world
 from src.task.decision import Decision
 from src.task.events import Event
 from src.task.observation import REPORT_KEY, report_of
+from src.task.spec import TaskSpec, as_spec
 from src.task.world import FailureModel, WorldState
 
 log = logging.getLogger(__name__)
@@ -39,6 +40,7 @@ def build_scene(
     horizon: int = 100_000,
     offscreen: bool = False,
     render_device: int | None = None,
+    task: TaskSpec | None = None,
 ) -> SwapCubes:
     """The robosuite ``SwapCubes`` scene; a robot robosuite does not know, or a grid off the table or out of
     the arm's reach, raises `EnvConfigError` before anything is simulated."""
@@ -58,6 +60,8 @@ def build_scene(
         cell_size=cell_size,
         has_offscreen_renderer=offscreen,
     )
+    if task is not None and not task.is_swap:
+        kwargs["task"] = task.settings()
     if render_device is not None:  # the GPU that renders offscreen frames (EGL); robosuite's own choice otherwise
         if isinstance(render_device, bool) or not isinstance(render_device, int) or render_device < 0:
             raise EnvConfigError(
@@ -78,7 +82,8 @@ def _entropy(seed):
 
 
 class ArmEnv:
-    """The swap task on a robosuite arm (an `Env`). Keyword arguments are the ``env=robosuite`` config's.
+    """The cubes task on a robosuite arm (an `Env`): the swap, or ``task`` (a permute task of one cube count).
+    Keyword arguments are the ``env=robosuite`` config's.
 
     ``reset(seed)`` lays out the episode that `GridWorld.reset(seed)` lays out. ``step`` returns the grid's
     `StepInfo`, with the primitive in ``extras`` (name, wall and simulated seconds, why it failed) and an
@@ -104,8 +109,15 @@ class ArmEnv:
         render_device: int | None = None,
         observer: str = "state",
         perception: dict | None = None,
+        task=None,
     ):
         check_observer(observer, perception)
+        self.task = as_spec(task)
+        if observer == "camera" and (perception or {}).get("detector") == "learned" and not self.task.is_swap:
+            raise EnvConfigError(
+                "env/perception=learned reads the swap's two cubes; a permute task's camera uses the colour detector "
+                "(env/perception=color)"
+            )
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
         self.video = dict(video or {})
@@ -125,6 +137,7 @@ class ArmEnv:
             horizon,
             offscreen=self.video.get("episodes", 0) > 0 or observer == "camera",
             render_device=render_device,
+            task=self.task,
         )
         self.observer = SceneObserver(self.scene)
         # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,
@@ -149,8 +162,8 @@ class ArmEnv:
             # robosuite's joint-noise draws get a child stream of the same seed: the episode is the same in any
             # process, and the failure draws stay those of the episode's own generator.
             self.scene.rng = np.random.default_rng(np.random.SeedSequence(_entropy(seed)).spawn(1)[0])
-        start = world.sample_initial_state(self.grid_size, self.rng)
-        self.scene.reset_to(start.a, start.b, start.temp)
+        start = world.sample_initial_state(self.task, self.grid_size, self.rng)
+        self.scene.reset_to_state(start)
         self.observer.reset()
         self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
         self._seen = self.observer()
@@ -159,7 +172,7 @@ class ArmEnv:
         if self.camera_observer is not None:
             self.camera_observer.reset()
             # Until the camera reads the board: the start layout, which the task gives the planner.
-            self._seen_by_camera = {"cube_a": start.a, "cube_b": start.b, "gripper_full": False, "temp": start.temp}
+            self._seen_by_camera = dict(self._seen.obs)
             self._blind = self._look()
         return self._obs()
 
@@ -195,7 +208,8 @@ class ArmEnv:
             return f"perception:{reading.detection.why()}"
         self._seen_by_camera = self.camera_observer.observation(reading)
         truth = self._seen.obs
-        wrong = [k for k in ("cube_a", "cube_b", "gripper_full") if self._seen_by_camera[k] != truth[k]]
+        keys = ("cube_a", "cube_b", "gripper_full") if self.task.is_swap else ("cubes", "held")
+        wrong = [k for k in keys if self._seen_by_camera[k] != truth[k]]
         record["error"] = bool(wrong)
         if wrong:  # what the camera gave, beside the state's
             record["wrong"] = {k: [self._seen_by_camera[k], truth[k]] for k in wrong}
@@ -225,16 +239,25 @@ class ArmEnv:
             self._video_calibration[(w, h)] = Calibration.of_camera(self.scene.sim, self.camera, w, h)
         calibration = self._video_calibration[(w, h)]
         radius = max(3, int(0.012 * w))
-        for key, colour in (("cube_a", (230, 30, 30)), ("cube_b", (30, 200, 60))):
-            cell = self._seen_by_camera[key]
+        from src.envs.arm.scene import CUBE_RGBA
+
+        given = self._given_cells(self._seen_by_camera)
+        truth = self._given_cells(self._seen.obs)
+        for i, label in enumerate(self.scene.cube_labels):
+            colour = tuple(int(255 * c) for c in CUBE_RGBA[label][:3])
+            cell = given[i]
             centre = self.scene.cell_to_world(cell)
             centre[2] = self.scene.table_top_z + 2 * self.scene.cube_half_size  # on the cube's top
             u, v = (int(round(x)) for x in calibration.project([centre])[0])
             cv2.circle(frame, (u, v), radius, colour, max(1, radius // 3), cv2.LINE_AA)
-            if cell != self._seen.obs[key]:
+            if cell != truth[i]:
                 cv2.line(frame, (u - radius, v - radius), (u + radius, v + radius), (0, 0, 0), 2, cv2.LINE_AA)
                 cv2.line(frame, (u - radius, v + radius), (u + radius, v - radius), (0, 0, 0), 2, cv2.LINE_AA)
         return frame
+
+    def _given_cells(self, obs: dict) -> list:
+        """The cubes' cells in an observation dict, in cube order."""
+        return [obs["cube_a"], obs["cube_b"]] if self.task.is_swap else list(obs["cubes"])
 
     def _note(self, event: Event, disturbed: bool) -> None:
         if event in (Event.PICK_SLIP, Event.MISPLACE):
@@ -255,7 +278,7 @@ class ArmEnv:
             return self._obs(), StepInfo(event=Event.OK, abort=self._blind, extras=self._perception_extras())
         if decision.action_id == world.END:
             self._report = Event.OK
-            return self._obs(), StepInfo(event=Event.OK, done=True, success=self.scene.is_swapped())
+            return self._obs(), StepInfo(event=Event.OK, done=True, success=self.scene.is_solved())
         try:
             return self._execute(decision)
         except Exception as exc:  # a simulator error ends this episode, not the evaluation; the log keeps it
@@ -269,9 +292,9 @@ class ArmEnv:
         outcome = execute_action(
             self.scene, decision.action_id, decision.place, failures=self.failures, rng=self.rng, state=self.state
         )
-        if decision.action_id in (world.PICK_A, world.PICK_B) and outcome.reason not in PRECONDITION_FAILURES:
+        if world.is_pick(decision.action_id) and outcome.reason not in PRECONDITION_FAILURES:
             # What the robot knows of its own actions: the cube it last closed its fingers on.
-            self._last_picked = "A" if decision.action_id == world.PICK_A else "B"
+            self._last_picked = int(world.picked_cube(decision.action_id))
         extras = {
             "primitive": "place" if decision.action_id == world.PLACE else "pick",
             "wall_s": time.perf_counter() - t0,
@@ -310,9 +333,9 @@ class ArmEnv:
         """`world.disturb` on the observed state; a moved cube is lifted to its new cell at rest."""
         before = self.state
         after, moved = world.disturb(before, self.rng, self.failures)
-        if moved:  # one cube, or with goal disturbances maybe both (together: one may go where the other was)
-            cells = (("A", after.a, before.a), ("B", after.b, before.b))
-            self.scene.move_cubes({label: (cell, (0.0, 0.0), 0.0) for label, cell, was in cells if cell != was})
+        if moved:  # one cube, or with goal disturbances maybe several (together: one may go where another was)
+            moves = zip(range(before.n), after.cubes, before.cubes, strict=True)
+            self.scene.move_cubes({cube: (cell, (0.0, 0.0), 0.0) for cube, cell, was in moves if cell != was})
             self._seen = self.observer()
         return moved
 

@@ -55,9 +55,10 @@ def hidden_label(grid_size: int) -> int:
 def random_layout(rng: np.random.Generator, n: int):
     """(start state, A's cell, B's cell): the key cells of a random episode, and two distinct cells for the cubes,
     each its own start cell half the time."""
+    from src.task.spec import TaskSpec
     from src.task.world import sample_initial_state
 
-    start = sample_initial_state(n, rng)
+    start = sample_initial_state(TaskSpec(), n, rng)
     cells = [(int(c) // n, int(c) % n) for c in rng.choice(n * n, 2, replace=False)]
     a = start.a if rng.random() < 0.5 else cells[0]
     b = start.b if rng.random() < 0.5 and start.b != a else (cells[1] if cells[1] != a else cells[0])

@@ -12,41 +12,41 @@ from src.envs.arm.perception import BoardCamera, ColorDetector, Detection
 from src.envs.arm.primitives import NOT_ON_TABLE, OFF_GRID, TIPPED, gripper_holds_something, held_cube
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg
 from src.envs.arm.settings import check_detector
-from src.task.world import CUBE_A, CUBE_B, NONE, Cell, WorldState
+from src.task.observation import observation_dict
+from src.task.world import NONE, Cell, WorldState
+
+
+def planner_observation(env: SwapCubes, cells: list[Cell], held: int, gripper_full: bool) -> dict:
+    """The planner's observation dict (the swap's, or the N-cube one) of the cubes' ``cells`` in the env's task."""
+    ws = env.world_state
+    state = WorldState(env.grid_size, tuple(cells), ws.starts, ws.goals, ws.temps, held)
+    obs = observation_dict(state, spec=env.task)
+    obs.pop("last_report")  # the executor's, which the env adds
+    if env.task.is_swap:
+        obs["gripper_full"] = gripper_full
+    return obs
 
 
 @dataclass
 class SceneObservation:
     """The planner's observation and, when the scene cannot be encoded faithfully, why.
 
-    ``obs`` is ``{"cube_a": (x, y), "cube_b": (x, y), "gripper_full": bool, "temp": (x, y)}``; ``held`` says
-    which cube the gripper holds (`CUBE_A`/`CUBE_B`/`NONE`); ``failure`` is None or a reason such as
-    ``"tipped:A"``, ``"off_grid:B"``, ``"nan_state"``, ``"off_table:A"`` that should end the episode.
+    ``obs`` is the task's observation dict without the report (the swap's ``{"cube_a", "cube_b", "gripper_full",
+    "temp"}``, or ``{"cubes", "goals", "temps", "held"}``); ``held`` says which cube the gripper holds (its index or
+    `NONE`); ``cells`` are the cubes' cells; ``failure`` is None or a reason such as ``"tipped:A"``,
+    ``"off_grid:B"``, ``"nan_state"``, ``"off_table:A"`` that should end the episode.
     """
 
     obs: dict
     held: int
+    cells: list
     failure: str | None = None
     details: dict = field(default_factory=dict)
 
-    @property
-    def vector(self) -> tuple[int, ...]:
-        """The 7 integers of `src.task.world.OBS_FIELDS`."""
-        o = self.obs
-        return (*o["cube_a"], *o["cube_b"], int(o["gripper_full"]), *o["temp"])
-
     def world_state(self, env: SwapCubes) -> WorldState:
-        """A `WorldState` with this observation and the env's start/TEMP cells, for `world.expert_action`."""
+        """A `WorldState` with these cells and the env's start, goal and TEMP cells, for `world.expert_action`."""
         ws = env.world_state
-        return WorldState(
-            grid_size=env.grid_size,
-            a=self.obs["cube_a"],
-            b=self.obs["cube_b"],
-            temp=ws.temp,
-            a0=ws.a0,
-            b0=ws.b0,
-            held=self.held,
-        )
+        return WorldState(env.grid_size, tuple(self.cells), ws.starts, ws.goals, ws.temps, self.held)
 
 
 class SceneObserver:
@@ -65,14 +65,14 @@ class SceneObserver:
 
     def reset(self) -> None:
         ws = self.env.world_state
-        self._last = {"A": ws.a, "B": ws.b} if ws is not None else {}
+        self._last = dict(zip(self.env.cube_labels, ws.cubes, strict=True)) if ws is not None else {}
 
     def __call__(self) -> SceneObservation:
         env = self.env
         failure = check_health(env)
         held = held_cube(env)
         details = {}
-        for label, cube_id in (("A", CUBE_A), ("B", CUBE_B)):
+        for cube_id, label in enumerate(env.cube_labels):
             pose = env.cube_pose(label)
             tilt = tilt_deg(pose.quat) if np.all(np.isfinite(pose.quat)) else np.nan
             details[label] = {"pos": pose.pos, "tilt_deg": tilt}
@@ -90,14 +90,9 @@ class SceneObserver:
                 failure = failure or f"{NOT_ON_TABLE}:{label}"
             else:
                 self._last[label] = cell
-        ws = env.world_state
-        obs = {
-            "cube_a": self._last.get("A"),
-            "cube_b": self._last.get("B"),
-            "gripper_full": held != NONE,
-            "temp": ws.temp if ws is not None else None,
-        }
-        return SceneObservation(obs=obs, held=held, failure=failure, details=details)
+        cells = [self._last.get(label) for label in env.cube_labels]
+        obs = planner_observation(env, cells, held, held != NONE) if env.world_state is not None else {}
+        return SceneObservation(obs=obs, held=held, cells=cells, failure=failure, details=details)
 
 
 @dataclass
@@ -106,7 +101,7 @@ class CameraReading:
 
     cells: dict[str, Cell | None]
     gripper_full: bool
-    held: str | None  # the cube the robot takes itself to hold: its fingers are closed on something after a pick
+    held: int | None  # the cube the robot takes itself to hold: its fingers are closed on something after a pick
     detection: Detection
 
     @property
@@ -141,25 +136,22 @@ class CameraObserver:
 
     def reset(self) -> None:
         ws = self.env.world_state
-        self._last = {"A": ws.a, "B": ws.b} if ws is not None else {}
+        self._last = dict(zip(self.env.cube_labels, ws.cubes, strict=True)) if ws is not None else {}
 
-    def read(self, last_picked: str | None) -> CameraReading:
+    def read(self, last_picked: int | None) -> CameraReading:
         full = gripper_holds_something(self.env)
         held = last_picked if full else None
-        det = self.detector(self.camera.frame(), labels=[x for x in ("A", "B") if x != held])
+        labels = self.env.cube_labels
+        det = self.detector(self.camera.frame(), labels=[x for i, x in enumerate(labels) if i != held])
         if det.readable:
             self._last.update(det.cells)
         return CameraReading(dict(self._last) if det.readable else {}, full, held, det)
 
     def observation(self, reading: CameraReading) -> dict:
         """The planner's observation dict from a readable ``reading``."""
-        ws = self.env.world_state
-        return {
-            "cube_a": reading.cells["A"],
-            "cube_b": reading.cells["B"],
-            "gripper_full": reading.gripper_full,
-            "temp": ws.temp,
-        }
+        cells = [reading.cells[label] for label in self.env.cube_labels]
+        held = NONE if reading.held is None else reading.held
+        return planner_observation(self.env, cells, held, reading.gripper_full)
 
 
 def build_detector(name: str, env: SwapCubes, calibration, checkpoint: str | None = None, min_confidence: float = 0.9):

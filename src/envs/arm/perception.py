@@ -91,10 +91,15 @@ class Detection:
 
 
 # HSV bands (OpenCV: hue 0-179, saturation and value 0-255) of the cubes' colours (`CUBE_RGBA`) under the scene's
-# lights: saturation about 215-230, where the faint key-cell markers of the same hues reach about 115.
+# lights: saturation about 215-230, where the faint key-cell markers of the same hues reach about 115. The hues
+# are about 20 (OpenCV units) or more apart, so that each keeps its band under the randomiser's hue shift.
 HSV_BANDS = {
     "A": [((0, 160, 50), (10, 255, 255)), ((170, 160, 50), (179, 255, 255))],  # red wraps around hue 0
-    "B": [((45, 160, 40), (85, 255, 255))],
+    "B": [((45, 160, 40), (78, 255, 255))],  # green
+    "C": [((104, 160, 40), (126, 255, 255))],  # blue
+    "D": [((20, 160, 50), (38, 255, 255))],  # yellow
+    "E": [((140, 130, 40), (162, 255, 255))],  # magenta
+    "F": [((82, 160, 40), (98, 255, 255))],  # cyan
 }
 
 
@@ -179,7 +184,7 @@ class FrameRandomizer:
         m = scene.sim.model
         self.scene, self.spread, self.model = scene, spread or Randomization(), m
         self.cam = m.camera_name2id(camera)
-        self.cubes = [m.geom_name2id(g) for obj in (scene.cube_a, scene.cube_b) for g in obj.visual_geoms]
+        self.cubes = [m.geom_name2id(g) for obj in scene.cube_objects for g in obj.visual_geoms]
         self.board = [i for i in range(m.ngeom) if (m.geom_id2name(i) or "").startswith("board_")]
         self.nominal = {
             "light_diffuse": m.light_diffuse.copy(),

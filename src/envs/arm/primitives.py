@@ -2,7 +2,7 @@
 
 pick: up to transit height, over the cube, down to 6 cm above it, down to grasp, close, lift.
 place: up, over the target (turning the held cube square to the grid), down to 6 cm, down to release, open,
-retreat. The wrist yaw is chosen so the fingers close across the direction to the other cube.
+retreat. The wrist yaw is chosen so the fingers close across the direction to the nearest other cube.
 
 Every primitive returns a `PrimitiveOutcome`; none can loop forever. Success is read from the simulator
 (robosuite's grasp check for picks, the cube's resting cell for places), never assumed. Injected failures
@@ -33,20 +33,7 @@ from src.envs.arm.motion import (
 )
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg, yaw_of
 from src.task.events import Event
-from src.task.world import (
-    CUBE_A,
-    CUBE_B,
-    END,
-    NONE,
-    NUM_ACTIONS,
-    PICK_A,
-    PICK_B,
-    PLACE,
-    Cell,
-    FailureModel,
-    WorldState,
-    place_landing,
-)
+from src.task.world import END, NONE, PLACE, Cell, FailureModel, WorldState, picked_cube, place_landing
 
 # Why a primitive failed physically (stable strings so callers can count them); injected failures are `Event`s.
 OK = "ok"
@@ -58,8 +45,9 @@ OFF_GRID = "off_grid"
 TIPPED = "tipped"
 NOT_ON_TABLE = "not_on_table"
 WRONG_CELL = "wrong_cell"
+NO_SUCH_CUBE = "no_such_cube"
 # Decisions the state does not allow: the world calls them `Event.INVALID`.
-PRECONDITION_FAILURES = (GRIPPER_FULL, GRIPPER_EMPTY, OFF_GRID)
+PRECONDITION_FAILURES = (GRIPPER_FULL, GRIPPER_EMPTY, OFF_GRID, NO_SUCH_CUBE)
 
 
 @dataclass(frozen=True)
@@ -78,8 +66,12 @@ class PrimitiveOutcome:
     cell: Cell | None = None
 
 
-def _cube_label(env: SwapCubes, cube) -> str:
-    return "A" if env.cube_object(cube) is env.cube_a else "B"
+def _nearest_other(env: SwapCubes, cube: int, xy) -> np.ndarray | None:
+    """The position of the cube other than ``cube`` nearest to ``xy`` (None with one cube)."""
+    others = [env.cube_pose(i).pos for i in range(len(env.cube_objects)) if i != cube]
+    if not others:
+        return None
+    return min(others, key=lambda pos: float(np.linalg.norm(pos[:2] - np.asarray(xy)[:2])))
 
 
 def _budget(env: SwapCubes, max_steps: int | None, seconds: float) -> int:
@@ -94,11 +86,10 @@ def _draw(rng: np.random.Generator | None, p: float) -> bool:
 
 
 def held_cube(env: SwapCubes) -> int:
-    """`CUBE_A`, `CUBE_B` or `NONE`, by robosuite's grasp check."""
-    if env.is_grasping("A"):
-        return CUBE_A
-    if env.is_grasping("B"):
-        return CUBE_B
+    """The held cube's index (the swap's `CUBE_A`, `CUBE_B`) or `NONE`, by robosuite's grasp check."""
+    for i in range(len(env.cube_objects)):
+        if env.is_grasping(i):
+            return i
     return NONE
 
 
@@ -110,13 +101,14 @@ def pick(
     rng: np.random.Generator | None = None,
     max_steps: int | None = None,
 ) -> PrimitiveOutcome:
-    """Pick ``cube`` ("A"/"B", `CUBE_A`/`CUBE_B` or the BoxObject) top-down and lift it to transit height.
+    """Pick ``cube`` (its label, its index or its BoxObject) top-down and lift it to transit height.
 
     Waypoints: up to transit height, over the cube, descend, close, lift. The gripper's yaw is aligned with
     the cube's faces first. With probability ``failure_p`` (drawn from ``rng``) the pick slips: the gripper
     opens at `SLIP_HEIGHT` during the lift and the cube drops back; the outcome is then ``(False, "pick_slip")``.
     """
-    label = _cube_label(env, cube)
+    label = env.cube_index(cube)
+    everyone = tuple(range(len(env.cube_objects)))
     drv = Driver(env, _budget(env, max_steps, PICK_BUDGET_S))
     if held_cube(env) != NONE:
         return PrimitiveOutcome(False, GRIPPER_FULL, 0)
@@ -125,7 +117,7 @@ def pick(
     table_z = env.table_top_z
     try:
         pose = env.cube_pose(label)
-        other = env.cube_pose("B" if label == "A" else "A").pos
+        other = _nearest_other(env, label, pose.pos)
         rot = grip_orientation(env, drv, yaw_of(pose.quat), pose.pos, other)
         drv.grip = -1.0
         if drv.eef_pos[2] < table_z + SAFE_HEIGHT - 0.02:  # never sweep sideways at cube height
@@ -139,7 +131,7 @@ def pick(
             drv.move(np.r_[drv.sp_pos[:2], table_z + SLIP_HEIGHT], rot, tol="transit", name="lift")
             drv.actuate(-1.0)
             drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="retreat")
-            drv.wait_for_rest(("A", "B"))
+            drv.wait_for_rest(everyone)
             return PrimitiveOutcome(False, Event.PICK_SLIP.label, drv.steps, injected=Event.PICK_SLIP, cell=start_cell)
         drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], rot, tol="transit", name="lift")
         for _ in range(3):  # a few steps at the top so that a marginal grasp shows itself before we report
@@ -174,18 +166,19 @@ def place(
     held = held_cube(env)
     if held == NONE:
         return PrimitiveOutcome(False, GRIPPER_EMPTY, 0)
-    label = "A" if held == CUBE_A else "B"
-    other = env.world_to_cell(env.cube_pose("B" if label == "A" else "A").pos)
+    others = [i for i in range(len(env.cube_objects)) if i != held]
+    cells = {i: env.world_to_cell(env.cube_pose(i).pos) for i in others}
     target, injected = cell, None
-    if failures is not None and rng is not None and other is not None and cell != other:
+    if failures is not None and rng is not None and None not in cells.values() and cell not in cells.values():
         if state is None:
             ws = env.world_state
-            a, b = env.world_to_cell(env.cube_pose("A").pos), env.world_to_cell(env.cube_pose("B").pos)
-            state = WorldState(env.grid_size, a or cell, b or cell, ws.temp, ws.a0, ws.b0)
-        state = replace(state, held=held, **({"b": other} if held == CUBE_A else {"a": other}))
+            cubes = [env.world_to_cell(env.cube_pose(i).pos) or cell for i in range(len(env.cube_objects))]
+            state = WorldState(env.grid_size, tuple(cubes), ws.starts, ws.goals, ws.temps)
+        # The held cube at the cell it was picked from, the others where they rest now.
+        state = replace(state, cubes=tuple(cells.get(i, c) for i, c in enumerate(state.cubes)), held=held)
         target, event = place_landing(state, cell, rng, failures)
         injected = None if event == Event.OK else event
-    return _place_held(env, label, env.cell_to_world(target)[:2], target, injected, max_steps)
+    return _place_held(env, held, env.cell_to_world(target)[:2], target, injected, max_steps)
 
 
 def place_at(env: SwapCubes, world_pos, *, max_steps: int | None = None) -> PrimitiveOutcome:
@@ -197,23 +190,24 @@ def place_at(env: SwapCubes, world_pos, *, max_steps: int | None = None) -> Prim
     if held == NONE:
         return PrimitiveOutcome(False, GRIPPER_EMPTY, 0)
     target_xy = np.asarray(world_pos, dtype=float)[:2]
-    return _place_held(env, "A" if held == CUBE_A else "B", target_xy, env.world_to_cell(target_xy), None, max_steps)
+    return _place_held(env, held, target_xy, env.world_to_cell(target_xy), None, max_steps)
 
 
 def _place_held(
-    env: SwapCubes, label: str, target_xy: np.ndarray, expect: Cell | None, injected: Event | None, max_steps
+    env: SwapCubes, label: int, target_xy: np.ndarray, expect: Cell | None, injected: Event | None, max_steps
 ) -> PrimitiveOutcome:
-    """Carry cube ``label`` (held) to ``target_xy`` and release it; ``expect`` is the cell it should land on."""
+    """Carry cube ``label`` (held, its index) to ``target_xy`` and release it; ``expect`` is the cell it should land
+    on."""
     drv = Driver(env, _budget(env, max_steps, PLACE_BUDGET_S))
     drv.grip = +1.0
     table_z = env.table_top_z
     try:
         # Square the held cube to the grid on the way: turning the gripper by -yaw (plus any quarter turn, the
         # cube is symmetric) does it, and `grip_orientation` picks the quarter turn that keeps the fingers
-        # clear of the other cube at the target.
+        # clear of the nearest other cube at the target.
         held_pose = env.cube_pose(label)
         face_yaw = heading(drv.eef_rot, closing_axis_local(env, drv)) - yaw_of(held_pose.quat)
-        other = env.cube_pose("B" if label == "A" else "A").pos
+        other = _nearest_other(env, label, target_xy)
         rot = grip_orientation(env, drv, face_yaw, target_xy, other)
         if drv.eef_pos[2] < table_z + SAFE_HEIGHT - 0.02:
             drv.move(np.r_[drv.sp_pos[:2], table_z + SAFE_HEIGHT], drv.sp_rot, tol="transit", name="up")
@@ -308,14 +302,15 @@ def execute_action(
     observed ``state``, from ``rng``; with no ``failures`` nothing is injected.
     """
     pick_p = failures.pick_fail_p if failures is not None else 0.0
-    if action == PICK_A:
-        return pick(env, "A", failure_p=pick_p, rng=rng)
-    if action == PICK_B:
-        return pick(env, "B", failure_p=pick_p, rng=rng)
     if action == PLACE:
         if place_cell is None:
             return PrimitiveOutcome(False, OFF_GRID, 0)
         return place(env, place_cell, failures=failures, rng=rng, state=state)
     if action == END:
         return PrimitiveOutcome(True, OK, 0)
-    raise ValueError(f"action must be one of {list(range(NUM_ACTIONS))}, got {action!r}")
+    if not isinstance(action, int | np.integer) or action < 0:
+        raise ValueError(f"action must be an action id >= 0, got {action!r}")
+    cube = int(picked_cube(action))
+    if cube >= len(env.cube_objects):  # a cube the task does not have: nothing to do, as the world says
+        return PrimitiveOutcome(False, NO_SUCH_CUBE, 0)
+    return pick(env, cube, failure_p=pick_p, rng=rng)

@@ -1,10 +1,11 @@
-"""`SwapCubes`: the swap-cubes task as a robosuite (1.5) manipulation environment.
+"""`SwapCubes`: the cubes task as a robosuite (1.5) manipulation environment.
 
-Two cubes, A (red) and B (green), rest on cells of a ``grid_size`` x ``grid_size`` grid on the table: cell
-``(x, y)`` has its centre at ``grid_origin + (x, y) * cell_size`` in world xy. A third cell, TEMP, is the
-swap's parking spot. The class follows robosuite's own ``Lift``/``Stack`` envs; defining it registers
-``"SwapCubes"`` with ``robosuite.make`` (robosuite's ``EnvMeta`` registers every ``MujocoEnv`` subclass).
-Why the default geometry (cell size, cube size, reach): docs/arm.md.
+The task's cubes (`TaskSpec`; the swap's two: A red, B green; a permute task's up to six, A to F, each its own
+colour) rest on cells of a ``grid_size`` x ``grid_size`` grid on the table: cell ``(x, y)`` has its centre at
+``grid_origin + (x, y) * cell_size`` in world xy. The TEMP cells are the parking spots. The class follows
+robosuite's own ``Lift``/``Stack`` envs; defining it registers ``"SwapCubes"`` with ``robosuite.make`` (robosuite's
+``EnvMeta`` registers every ``MujocoEnv`` subclass). Why the default geometry (cell size, cube size, reach):
+docs/arm.md.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from robosuite.utils.transform_utils import convert_quat, quat2mat
 from scipy.spatial.transform import Rotation
 
 from src.envs.base import EnvConfigError
+from src.task.spec import TaskSpec, as_spec
 from src.task.world import Cell, WorldState, sample_initial_state
 
 # Defaults, measured for the Panda (docs/arm.md).
@@ -71,7 +73,20 @@ MARKERS = {
     "marker_temp": [0.25, 0.45, 0.95, 0.3],
 }
 BOARD_CAMERA = "boardview"
-CUBE_RGBA = {"A": [0.85, 0.08, 0.08, 1.0], "B": [0.08, 0.65, 0.15, 1.0]}
+# The cubes' labels and colours, in cube order: plain saturated hues far enough apart on the hue circle for the
+# colour detector (src/envs/arm/perception.py, HSV_BANDS). The swap uses A and B.
+CUBE_LABELS = ("A", "B", "C", "D", "E", "F")
+CUBE_RGBA = {
+    "A": [0.85, 0.08, 0.08, 1.0],  # red
+    "B": [0.08, 0.65, 0.15, 1.0],  # green
+    "C": [0.10, 0.25, 0.90, 1.0],  # blue
+    "D": [0.85, 0.75, 0.05, 1.0],  # yellow
+    "E": [0.75, 0.10, 0.75, 1.0],  # magenta
+    "F": [0.05, 0.70, 0.75, 1.0],  # cyan
+}
+# A permute task's markers (faint, as the swap's): each start cell in the colour of the cube that starts there, and
+# the TEMP cells light grey (blue is cube C's colour there).
+TEMP_MARKER_RGBA = [0.8, 0.8, 0.8, 0.3]
 # The fixed camera the camera observer reads the board through (src/envs/arm/perception.py): steep, from beyond
 # the board's far side, so the arm (reaching in from the near side) hides as little of it as it can.
 PERCEPTION_CAMERA = "perceptionview"
@@ -146,8 +161,9 @@ class SwapCubes(ManipulationEnv):
         success_tol: how far (m, in xy) a cube may rest from the other's start-cell centre and still count as
             swapped; defaults to 0.4 * ``cell_size``.
         seed: seeds both robosuite's ``rng`` (robot initialisation noise) and a separate generator for the cells,
-            so the n-th `reset` lays out ``sample_initial_state(grid_size, np.random.default_rng(seed))``'s n-th
-            draw whatever else consumes ``self.rng``.
+            so the n-th `reset` lays out ``sample_initial_state(task, grid_size, np.random.default_rng(seed))``'s
+            n-th draw whatever else consumes ``self.rng``.
+        task: the `TaskSpec` (or its settings; None: the swap) whose cubes the scene holds; one cube count.
 
     Differences from robosuite's defaults, and why: ``use_camera_obs`` and ``has_offscreen_renderer`` default to
     False (the planner reads a symbolic observation); ``hard_reset`` defaults to False (the model never
@@ -196,7 +212,15 @@ class SwapCubes(ManipulationEnv):
         renderer="mjviewer",
         renderer_config=None,
         seed=None,
+        task=None,
     ):
+        self.task: TaskSpec = as_spec(task)
+        if len(self.task.n_cubes) > 1:
+            raise EnvConfigError(
+                f"task.n_cubes={list(self.task.n_cubes)} is not allowed on the arm: its scene holds one cube count; "
+                "give one number"
+            )
+        self.cube_labels = CUBE_LABELS[: self.task.n_max]
         if grid_size < 2:
             raise EnvConfigError(f"grid_size must be >= 2 to hold A, B and TEMP on distinct cells, got {grid_size}")
         if cell_size <= 2 * cube_half_size:
@@ -330,20 +354,20 @@ class SwapCubes(ManipulationEnv):
     # ------------------------------------------------------------------ robosuite hooks
 
     def reward(self, action=None):
-        """Sparse: ``reward_scale`` once the cubes are swapped (`_check_success`), else 0.
+        """Sparse: ``reward_scale`` once every cube is on its goal (`_check_success`), else 0.
 
-        With ``reward_shaping``, an unfinished swap earns ``0.9 * reward_scale`` times the mean over both cubes
-        of ``1 - tanh(10 d)``, d the xy distance (m) to the other cube's start cell, so only a finished swap
-        earns the full reward.
+        With ``reward_shaping``, an unfinished task earns ``0.9 * reward_scale`` times the mean over the cubes
+        of ``1 - tanh(10 d)``, d the xy distance (m) to the cube's goal cell, so only a finished task earns the
+        full reward.
         """
         if self._check_success():
             reward = 1.0
         elif self.reward_shaping and self.world_state is not None:
-            a_goal = self.cell_to_world(self.world_state.b0)[:2]
-            b_goal = self.cell_to_world(self.world_state.a0)[:2]
-            d_a = np.linalg.norm(self.cube_pose("A").pos[:2] - a_goal)
-            d_b = np.linalg.norm(self.cube_pose("B").pos[:2] - b_goal)
-            reward = 0.5 * float((1 - np.tanh(10 * d_a)) + (1 - np.tanh(10 * d_b))) * 0.9
+            near = [
+                1 - np.tanh(10 * np.linalg.norm(self.cube_pose(i).pos[:2] - self.cell_to_world(goal)[:2]))
+                for i, goal in enumerate(self.world_state.goals)
+            ]
+            reward = float(np.mean(near)) * 0.9
         else:
             reward = 0.0
         if self.reward_scale is not None:
@@ -351,7 +375,7 @@ class SwapCubes(ManipulationEnv):
         return reward
 
     def _load_model(self):
-        """Table arena, the robot at the table's edge, and the two cubes (placed later by `_reset_internal`)."""
+        """Table arena, the robot at the table's edge, and the task's cubes (placed later by `_reset_internal`)."""
         super()._load_model()
 
         robot_model = self.robots[0].robot_model
@@ -386,14 +410,32 @@ class SwapCubes(ManipulationEnv):
         # Plain saturated colours, not robosuite's wood textures (whose green is half as saturated as the faint
         # markers): what the camera observer's colour detector separates from the board (docs/perception.md).
         h = [self.cube_half_size] * 3
-        self.cube_a = BoxObject(name="cubeA", size_min=h, size_max=h, rgba=CUBE_RGBA["A"])
-        self.cube_b = BoxObject(name="cubeB", size_min=h, size_max=h, rgba=CUBE_RGBA["B"])
+        self.cube_objects = [
+            BoxObject(name=f"cube{label}", size_min=h, size_max=h, rgba=CUBE_RGBA[label]) for label in self.cube_labels
+        ]
 
         self.model = ManipulationTask(
             mujoco_arena=mujoco_arena,
             mujoco_robots=[robot.robot_model for robot in self.robots],
-            mujoco_objects=[self.cube_a, self.cube_b],
+            mujoco_objects=list(self.cube_objects),
         )
+
+    @property
+    def cube_a(self) -> BoxObject:
+        return self.cube_objects[0]
+
+    @property
+    def cube_b(self) -> BoxObject:
+        return self.cube_objects[1]
+
+    @property
+    def markers(self) -> dict[str, list[float]]:
+        """The drawn key-cell markers, by geom name: the swap's three (A's start, B's start, TEMP), or a permute
+        task's start cells (in the colour of the cube starting there) and TEMP cells."""
+        if self.task.is_swap:
+            return MARKERS
+        starts = {f"marker_start{i}": [*CUBE_RGBA[label][:3], 0.3] for i, label in enumerate(self.cube_labels)}
+        return {**starts, **{f"marker_temp{j}": TEMP_MARKER_RGBA for j in range(self.task.n_temps)}}
 
     def _draw_board(self, arena: TableArena) -> None:
         """The 10x10 chessboard on the table, markers for A's start, B's start and TEMP, and a camera that frames
@@ -416,7 +458,7 @@ class SwapCubes(ManipulationEnv):
                         group=1,
                     )
                 )
-        for name, rgba in MARKERS.items():
+        for name, rgba in self.markers.items():
             arena.worldbody.append(
                 new_geom(
                     name=name,
@@ -443,15 +485,15 @@ class SwapCubes(ManipulationEnv):
         )
 
     def mark_key_cells(self, state: WorldState) -> None:
-        """Move the drawn markers of A's start, B's start and TEMP to ``state``'s cells."""
-        for name, cell in (("marker_a0", state.a0), ("marker_b0", state.b0), ("marker_temp", state.temp)):
+        """Move the drawn markers of the start cells and the TEMP cells to ``state``'s cells."""
+        cells = (state.a0, state.b0, state.temp) if self.task.is_swap else (*state.starts, *state.temps)
+        for name, cell in zip(self.markers, cells, strict=True):
             gid = self.sim.model.geom_name2id(name)
             self.sim.model.geom_pos[gid][:2] = self.cell_to_world(cell)[:2]
 
     def _setup_references(self):
         super()._setup_references()
-        self.cube_a_body_id = self.sim.model.body_name2id(self.cube_a.root_body)
-        self.cube_b_body_id = self.sim.model.body_name2id(self.cube_b.root_body)
+        self.cube_body_ids = [self.sim.model.body_name2id(obj.root_body) for obj in self.cube_objects]
 
     def _setup_observables(self):
         """Cube poses and gripper-to-cube vectors, as in ``Stack`` (names: ``cube_a_pos``, ``cube_a_quat``, ...)."""
@@ -459,47 +501,46 @@ class SwapCubes(ManipulationEnv):
         if not self.use_object_obs:
             return observables
         modality = "object"
-
-        @sensor(modality=modality)
-        def cube_a_pos(obs_cache):
-            return np.array(self.sim.data.body_xpos[self.cube_a_body_id])
-
-        @sensor(modality=modality)
-        def cube_a_quat(obs_cache):
-            return convert_quat(np.array(self.sim.data.body_xquat[self.cube_a_body_id]), to="xyzw")
-
-        @sensor(modality=modality)
-        def cube_b_pos(obs_cache):
-            return np.array(self.sim.data.body_xpos[self.cube_b_body_id])
-
-        @sensor(modality=modality)
-        def cube_b_quat(obs_cache):
-            return convert_quat(np.array(self.sim.data.body_xquat[self.cube_b_body_id]), to="xyzw")
-
-        sensors = [cube_a_pos, cube_a_quat, cube_b_pos, cube_b_quat]
+        sensors, cubes = [], []
+        for i, label in enumerate(self.cube_labels):
+            cube = f"cube_{label.lower()}"
+            cubes.append(cube)
+            sensors += self._cube_sensors(i, cube, modality)
         arm_prefixes = self._get_arm_prefixes(self.robots[0], include_robot_name=False)
         full_prefixes = self._get_arm_prefixes(self.robots[0])
         sensors += [
             self._get_obj_eef_sensor(full_pf, f"{cube}_pos", f"{arm_pf}gripper_to_{cube}", modality)
             for arm_pf, full_pf in zip(arm_prefixes, full_prefixes, strict=True)
-            for cube in ("cube_a", "cube_b")
+            for cube in cubes
         ]
         for s in sensors:
             observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
         return observables
 
+    def _cube_sensors(self, i: int, cube: str, modality: str) -> list:
+        """The position and orientation sensors of cube ``i``, named ``<cube>_pos`` and ``<cube>_quat``."""
+
+        def pos(obs_cache):
+            return np.array(self.sim.data.body_xpos[self.cube_body_ids[i]])
+
+        def quat(obs_cache):
+            return convert_quat(np.array(self.sim.data.body_xquat[self.cube_body_ids[i]]), to="xyzw")
+
+        pos.__name__, quat.__name__ = f"{cube}_pos", f"{cube}_quat"
+        return [sensor(modality=modality)(pos), sensor(modality=modality)(quat)]
+
     def _reset_internal(self):
-        """Reset the robot, draw (or take the requested) A/B/TEMP cells and put the cubes on them, at rest."""
+        """Reset the robot, draw (or take the requested) cells and put the cubes on them, at rest."""
         super()._reset_internal()
         if self.deterministic_reset:  # restoring from an xml/state: the cube poses come with it
             return
         if self._requested_state is not None:
             state, self._requested_state = self._requested_state, None
         else:
-            state = sample_initial_state(self.grid_size, self._cell_rng)
+            state = sample_initial_state(self.task, self.grid_size, self._cell_rng)
         self.world_state = state
         self.mark_key_cells(state)
-        for obj, cell in ((self.cube_a, state.a), (self.cube_b, state.b)):
+        for obj, cell in zip(self.cube_objects, state.cubes, strict=True):
             self._put_cube(obj, cell)
         # The primitives choose wrist yaws relative to the reset pose, so their turns do not accumulate over an
         # episode towards the wrist's joint limit (`grip_orientation`); forward() makes the site pose reflect
@@ -509,13 +550,24 @@ class SwapCubes(ManipulationEnv):
         self.home_eef_rot = np.array(self.sim.data.site_xmat[self.robots[0].eef_site_id[arm]]).reshape(3, 3)
 
     def reset_to(self, a: Cell, b: Cell, temp: Cell):
-        """Reset with chosen cells instead of a random draw (tests, replays); does not consume the cell rng."""
-        cells = (tuple(a), tuple(b), tuple(temp))
-        if len(set(cells)) != 3 or not all(0 <= c < self.grid_size for cell in cells for c in cell):
-            raise ValueError(f"a, b, temp must be distinct cells of a {self.grid_size}-grid, got {cells}")
-        self._requested_state = WorldState(
-            grid_size=self.grid_size, a=cells[0], b=cells[1], temp=cells[2], a0=cells[0], b0=cells[1]
-        )
+        """The swap's `reset_to_state`: A on ``a``, B on ``b``, TEMP on ``temp``."""
+        a, b, temp = tuple(a), tuple(b), tuple(temp)
+        return self.reset_to_state(WorldState.swap(self.grid_size, a, b, temp, a, b))
+
+    def reset_to_state(self, state: WorldState):
+        """Reset with a chosen start (every cube on its start cell) instead of a random draw (tests, replays);
+        does not consume the cell rng."""
+        cells = [*state.starts, *state.temps]
+        if (
+            len(set(cells)) != len(cells)
+            or state.n != len(self.cube_objects)
+            or not all(0 <= c < self.grid_size for cell in cells for c in cell)
+        ):
+            raise ValueError(
+                f"a start must put {len(self.cube_objects)} cubes and the TEMP cells on distinct cells of a "
+                f"{self.grid_size}-grid, got {cells}"
+            )
+        self._requested_state = WorldState(self.grid_size, state.starts, state.starts, state.goals, state.temps)
         return self.reset()
 
     # ------------------------------------------------------------------ task state
@@ -532,19 +584,23 @@ class SwapCubes(ManipulationEnv):
     def temp(self) -> Cell:
         return self.world_state.temp
 
-    def cube_object(self, cube) -> BoxObject:
-        """The BoxObject for ``cube``: "A"/"B" (any case), `src.task.world.CUBE_A`/``CUBE_B``, or the object."""
+    def cube_index(self, cube) -> int:
+        """The index of ``cube``: its label ("A", "b", ...), its index, or its BoxObject."""
         if isinstance(cube, BoxObject):
-            return cube
-        if cube in ("A", "a", 0):
-            return self.cube_a
-        if cube in ("B", "b", 1):
-            return self.cube_b
-        raise ValueError(f"cube must be 'A', 'B', CUBE_A, CUBE_B or a BoxObject, got {cube!r}")
+            return self.cube_objects.index(cube)
+        if isinstance(cube, str) and cube.upper() in self.cube_labels:
+            return self.cube_labels.index(cube.upper())
+        if isinstance(cube, int | np.integer) and 0 <= cube < len(self.cube_objects):
+            return int(cube)
+        raise ValueError(f"cube must be one of {list(self.cube_labels)}, an index or a BoxObject, got {cube!r}")
+
+    def cube_object(self, cube) -> BoxObject:
+        """The BoxObject for ``cube``: its label (any case), its index (`src.task.world.CUBE_A`, ...) or the object."""
+        return self.cube_objects[self.cube_index(cube)]
 
     def cube_pose(self, cube) -> CubePose:
-        obj = self.cube_object(cube)
-        body = self.cube_a_body_id if obj is self.cube_a else self.cube_b_body_id
+        i = self.cube_index(cube)
+        obj, body = self.cube_objects[i], self.cube_body_ids[i]
         qvel = np.array(self.sim.data.get_joint_qvel(obj.joints[0]))
         return CubePose(
             pos=np.array(self.sim.data.body_xpos[body]),
@@ -568,8 +624,8 @@ class SwapCubes(ManipulationEnv):
             and not self.is_grasping(cube)
         )
 
-    def is_swapped(self) -> bool:
-        """Both cubes rest within ``success_tol`` (xy) of the other's start cell."""
+    def is_solved(self) -> bool:
+        """Every cube rests within ``success_tol`` (xy) of its goal cell (the swap: the other's start cell)."""
         return self._check_success()
 
     def move_cube(self, cube, cell: Cell, offset=(0.0, 0.0), yaw_deg: float = 0.0) -> None:
@@ -597,10 +653,10 @@ class SwapCubes(ManipulationEnv):
         self.sim.data.set_joint_qvel(obj.joints[0], np.zeros(6))
 
     def _check_success(self):
-        """robosuite's success hook: see `is_swapped`."""
+        """robosuite's success hook: see `is_solved`."""
         if self.world_state is None:
             return False
-        for cube, goal in (("A", self.world_state.b0), ("B", self.world_state.a0)):
+        for cube, goal in enumerate(self.world_state.goals):
             if not self.cube_resting(cube):
                 return False
             if np.linalg.norm(self.cube_pose(cube).pos[:2] - self.cell_to_world(goal)[:2]) > self.success_tol:
