@@ -216,7 +216,7 @@ with PDDLReplanner() as planner:
 
 @pytest.mark.slow
 def test_same_plans_in_every_process():
-    """pyperplan grounds through sets of names; the replanner must not inherit PYTHONHASHSEED's order."""
+    """Fast Downward is a program of its own: the plans do not depend on the Python process's hash seed."""
     import os
     import subprocess
     import sys
