@@ -1,6 +1,8 @@
 # Closed-loop evaluation: `python evaluate.py checkpoint=<path or runs:/<run_id>> [env=robosuite] [overrides]`.
 defaults:
   - _self_
+  # The task the episodes are of: none (the checkpoint's own), or task=swap / task=permute task.n_cubes=N ...
+  - task: null
   - eval/failures: train
   - env: grid
   - logger: mlflow
@@ -21,7 +23,8 @@ eval:
   pick_fail_p: null
   place_fail_p: null
   disturb_p: 0.0
-  max_steps: 100
+  # Decisions an episode may take; null: the task's budget (100 for the swap, 50 per cube for a permute task).
+  max_steps: null
   seed: 0
   # Processes for the episodes, each with its own env; results do not depend on it. null: every core this
   # process may use on the arm (its CPU affinity: a SLURM allocation, taskset), one on the grid (its episodes

@@ -138,7 +138,7 @@ def test_a_checkpoint_of_a_newer_format_is_refused_with_one_line(tiny_checkpoint
     from src.models.spec import CHECKPOINT_FORMAT, SPEC_KEY
 
     ckpt = torch.load(tiny_checkpoint, map_location="cpu", weights_only=True)
-    assert ckpt[SPEC_KEY]["format"] == CHECKPOINT_FORMAT
+    assert ckpt[SPEC_KEY]["format"] == 1, "a swap checkpoint keeps the first format"
     ckpt[SPEC_KEY]["format"] = CHECKPOINT_FORMAT + 1
     newer = tmp_path / "newer.ckpt"
     torch.save(ckpt, newer)

@@ -15,9 +15,7 @@ from src.task.world import failure_model
 from tests.helpers import REPO, compose_train
 
 RECORD = json.loads((REPO / "tests" / "golden" / "swap_task.json").read_text())
-WIDE_PEOPLE = dict(
-    disturb_p=0.1, misplace_radius=2, misplace_onto_special=True, carry_drop_p=0.05, disturb_goal_p=0.1
-)
+WIDE_PEOPLE = dict(disturb_p=0.1, misplace_radius=2, misplace_onto_special=True, carry_drop_p=0.05, disturb_goal_p=0.1)
 # (generator, failure model, episodes, length window) per recorded setting.
 SETTINGS = {
     "paper": ("reference", failure_model(0.2), 400, (7, 30)),

@@ -230,7 +230,16 @@ class CubesEncoder(Encoder):
         return [] if report is None else [F.one_hot(report.long(), len(REPORTS)).to(like.dtype)]
 
     def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
-        return self.encode(torch.tensor(obs, dtype=torch.long)).numpy()
+        """One row, in NumPy (the planner's hot path): `encode`'s values."""
+        raise NotImplementedError
+
+    def _one(self, obs: tuple[int, ...]):
+        """(layout, the row's base values, the report's one-hot or none)."""
+        base = obs[:-1] if self.failure_signal else obs
+        report = np.zeros(len(REPORTS) if self.failure_signal else 0, dtype=np.float32)
+        if self.failure_signal:
+            report[obs[-1]] = 1.0
+        return self.layout(len(base)), base, report
 
     def config(self) -> dict:
         extra = {"failure_signal": True} if self.failure_signal else {}
@@ -264,6 +273,23 @@ class SlotsEncoder(CubesEncoder):
         held_hot = (F.one_hot(held.clamp(min=0), k) * (held >= 0).unsqueeze(-1)).float()
         temps = _one_hot_cells(base[..., layout.temp_column(0) : layout.goal_column(0)], g)
         return torch.cat([per_slot, held_hot, temps, *self._report(report, per_slot)], dim=-1)
+
+    def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
+        layout, base, report = self._one(obs)
+        g, k = self.grid_size, self.slots
+        slots = np.zeros((k, 4 * g + 1), dtype=np.float32)
+        goals = layout.goal_column(0)
+        for i in range(k):
+            if base[2 * i] >= 0:
+                slots[
+                    i, [base[2 * i], g + base[2 * i + 1], 2 * g + base[goals + 2 * i], 3 * g + base[goals + 2 * i + 1]]
+                ] = 1
+                slots[i, -1] = 1
+        held = np.zeros(k, dtype=np.float32)
+        if base[layout.held_column] >= 0:
+            held[base[layout.held_column]] = 1
+        temps = _one_hot_cells_np(base[layout.temp_column(0) : goals], g)
+        return np.concatenate([slots.ravel(), held, temps, report])
 
 
 class SetEncoder(CubesEncoder):
@@ -302,6 +328,22 @@ class SetEncoder(CubesEncoder):
         temps = _one_hot_cells(base[..., layout.temp_column(0) : layout.goal_column(0)], g)
         reports = self._report(report, tokens) or [torch.zeros((*temps.shape[:-1], len(REPORTS)), device=base.device)]
         return torch.cat([tokens, temps, *reports], dim=-1)
+
+    def encode_one(self, obs: tuple[int, ...]) -> np.ndarray:
+        layout, base, report = self._one(obs)
+        g, k = self.grid_size, layout.slots
+        tokens = np.zeros((k, self.token_size), dtype=np.float32)
+        goals, held = layout.goal_column(0), base[layout.held_column]
+        for i in range(k):
+            if base[2 * i] >= 0:
+                tokens[
+                    i, [base[2 * i], g + base[2 * i + 1], 2 * g + base[goals + 2 * i], 3 * g + base[goals + 2 * i + 1]]
+                ] = 1
+                tokens[i, -1] = 1
+        if held >= 0:
+            tokens[held, -2] = 1
+        temps = _one_hot_cells_np(base[layout.temp_column(0) : goals], g)
+        return np.concatenate([tokens.ravel(), temps, report if len(report) else np.zeros(len(REPORTS), np.float32)])
 
 
 ENCODERS = {cls.name: cls for cls in (DiscreteEncoder, ContinuousEncoder, SlotsEncoder, SetEncoder)}

@@ -12,9 +12,25 @@ from src.envs.arm.settings import check_observer
 from src.envs.base import EnvConfigError
 from src.policies.baselines import BASELINES
 from src.policies.checkpoint_path import CheckpointError, local_checkpoint
+from src.task.spec import TaskError, as_spec
 
 DEVICES = ("auto", "cpu", "cuda")
+MAX_GRID = 256  # no grid is bigger (the training checks): what a task is checked against before the checkpoint's
 NOT_POLICY_KEYS = ("condition", "sweeps", "mlflow_run_id")  # summary.json's other top-level keys
+
+
+def check_task_settings(cfg: DictConfig) -> None:
+    """The ``task`` node, where the command line names one, as far as it can be checked without the checkpoint's
+    grid (which `src.evaluation.run.eval_task` checks it against)."""
+    node = cfg.get("task")
+    if node is None:
+        return
+    if not isinstance(node, DictConfig):
+        raise ConfigError(f"task={node!r} is not allowed; choose task=swap or task=permute")
+    try:
+        as_spec(node).check(grid_size=MAX_GRID)
+    except (TaskError, TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
 
 
 def check_eval_config(cfg: DictConfig) -> None:
@@ -25,8 +41,10 @@ def check_eval_config(cfg: DictConfig) -> None:
     for key in ("failure_p", "pick_fail_p", "place_fail_p", "disturb_p"):
         check_prob(cfg, f"eval.{key}")
     check_failure_shape(cfg, "eval.failures")
-    for key in ("episodes", "max_steps"):
-        check_int(cfg, f"eval.{key}", 1)
+    check_int(cfg, "eval.episodes", 1)
+    if e.get("max_steps") is not None:
+        check_int(cfg, "eval.max_steps", 1, " (or null: the task's budget)")
+    check_task_settings(cfg)
     check_int(cfg, "eval.seed", 0)
     if cfg.get("threads") is not None:
         check_int(cfg, "threads", 1, " (or null: every core this process may use)")

@@ -39,20 +39,15 @@ from src.task.observation import validate_cubes_observation, validate_observatio
 from src.task.spec import MAX_CUBES, MIN_CUBES, ObsLayout, TaskSpec
 
 
-class SingleStep:
-    """One recurrent step of a `RecurrentNet` in NumPy, for online decisions.
+class RecurrentCore:
+    """A stacked ``nn.LSTM`` / ``nn.GRU`` stepped one input at a time in NumPy, in float32 like the network.
 
-    A single observation through ``nn.LSTM`` costs hundreds of microseconds of framework overhead
-    on CPU; the same arithmetic on the extracted weights costs tens. The math is the PyTorch cell's,
-    in float32 like the network, so decisions match a full forward pass. Per layer, input and recurrent weights are
-    stacked into one matrix (one matvec on [x; h]) and LSTM gate rows are reordered to (i, f, o, g)
-    so that one sigmoid covers three gates. State: a list of (h, c) per layer (LSTM) or h (GRU).
-    """
+    Per layer, input and recurrent weights are stacked into one matrix (one matvec on [x; h]) and LSTM gate rows are
+    reordered to (i, f, o, g) so that one sigmoid covers three gates. State: a list of (h, c) per layer (LSTM) or h
+    (GRU)."""
 
-    def __init__(self, net: RecurrentNet):
-        rnn = net.rnn
-        self.cell, self.hidden = net.cell, rnn.hidden_size
-        self.arg_head, self.grid_size = getattr(net, "arg_head", "classification"), net.grid_size
+    def __init__(self, rnn, cell: str):
+        self.cell, self.hidden = cell, rnn.hidden_size
         h = self.hidden
         self.layers = []
         for k in range(rnn.num_layers):
@@ -60,33 +55,18 @@ class SingleStep:
                 getattr(rnn, f"{name}_l{k}").detach().float().numpy()
                 for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
             )
-            if self.cell == "lstm":
+            if cell == "lstm":
                 order = np.r_[0 : 2 * h, 3 * h : 4 * h, 2 * h : 3 * h]  # i, f, g, o -> i, f, o, g
                 self.layers.append((np.hstack([w_ih, w_hh])[order], (b_ih + b_hh)[order]))
             else:
                 self.layers.append((w_ih, w_hh, b_ih, b_hh))
-        heads = (net.action_head, net.x_head, net.y_head)
-        self.heads = torch.cat([m.weight for m in heads]).detach().float().numpy()
-        self.heads_b = torch.cat([m.bias for m in heads]).detach().float().numpy()
-        self.splits = np.cumsum([m.out_features for m in heads[:2]])
-
-    def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
-        """The place heads' raw outputs as a cell: the argmax of each, or (regression) the nearest cell to
-        the sigmoid of each, as `RecurrentNet.place_cells` decodes them."""
-        if self.arg_head == "classification":
-            return int(x_out.argmax()), int(y_out.argmax())
-        top = self.grid_size - 1
-        # float32 sigmoid and round-half-to-even, as torch.sigmoid and torch.round in the network.
-        values = (np.float32(1.0) / (np.float32(1.0) + np.exp(-np.concatenate([x_out, y_out])))) * np.float32(top)
-        x, y = np.clip(np.round(values), 0, top).astype(int)
-        return int(x), int(y)
 
     def initial_state(self):
         zeros = np.zeros(self.hidden, dtype=np.float32)
         return [(zeros, zeros) if self.cell == "lstm" else zeros for _ in self.layers]
 
-    def __call__(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
-        """x: [input_size] -> ([action, x, y] head outputs before any sigmoid, new state)."""
+    def __call__(self, x: np.ndarray, state) -> tuple[np.ndarray, list]:
+        """x: [input] -> (the last layer's output [hidden], new state)."""
         h3 = 3 * self.hidden
         new_state = []
         for layer, s in zip(self.layers, state, strict=True):
@@ -106,33 +86,147 @@ class SingleStep:
                 n = np.tanh(gi[2 * hh :] + rz[:hh] * gh[2 * hh :])
                 x = (1.0 - rz[hh:]) * n + rz[hh:] * s
                 new_state.append(x)
-        logits = self.heads @ x + self.heads_b
+        return x, new_state
+
+
+def _weights(module) -> tuple[np.ndarray, np.ndarray]:
+    return module.weight.detach().float().numpy(), module.bias.detach().float().numpy()
+
+
+class SingleStep:
+    """One recurrent step of a `RecurrentNet` in NumPy, for online decisions.
+
+    A single observation through ``nn.LSTM`` costs hundreds of microseconds of framework overhead
+    on CPU; the same arithmetic on the extracted weights costs tens. The math is the PyTorch cell's
+    (`RecurrentCore`), in float32 like the network, so decisions match a full forward pass.
+    """
+
+    def __init__(self, net: RecurrentNet):
+        self.core = RecurrentCore(net.rnn, net.cell)
+        self.arg_head, self.grid_size = getattr(net, "arg_head", "classification"), net.grid_size
+        heads = (net.action_head, net.x_head, net.y_head)
+        self.heads = torch.cat([m.weight for m in heads]).detach().float().numpy()
+        self.heads_b = torch.cat([m.bias for m in heads]).detach().float().numpy()
+        self.splits = np.cumsum([m.out_features for m in heads[:2]])
+
+    def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
+        """The place heads' raw outputs as a cell: the argmax of each, or (regression) the nearest cell to
+        the sigmoid of each, as `RecurrentNet.place_cells` decodes them."""
+        if self.arg_head == "classification":
+            return int(x_out.argmax()), int(y_out.argmax())
+        top = self.grid_size - 1
+        # float32 sigmoid and round-half-to-even, as torch.sigmoid and torch.round in the network.
+        values = (np.float32(1.0) / (np.float32(1.0) + np.exp(-np.concatenate([x_out, y_out])))) * np.float32(top)
+        x, y = np.clip(np.round(values), 0, top).astype(int)
+        return int(x), int(y)
+
+    def initial_state(self):
+        return self.core.initial_state()
+
+    def __call__(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
+        """x: [input_size] -> ([action, x, y] head outputs before any sigmoid, new state)."""
+        h, new_state = self.core(x, state)
+        logits = self.heads @ h + self.heads_b
         return np.split(logits, self.splits), new_state
 
 
-class TorchStep:
-    """One step of a `SetRecurrentNet` through torch (``inference_mode``), with `SingleStep`'s interface."""
+def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
+    mean = x.mean(-1, keepdims=True)
+    var = ((x - mean) ** 2).mean(-1, keepdims=True)
+    return (x - mean) / np.sqrt(var + np.float32(eps)) * w + b
+
+
+def _log_softmax(x: np.ndarray) -> np.ndarray:
+    top = x.max()
+    return x - top - np.log(np.exp(x - top).sum())
+
+
+class SetStep:
+    """One step of a `SetRecurrentNet` in NumPy: the set encoder (pre-norm self-attention layers, as
+    ``nn.TransformerEncoderLayer(norm_first=True)`` computes them), the `RecurrentCore` and the heads, in float32
+    like the network, so that decisions match a full forward pass (tests/test_cubes_planner.py)."""
 
     def __init__(self, net: SetRecurrentNet):
-        self.net = net
+        self.sizes = (net.token_size, net.global_size, net.d_model, net.grid_size, net.n_temps)
+        self.token = _weights(net.token_embed)
+        self.glob = _weights(net.global_embed)
+        self.layers = []
+        for layer in net.encoder.layers:
+            attn = layer.self_attn
+            self.layers.append(
+                {
+                    "heads": attn.num_heads,
+                    "norm1": (*_weights(layer.norm1), layer.norm1.eps),
+                    "norm2": (*_weights(layer.norm2), layer.norm2.eps),
+                    "in": (attn.in_proj_weight.detach().float().numpy(), attn.in_proj_bias.detach().float().numpy()),
+                    "out": _weights(attn.out_proj),
+                    "ff1": _weights(layer.linear1),
+                    "ff2": _weights(layer.linear2),
+                }
+            )
+        self.core = RecurrentCore(net.rnn, net.cell)
+        self.kind, self.query, self.key, self.target = (
+            _weights(m) for m in (net.kind_head, net.query, net.key, net.target_head)
+        )
 
     def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
         return int(x_out.argmax()), int(y_out.argmax())
 
     def initial_state(self):
-        return None
+        return self.core.initial_state()
 
-    def __call__(self, x: np.ndarray, state):
-        with torch.inference_mode():
-            action, px, py, state = self.net(torch.from_numpy(x).view(1, 1, -1), state)
-        return [action[0, 0].numpy(), px[0, 0].numpy(), py[0, 0].numpy()], state
+    @staticmethod
+    def _attend(seq: np.ndarray, allowed: np.ndarray, layer: dict) -> np.ndarray:
+        n, d = seq.shape
+        heads = layer["heads"]
+        w, b = layer["in"]
+        q, k, v = np.split(seq @ w.T + b, 3, axis=-1)
+        hd = d // heads
+        q, k, v = (m.reshape(n, heads, hd).transpose(1, 0, 2) for m in (q, k, v))
+        scores = q @ k.transpose(0, 2, 1) / np.float32(np.sqrt(hd))
+        scores = np.where(allowed[None, None, :], scores, -np.inf)
+        scores = np.exp(scores - scores.max(-1, keepdims=True))
+        mixed = (scores / scores.sum(-1, keepdims=True)) @ v  # [heads, n, hd]
+        wo, bo = layer["out"]
+        return mixed.transpose(1, 0, 2).reshape(n, d) @ wo.T + bo
+
+    def __call__(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
+        """x: [K tokens + global values] -> ([action log-probs, px, py], new state)."""
+        token_size, global_size, d, g, n_temps = self.sizes
+        k = (len(x) - global_size) // token_size
+        tokens, glob = x[: k * token_size].reshape(k, token_size), x[k * token_size :]
+        present, held = tokens[:, -1] > 0.5, tokens[:, -2]
+        seq = np.vstack([glob @ self.glob[0].T + self.glob[1], tokens @ self.token[0].T + self.token[1]])
+        allowed = np.concatenate([[True], present])
+        for layer in self.layers:
+            seq = seq + self._attend(_layer_norm(seq, *layer["norm1"]), allowed, layer)
+            hidden = np.maximum(_layer_norm(seq, *layer["norm2"]) @ layer["ff1"][0].T + layer["ff1"][1], 0)
+            seq = seq + hidden @ layer["ff2"][0].T + layer["ff2"][1]
+        cubes = seq[1:] * present[:, None]
+        mean = cubes.sum(0) / np.float32(max(int(present.sum()), 1))
+        h, new_state = self.core(np.concatenate([seq[0], (cubes * held[:, None]).sum(0), mean]), state)
+        kind = _log_softmax(self.kind[0] @ h + self.kind[1])
+        query = self.query[0] @ h + self.query[1]
+        scores = (cubes @ self.key[0].T + self.key[1]) @ query / np.float32(np.sqrt(d))
+        pointer = np.full(k, -np.inf, dtype=np.float32)
+        pointer[present] = _log_softmax(scores[present])
+        ids = np.full(k + 2, -np.inf, dtype=np.float32)
+        picks = kind[0] + pointer
+        ids[:2], ids[4:] = picks[:2], picks[2:]
+        ids[world.PLACE], ids[world.END] = kind[1], kind[2]
+        choice = np.exp(_log_softmax(self.target[0] @ h + self.target[1]))
+        held_goal = (tokens[:, 2 * g : 4 * g] * held[:, None]).sum(0)
+        targets = np.vstack([held_goal, glob[: 2 * g * n_temps].reshape(n_temps, 2 * g)])
+        cells = choice @ targets
+        px, py = (np.log(np.maximum(cells[i * g : (i + 1) * g], np.float32(1e-12))) for i in (0, 1))
+        return [ids, px, py], new_state
 
 
 class Planner:
     """A trained network as an online planner (one episode at a time).
 
     ``net`` maps [B, T, input_size] to three heads and a recurrent state; ``encoder`` maps an observation's
-    integers to the network input. `act` runs one step through `SingleStep` (`TorchStep` for the set network).
+    integers to the network input. `act` runs one step through `SingleStep` (`SetStep` for the set network).
     ``task`` is the task it was trained on (`TaskSpec`; a checkpoint that records none is the swap's).
     """
 
@@ -142,7 +236,7 @@ class Planner:
         self.grid_size = encoder.grid_size
         self.metadata = metadata or {}
         self.task = task or TaskSpec()
-        self._step = TorchStep(self.net) if isinstance(net, SetRecurrentNet) else SingleStep(self.net)
+        self._step = SetStep(self.net) if isinstance(net, SetRecurrentNet) else SingleStep(self.net)
         self.reset()
 
     @property
