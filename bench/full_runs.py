@@ -66,7 +66,7 @@ def recipe_rows(record: Recorder, group: str, experiments: tuple[str, ...]) -> N
             closed_loop_rows(record, group, exp, f"runs:/{run_id}", tracking_uri)
 
 
-# The closed-loop conditions a recipe is scored on (issue 25): the paper's failure model, and the held-out
+# The closed-loop conditions a recipe is scored on: the paper's failure model, and the held-out
 # profiles of eval/failures, each as `evaluate.py` overrides.
 CONDITIONS = (
     ("paper model, failure_p 0.2", ["eval/failures=paper", "eval.failure_p=0.2"], "goal >= 0.999"),

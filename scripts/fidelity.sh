@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The runs behind docs/fidelity.md (issue 14): every number there comes from this script's MLflow runs.
+# The runs behind docs/fidelity.md: every number there comes from this script's MLflow runs.
 #   bash scripts/fidelity.sh fast        # the fast-recipe table (minutes)
 #   bash scripts/fidelity.sh paper       # the paper-recipe table (about 10 min per run on one core)
 #   bash scripts/fidelity.sh seeds       # experiment=paper vs experiment=paper_keras, seeds 0-2

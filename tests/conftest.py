@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from src.config.resolvers import register_resolvers
-from tests.helpers import compose_train
+from tests.helpers import TINY_PERMUTE, compose_train
 
 register_resolvers()
 
@@ -103,6 +103,16 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("tiny_ckpt")
     cfg = compose_train(["debug=tiny", "~logger", "test=false"], tmp)
     run_training(cfg)
+    return tmp / "out" / "checkpoints" / "best.ckpt"
+
+
+@pytest.fixture(scope="session")
+def tiny_permute_checkpoint(tmp_path_factory) -> Path:
+    """A real checkpoint of a permute task from a 2-epoch train.py run (tiny data), shared by the N-cube tests."""
+    from src.training.run import run_training
+
+    tmp = tmp_path_factory.mktemp("tiny_permute")
+    run_training(compose_train([*TINY_PERMUTE, "logger.system_metrics=false", "test=false"], tmp))
     return tmp / "out" / "checkpoints" / "best.ckpt"
 
 

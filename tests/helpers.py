@@ -93,6 +93,12 @@ def small_training_setup(tmp_path: Path, overrides: list[str]):
     return cfg, module, dm
 
 
+# A permute task's tiny training run: the set network on 2 to 3 cubes, robust's widened failures.
+TINY_PERMUTE = ["experiment=permute", "debug=tiny", "task.n_cubes=[2,3]", "data.n_train=64", "data.n_val=16",
+                "data.n_test=16", "data.n_long=8", "data.batch_size=16", "model.net.d_model=16", "model.net.heads=2",
+                "callbacks.grid_rollout.episodes=20", "callbacks.progress_bar=null", "threads=1"]  # fmt: skip
+
+
 # ---- the entry points as commands -----------------------------------------------------------------------------
 
 # The small training run of the process tests: its command line (`train_args`) and, without the interpreter and

@@ -1,4 +1,4 @@
-"""The paper's variants (issue 14): regressed place arguments, the Keras-faithful recipe."""
+"""The paper's variants: regressed place arguments, the Keras-faithful recipe."""
 
 from __future__ import annotations
 

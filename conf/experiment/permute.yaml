@@ -29,6 +29,8 @@ data:
   long_min_len: 81
   long_max_len: 200
   generator: batched
+  # Lengths spread from 7 to 80 steps: batches of similar lengths spend little on padding.
+  length_buckets: true
 model:
   optimizer:
     lr: 0.003
@@ -39,8 +41,9 @@ trainer:
   max_epochs: 20
 callbacks:
   grid_rollout:
+    # At the training failure rate, so that epochs whose 2,000 episodes all succeed at 0.2 still differ.
     episodes: 2000
-    failure_p: 0.2
+    failure_p: 0.3
     max_steps: 200
 logger:
   run_name: permute

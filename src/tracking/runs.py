@@ -161,7 +161,7 @@ class SigtermInterrupts:
 
     The raise can be lost: the handler runs at the next bytecode, which may be Python code called from C code that
     clears whatever error it meets (NumPy's lookup of an operand's special methods, as in ``array == IntEnum``, lost
-    most of 2,000 in a tight loop: docs/testing.md, sixteenth round). So the loops call `check` between their units
+    most of 2,000 in a tight loop). So the loops call `check` between their units
     of work, and a lost SIGTERM stops there."""
 
     deferred = False

@@ -160,7 +160,7 @@ def server_unavailable(exc: BaseException, tracking_uri: str | None) -> Tracking
 def server_gone(exc: BaseException, tracking_uri: str | None, timeout: float = 2.0) -> bool:
     """Whether ``exc`` came from a tracking server (`server_unavailable`) that still does not answer one request to
     its ``/health``, with no retries (any status is an answer: a proxy's 404 too). Such a run is left RUNNING there,
-    to be resumed (docs/testing.md, twelfth round); a server that answers again, or one that only erred or was slow,
+    to be resumed; a server that answers again, or one that only erred or was slow,
     is still told."""
     if server_unavailable(exc, tracking_uri) is None:
         return False
@@ -216,7 +216,7 @@ def ensure_experiment(tracking_uri: str, experiment_name: str, artifact_location
             client.set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
         except mlflow.exceptions.MlflowException:
             # Jobs starting at once on a new experiment each insert the tag; one that loses the race fails on the
-            # unique key (a CI failure, docs/testing.md, fourteenth round), and the tag is there.
+            # unique key, and the tag is there.
             if client.get_experiment(exp.experiment_id).tags.get(EXPERIMENT_KIND_TAG) != EXPERIMENT_KIND:
                 raise
     return exp.experiment_id
