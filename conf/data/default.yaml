@@ -30,9 +30,6 @@ long_failure_p: 0.5
 long_disturb_p: ${.disturb_p}
 batch_size: 4
 eval_batch_size: 500
-# Training batches of episodes of similar length (each batch is trimmed to its longest): far less padding where
-# lengths spread wide, other batches than the plain shuffle for a seed (src/data/datamodule.py).
-length_buckets: false
 seed: ${seed}
 # reference: one episode at a time (src/task/world.py; every run in the README used it). batched: all
 # episodes at once (src/task/batch_world.py), the same distribution but other episodes for a seed,

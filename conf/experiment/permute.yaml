@@ -29,8 +29,6 @@ data:
   long_min_len: 81
   long_max_len: 200
   generator: batched
-  # Lengths spread from 7 to 80 steps: batches of similar lengths spend little on padding.
-  length_buckets: true
 model:
   optimizer:
     lr: 0.003
@@ -38,7 +36,7 @@ scheduler:
   eta_min: 5.0e-5
 threads: null
 trainer:
-  max_epochs: 20
+  max_epochs: 12
 callbacks:
   grid_rollout:
     # At the training failure rate, so that epochs whose 2,000 episodes all succeed at 0.2 still differ.

@@ -85,38 +85,19 @@ class EpochShuffledBatches(Sampler[list[int]]):
 
     Lightning calls `set_epoch` before each epoch, so a run resumed from a checkpoint sees the same
     batches as an uninterrupted one, whatever the global RNG state.
-
-    With ``lengths``, each batch holds episodes of similar length: the shuffled order is cut into pools of
-    `BUCKET_POOL` batches, each pool sorted by length and cut into batches, and the batches shuffled. A batch is
-    trimmed to its longest episode, so this spends far fewer steps on padding when lengths spread wide (a permute
-    task's episodes: 7 to 80 steps).
     """
 
-    BUCKET_POOL = 50
-
-    def __init__(self, n: int, batch_size: int, seed: int, lengths: torch.Tensor | None = None):
+    def __init__(self, n: int, batch_size: int, seed: int):
         self.n, self.batch_size, self.seed, self.epoch = n, batch_size, seed, 0
-        self.lengths = lengths
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
 
     def __iter__(self):
         g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
-        order = torch.randperm(self.n, generator=g)
-        if self.lengths is None:
-            order = order.tolist()
-            for i in range(0, self.n, self.batch_size):
-                yield order[i : i + self.batch_size]
-            return
-        pool = self.BUCKET_POOL * self.batch_size
-        batches = []
-        for i in range(0, self.n, pool):
-            chunk = order[i : i + pool]
-            chunk = chunk[torch.argsort(self.lengths[chunk], stable=True)].tolist()
-            batches += [chunk[j : j + self.batch_size] for j in range(0, len(chunk), self.batch_size)]
-        for b in torch.randperm(len(batches), generator=g).tolist():
-            yield batches[b]
+        order = torch.randperm(self.n, generator=g).tolist()
+        for i in range(0, self.n, self.batch_size):
+            yield order[i : i + self.batch_size]
 
     def __len__(self) -> int:
         return (self.n + self.batch_size - 1) // self.batch_size
@@ -182,14 +163,12 @@ class ExpertDataModule(L.LightningDataModule):
         cache_dir: str | None = None,
         generator: str = "reference",
         task=None,
-        length_buckets: bool = False,
     ):
         super().__init__()
         if generator not in GENERATORS:
             raise ValueError(f"data.generator must be one of {list(GENERATORS)}, got {generator!r}")
         self.generator = generator
         self.task = as_spec(task)
-        self.length_buckets = length_buckets
         self.encoder = encoder
         self.grid_size = grid_size
         # Where failures put a cube (the widened model, `FailureModel`): the same for every split.
@@ -265,7 +244,7 @@ class ExpertDataModule(L.LightningDataModule):
     def _loader(self, split: str, batch_size: int, shuffle: bool) -> DataLoader:
         ds = self.splits[split]
         if shuffle:
-            batches = EpochShuffledBatches(len(ds), batch_size, self.seed, ds.lengths if self.length_buckets else None)
+            batches = EpochShuffledBatches(len(ds), batch_size, self.seed)
         else:
             batches = BatchSampler(SequentialSampler(ds), batch_size, drop_last=False)
         trainer = self.trainer

@@ -100,15 +100,17 @@ def generate_episodes(
     return episodes
 
 
-def pad_episodes(episodes: list[Episode], length: int, width: int = world.OBS_DIM) -> dict[str, np.ndarray]:
+def pad_episodes(
+    episodes: list[Episode], length: int, width: int = world.OBS_DIM, pad: int = 0
+) -> dict[str, np.ndarray]:
     """Stack episodes into padded arrays.
 
-    Returns obs [N, L, width] int16 (padding 0), action [N, L] int16 (padding -1), place [N, L, 2]
-    int16 (-1 off Place and on padding), event [N, L] int8 and disturbed [N, L] bool (padding 0),
+    Returns obs [N, L, width] int16 (padding ``pad``: `ObsLayout.pad_value`), action [N, L] int16 (padding -1),
+    place [N, L, 2] int16 (-1 off Place and on padding), event [N, L] int8 and disturbed [N, L] bool (padding 0),
     lengths [N] int32.
     """
     n = len(episodes)
-    obs = np.zeros((n, length, width), dtype=np.int16)
+    obs = np.full((n, length, width), pad, dtype=np.int16)
     action = np.full((n, length), PAD_ACTION, dtype=np.int16)
     place = np.full((n, length, 2), NO_PLACE, dtype=np.int16)
     event = np.zeros((n, length), dtype=np.int8)
@@ -139,7 +141,7 @@ def simulate_batch(
     """
     g = grid_size
     layout = layout_of(task)
-    obs = np.zeros((n, max_steps, layout.width), dtype=np.int16)
+    obs = np.full((n, max_steps, layout.width), layout.pad_value, dtype=np.int16)
     action = np.full((n, max_steps), PAD_ACTION, dtype=np.int16)
     place = np.full((n, max_steps, 2), NO_PLACE, dtype=np.int16)
     event = np.zeros((n, max_steps), dtype=np.int8)
@@ -216,7 +218,8 @@ def generate_padded_reference(
 ) -> dict[str, np.ndarray]:
     """`generate_episodes` + `pad_episodes`: the reference generator's padded arrays."""
     episodes = generate_episodes(n, grid_size, failures, seed, min_len, max_len, task)
-    return pad_episodes(episodes, max_len, layout_of(task).width)
+    layout = layout_of(task)
+    return pad_episodes(episodes, max_len, layout.width, layout.pad_value)
 
 
 # data.generator -> a function (n, grid_size, failures, seed, min_len, max_len, task) -> padded arrays.

@@ -208,8 +208,21 @@ class SetRecurrentNet(nn.Module):
         )
 
     def forward(self, x: torch.Tensor, state=None):
-        """x: [B, T, F] -> (action log-probabilities [B, T, K + 2], px, py log-probabilities [B, T, G], state)."""
-        core_in, cubes, present, targets = self.encode_set(x)
+        """x: [B, T, F] -> (action log-probabilities [B, T, K + 2], px, py log-probabilities [B, T, G], state).
+
+        Steps with no cube at all (a dataset's padding past an episode's end, `ObsLayout.pad_value`) skip the set
+        encoder: their core input is zeros, and nothing is scored on them."""
+        k = self.slots_of(x.shape[-1])
+        real = x[..., : k * self.token_size].reshape(*x.shape[:-1], k, self.token_size)[..., -1].amax(-1) > 0.5
+        if bool(real.all()):
+            core_in, cubes, present, targets = self.encode_set(x)
+        else:
+            rows = x[real]
+            parts = self.encode_set(rows)
+            core_in, cubes, present, targets = (
+                rows.new_zeros((*x.shape[:-1], *part.shape[1:]), dtype=part.dtype).index_put((real,), part)
+                for part in parts
+            )
         h, state = self.rnn(core_in, state)
         return (*self.heads(h, cubes, present, targets), state)
 
@@ -218,7 +231,8 @@ class SetRecurrentNet(nn.Module):
         (action log-probs [..., K + 2], px, py log-probs [..., G])."""
         kind = torch.log_softmax(self.kind_head(h), dim=-1)
         scores = (self.key(cubes) * self.query(h).unsqueeze(-2)).sum(-1) / self.d_model**0.5
-        pointer = torch.log_softmax(scores.masked_fill(~present, float("-inf")), dim=-1)
+        # A large finite score for an absent cube, not -inf: a step with none stays finite (and unscored).
+        pointer = torch.log_softmax(scores.masked_fill(~present, -1e9), dim=-1)
         picks = kind[..., :1] + pointer  # [..., K]
         k = picks.shape[-1]
         ids = torch.full((*picks.shape[:-1], k + 2), float("-inf"), dtype=picks.dtype, device=picks.device)

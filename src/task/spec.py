@@ -229,6 +229,12 @@ class ObsLayout:
         return len(self.fields)
 
     @property
+    def pad_value(self) -> int:
+        """What a dataset's rows hold past an episode's end: the swap's zeros, as they always were; a permute
+        task's -1, a step with no cube (which the set network skips)."""
+        return 0 if self.swap else -1
+
+    @property
     def held_column(self) -> int:
         """The swap's gripper bit, a permute task's held slot."""
         return 4 if self.swap else 2 * self.slots
