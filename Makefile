@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # version, pinned by the lock, from there.
 TORCH_INDEX ?=
 
-.PHONY: train test test-fast bench lint clean keras-venv
+.PHONY: train test test-fast bench lint clean keras-venv reference-runs
 
 $(STAMP): requirements.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -30,6 +30,10 @@ test: $(STAMP)
 # The quick loop: the unit-level tests, everything not marked slow (about a minute).
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" $(ARGS)
+
+# Every run the README and docs/results.md name, into mlruns/ (hours); then `python figures.py --all`.
+reference-runs: $(STAMP)
+	$(BIN)/python scripts/reference_runs.py $(ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python -m bench $(ARGS)

@@ -169,7 +169,9 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides, seed_store)
     # Trained on a widened failure model: eval/failures=train (the default) evaluates with it.
     wide = ["data.misplace_radius=2", "data.carry_drop_p=0.1"]
     seed_store(tmp_path / "train" / "mlruns")
-    metrics = run_training(compose_train([*tiny_overrides, *wide, "test=false"], tmp_path / "train"))
+    metrics = run_training(
+        compose_train([*tiny_overrides, *wide, "test=false", "logger.run_name=tiny-seed0"], tmp_path / "train")
+    )
     ckpt = tmp_path / "train" / "out" / "checkpoints" / "best.ckpt"
     cfg = compose_eval([f"checkpoint={ckpt}", "eval.episodes=5", "eval.baselines=[]"], tmp_path / "ev")
     with open_dict(cfg):
@@ -184,6 +186,21 @@ def test_eval_links_to_the_training_run_id(tmp_path, tiny_overrides, seed_store)
         cfg.checkpoint = f"runs:/{metrics['run_id']}"
     again = run_evaluation(cfg)
     assert again["lstm"]["success_rate"] == results["lstm"]["success_rate"]
+    # runs:/<run name>: the newest finished training run of that name (the evaluation runs are not candidates).
+    with open_dict(cfg):
+        cfg.checkpoint, cfg.logger.run_name = "runs:/tiny-seed0", "tiny-seed0"
+    named = run_evaluation(cfg)
+    assert named["lstm"]["success_rate"] == results["lstm"]["success_rate"]
+    assert (
+        MlflowClient(cfg.logger.tracking_uri).get_run(named["mlflow_run_id"]).data.tags["mlflow.runName"]
+        == "tiny-seed0"
+    )
+    with open_dict(cfg):
+        cfg.checkpoint = "runs:/tiny-seed1"
+    with pytest.raises(ConfigError, match="no FINISHED training run named 'tiny-seed1'"):
+        run_evaluation(cfg)
+    with open_dict(cfg):
+        cfg.checkpoint = f"runs:/{metrics['run_id']}"
     # A deleted training run is refused, not evaluated and linked to.
     MlflowClient(cfg.logger.tracking_uri).delete_run(metrics["run_id"])
     with pytest.raises(ConfigError, match="that run is deleted"):

@@ -1,4 +1,4 @@
-"""figures.py regenerates the paper's figures and the results table from a tracked run."""
+"""figures.py draws the paper's figures from tracked runs and logs them to those runs."""
 
 from __future__ import annotations
 
@@ -22,9 +22,8 @@ def test_paper_figures_and_results_table_from_a_real_run(tmp_path, tiny_override
     assert figures.main(["--tracking-uri", uri, "--all", "--out", str(out), "--results-md", str(md)]) == 0
     for name in figures.PAPER_FIGURES:
         assert (out / f"{name}.png").stat().st_size > 10_000 and (out / f"{name}.pdf").exists()
-    assert (out / "accuracy_vs_length.png").exists()
     table = md.read_text()
-    assert metrics["run_id"][:8] in table and "python train.py experiment=paper seed=0" in table
+    assert "| `paper-seed0` |" in table and "Not in this store: `make reference-runs` makes it." in table
     logged = {a.path for a in MlflowClient(uri).list_artifacts(metrics["run_id"], "figures")}
     assert "figures/fig6a_action_accuracy.png" in logged
     assert figures.main(["--tracking-uri", uri, "--run", "nope"]) == 2

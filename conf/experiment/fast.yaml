@@ -21,4 +21,4 @@ threads: 1
 trainer:
   max_epochs: 20
 logger:
-  run_name: fast
+  run_name: fast-seed${seed}

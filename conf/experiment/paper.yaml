@@ -14,4 +14,4 @@ data:
 trainer:
   max_epochs: 150
 logger:
-  run_name: paper
+  run_name: paper-seed${seed}

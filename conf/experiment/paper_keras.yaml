@@ -16,4 +16,4 @@ model:
   optimizer:
     eps: 1.0e-7  # Keras's Adam epsilon (PyTorch: 1e-8); lr 1e-3 and betas (0.9, 0.999) agree
 logger:
-  run_name: paper-keras
+  run_name: paper-keras-seed${seed}

@@ -10,4 +10,4 @@ data:
 trainer:
   max_epochs: 5
 logger:
-  run_name: paper-more-data
+  run_name: paper-more-data-seed${seed}

@@ -38,10 +38,13 @@ threads: null
 trainer:
   max_epochs: 12
 callbacks:
+  # Closed-loop success every epoch, logged (rollout/success_rate); the checkpoint is chosen on validation
+  # accuracy: from the third epoch on, the 2,000 episodes all but saturate, and ties would keep an early epoch.
   grid_rollout:
-    # At the training failure rate, so that epochs whose 2,000 episodes all succeed at 0.2 still differ.
     episodes: 2000
-    failure_p: 0.3
+    failure_p: 0.2
     max_steps: 200
+  model_checkpoint:
+    monitor: val/action_acc
 logger:
-  run_name: permute
+  run_name: permute-seed${seed}

@@ -45,4 +45,4 @@ callbacks:
     episodes: 2000
     failure_p: 0.2
 logger:
-  run_name: robust
+  run_name: robust-seed${seed}

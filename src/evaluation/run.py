@@ -372,11 +372,11 @@ def open_evaluation_run(
 ) -> EvaluationRun | None:
     """The evaluation's MLflow run (None with ``logger`` off), tagged with the training run it evaluates; with
     ``resume_run_id``, the interrupted evaluation's run."""
-    from src.tracking.runs import EvaluationRun
+    from src.tracking.runs import EvaluationRun, hydra_tags
 
     if cfg.get("logger") is None:
         return None
-    tags = {"run_type": "eval", "env": env_name}
+    tags = {"run_type": "eval", "env": env_name, **hydra_tags()}
     if planner.metadata.get("mlflow_run_id"):
         tags["training_run_id"] = planner.metadata["mlflow_run_id"]
     flat = OmegaConf.to_container(cfg, resolve=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import torch
@@ -13,7 +14,8 @@ from src.policies.checkpoint_path import CheckpointError, local_checkpoint
 
 
 def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path:
-    """A local ``.ckpt`` path; ``runs:/<run_id>``: that run's ``checkpoints/best*.ckpt``; or a registered model,
+    """A local ``.ckpt`` path; ``runs:/<run_id>`` (or ``runs:/<run name>``, its newest finished training run): that
+    run's ``checkpoints/best*.ckpt``; or a registered model,
     ``models:/<name>/<version>`` or ``models:/<name>@<alias>``: the checkpoint inside it. Fetched from MLflow."""
     if isinstance(ref, str) and ref.startswith("models:/"):
         path = _download_registered_model(ref, tracking_uri)
@@ -25,6 +27,8 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
         import mlflow
 
         run_id = ref.removeprefix("runs:/").strip("/").split("/")[0]
+        if not RUN_ID.fullmatch(run_id):  # a run's name: its newest finished training run
+            run_id = _run_named(run_id, tracking_uri)
         try:
             stage = mlflow.MlflowClient(tracking_uri).get_run(run_id).info.lifecycle_stage
         except Exception as exc:  # MLflow raises several types for an unknown run or store
@@ -44,6 +48,30 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
             raise CheckpointError(f"{ref!r}: the run has no best*.ckpt artifact")
         return found[0]
     return local_checkpoint(ref)
+
+
+# An MLflow run id; anything else after runs:/ is a run's name (``logger.run_name``, e.g. robust-seed0).
+RUN_ID = re.compile(r"[0-9a-f]{32}")
+
+
+def _run_named(name: str, tracking_uri: str | None) -> str:
+    """The id of the newest FINISHED training run called ``name`` in any experiment of the store."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri)
+    try:
+        experiments = [e.experiment_id for e in client.search_experiments()]
+        found = client.search_runs(
+            experiments,
+            f"tags.`mlflow.runName` = '{name}' and attributes.status = 'FINISHED'",
+            order_by=["attributes.start_time DESC"],
+        )
+    except Exception as exc:  # MLflow raises several types for a store it cannot read
+        raise CheckpointError(f"runs:/{name}: the store could not be searched ({exc})") from exc
+    found = [r for r in found if r.data.tags.get("run_type") != "eval"]
+    if not found:
+        raise CheckpointError(f"runs:/{name}: no FINISHED training run named {name!r} in the store")
+    return found[0].info.run_id
 
 
 def _download_registered_model(ref: str, tracking_uri: str | None) -> Path:

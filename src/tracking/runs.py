@@ -213,7 +213,8 @@ class EvaluationRun:
             self.run_id = resume_run_id
             self.client.update_run(resume_run_id, status="RUNNING")
             return
-        run = self.client.create_run(exp_id, run_name=f"eval-{tags.get('env', 'run')}", tags={**run_tags(), **tags})
+        name = logger_cfg.get("run_name") or f"eval-{tags.get('env', 'run')}"
+        run = self.client.create_run(exp_id, run_name=name, tags={**run_tags(), **tags})
         self.run_id = run.info.run_id
         try:
             for k, v in params.items():

@@ -1,0 +1,333 @@
+"""docs/results.md, written from the MLflow store: the runs `make reference-runs` makes, found by their names.
+
+Every table cell comes from a named run (``logger.run_name``): training runs ``<recipe>-seed<k>``, evaluations
+``<training run>@<condition>``. A table whose runs the store lacks says which command makes them; after a plain
+``make train`` the paper recipe's section is there, from that run. Imports nothing from the project: the names
+and the commands are `scripts/reference_runs.py`'s, the numbers MLflow's.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from collections.abc import Callable
+from pathlib import Path
+
+from src.tracking.figures import history
+
+SEEDS = (0, 1, 2)
+PAPER = {"val_action_acc": 0.973, "val_arg_acc": 0.995, "long_action_acc": 0.91}
+MAKE = "make reference-runs"  # the command that makes every named run
+
+
+def named_runs(client, experiment: str) -> dict[str, object]:
+    """The newest FINISHED run of every run name in ``experiment``."""
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return {}
+    found = {}
+    runs = client.search_runs(
+        [exp.experiment_id], "attributes.status = 'FINISHED'", order_by=["attributes.start_time DESC"], max_results=5000
+    )
+    for run in runs:
+        found.setdefault(run.data.tags.get("mlflow.runName"), run)
+    return found
+
+
+def command(run) -> str:
+    """The command that made ``run`` (its entry point and overrides, as logged), for a table's command column."""
+    script = "evaluate.py" if run.data.tags.get("run_type") == "eval" else "train.py"
+    overrides = run.data.tags.get("overrides", "")
+    return f"python {script} {overrides if overrides != '(none)' else ''}".strip()
+
+
+def _f(v, digits: int = 4) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def success(run, policy: str = "lstm") -> str:
+    """A policy's closed-loop success with its 95% interval, from an evaluation run's metrics."""
+    if run is None or f"{policy}/success_rate" not in run.data.metrics:
+        return "—"
+    m = run.data.metrics
+    return (
+        f"{m[f'{policy}/success_rate']:.4f} [{m[f'{policy}/success_ci_low']:.4f}, {m[f'{policy}/success_ci_high']:.4f}]"
+    )
+
+
+def _rate(run, policy: str = "lstm") -> float | None:
+    return None if run is None else run.data.metrics.get(f"{policy}/success_rate")
+
+
+def spread(values: list[float | None], digits: int = 4) -> str:
+    """mean [min, max] over seeds, or the one value, or a dash."""
+    vs = [v for v in values if v is not None]
+    if not vs:
+        return "—"
+    if len(vs) == 1:
+        return _f(vs[0], digits)
+    return f"{statistics.mean(vs):.{digits}f} [{min(vs):.{digits}f}, {max(vs):.{digits}f}]"
+
+
+def best(client, run, key: str) -> float | None:
+    _, ys = history(client, run.info.run_id, key)
+    return max(ys) if ys else None
+
+
+def fig7a_shape(client, run) -> tuple[int | None, float | None]:
+    """Fig. 7a as the paper describes it: the epoch where the validation action loss is lowest (after which it
+    leaves the training loss: the paper says about 15), and the largest jump of the training action loss over its
+    running minimum after epoch 120 (the paper sees a spike there), as a ratio."""
+    epochs, val = history(client, run.info.run_id, "val/action_loss")
+    t_epochs, train = history(client, run.info.run_id, "train/action_loss")
+    if not val:
+        return None, None
+    leaves = epochs[val.index(min(val))]
+    late = [(e, v) for e, v in zip(t_epochs, train, strict=True) if e > 120]
+    if not late:
+        return leaves, None
+    low, jump = min(train[: t_epochs.index(late[0][0])] or [late[0][1]]), 1.0
+    for _, v in late:
+        jump = max(jump, v / low)
+        low = min(low, v)
+    return leaves, jump
+
+
+def paper_section(client, runs: dict) -> list[str]:
+    seeds = [s for s in SEEDS if f"paper-seed{s}" in runs]
+    lines = ["## The paper's recipe (Table I)", ""]
+    if not seeds:
+        return [*lines, f"No run named `paper-seed0` in this store: `make train` (or `{MAKE}`) makes it.", ""]
+    lines += [
+        "Teacher-forced accuracy on held-out expert sequences: val (<= 30 steps, the best epoch), the long split "
+        "(31-100 steps, never seen in training; at the best checkpoint) drawn at today's failure rate 0.5 and at "
+        "the paper's 0.2, and closed-loop success on the grid (10,000 batched episodes at failure_p 0.2, with 95% "
+        "Wilson intervals).",
+        "",
+        "| run | val action | val arg | long action (0.5) | long arg (0.5) | long action (0.2) | long arg (0.2) "
+        "| closed loop 0.2 | fit | command |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        f"| the paper (Keras) | {PAPER['val_action_acc']} | {PAPER['val_arg_acc']} | {PAPER['long_action_acc']} "
+        "(failure rate not given) | — | — | — | not reported | — | — |",
+    ]
+    cols = {k: [] for k in ("va", "vg", "la", "lg", "la2", "lg2", "cl")}
+    for s in seeds:
+        r, long02 = runs[f"paper-seed{s}"], runs.get(f"paper-long0.2-seed{s}")
+        ev = runs.get(f"paper-seed{s}@grid-0.2")
+        row = {
+            "va": best(client, r, "val/action_acc"),
+            "vg": best(client, r, "val/arg_acc"),
+            "la": r.data.metrics.get("long/action_acc"),
+            "lg": r.data.metrics.get("long/arg_acc"),
+            "la2": long02.data.metrics.get("long/action_acc") if long02 else None,
+            "lg2": long02.data.metrics.get("long/arg_acc") if long02 else None,
+            "cl": _rate(ev),
+        }
+        for k, v in row.items():
+            cols[k].append(v)
+        fit = r.data.metrics.get("time/fit_seconds")
+        lines.append(
+            f"| `paper-seed{s}` | {_f(row['va'])} | {_f(row['vg'])} | {_f(row['la'])} | {_f(row['lg'])} "
+            f"| {_f(row['la2'])} | {_f(row['lg2'])} | {success(ev)} | {_f(fit / 60 if fit else None, 1)} min "
+            f"| `{command(r)}` |"
+        )
+    if len(seeds) > 1:
+        lines.append(
+            f"| mean [min, max] | {spread(cols['va'])} | {spread(cols['vg'])} | {spread(cols['la'])} "
+            f"| {spread(cols['lg'])} | {spread(cols['la2'])} | {spread(cols['lg2'])} | {spread(cols['cl'])} | | |"
+        )
+    shapes = [(s, *fig7a_shape(client, runs[f"paper-seed{s}"])) for s in seeds]
+    lines += [
+        "",
+        "Fig. 7a's shape, as the paper describes it (\"immediately after the first 15 epochs, the validation loss "
+        'starts to deviate from the training loss"; "the spike observed after 120 epochs"): per seed, the epoch '
+        "of the lowest validation action loss, after which it rises while the training loss falls, and the largest "
+        "jump of the training action loss over its running minimum after epoch 120:",
+        "",
+        "| run | validation loss lowest at epoch | largest training-loss jump after epoch 120 |",
+        "|---|---|---|",
+        *(f"| `paper-seed{s}` | {e} | {'—' if j is None else f'{j:.2f}x'} |" for s, e, j in shapes),
+        "",
+    ]
+    figs = "paper_seeds" if len(seeds) > 1 else "paper-seed0"
+    lines += [f"Figures: `docs/figures/fig6a_action_accuracy.png` ... (`paper-seed{seeds[0]}`)"
+              + (f", and the mean with a min-max band over the seeds, `docs/figures/{figs}_fig6a_action_accuracy.png` ..." if len(seeds) > 1 else "")
+              + ".", ""]  # fmt: skip
+    return lines
+
+
+def _simple_section(title: str, rows: list[tuple[str, str | None]], runs: dict, text: str) -> list[str]:
+    lines = [
+        f"## {title}",
+        "",
+        text,
+        "",
+        "| run | val action | long action | closed loop 0.2 | command |",
+        "|---|---|---|---|---|",
+    ]
+    have = False
+    for name, ev_name in rows:
+        r = runs.get(name)
+        if r is None:
+            continue
+        have = True
+        ev = runs.get(ev_name) if ev_name else None
+        lines.append(
+            f"| `{name}` | {_f(r.data.metrics.get('val/action_acc'))} | {_f(r.data.metrics.get('long/action_acc'))} "
+            f"| {success(ev)} | `{command(r)}` |"
+        )
+    if not have:
+        lines = [f"## {title}", "", f"Not in this store: `{MAKE}` makes it.", ""]
+    return [*lines, ""]
+
+
+def robust_section(runs: dict, conditions: dict[str, str]) -> list[str]:
+    seeds = [s for s in SEEDS if f"robust-seed{s}" in runs]
+    lines = ["## `robust`: held-out failures", ""]
+    if not seeds:
+        return [*lines, f"Not in this store: `{MAKE}` makes it.", ""]
+    lines += [
+        "Closed-loop success on the grid, 10,000 batched episodes per cell (95% Wilson intervals); the expert meets "
+        "the same episodes. Profiles: `paper` (the paper's failure model), `wide` (misplaces up to two cells away "
+        "and onto start cells or TEMP, 5% of places dropping the cube on the way), `adversarial`; people: a person "
+        "moves a resting cube after an action with probability 0.1 and each cube on its goal with 0.05.",
+        "",
+        "| run | " + " | ".join(conditions) + " | expert, every column |",
+        "|---|" + "---|" * (len(conditions) + 1),
+    ]
+    per = {c: [] for c in conditions}
+    for s in seeds:
+        cells, experts = [], []
+        for cond in conditions:
+            ev = runs.get(f"robust-seed{s}@{cond}")
+            per[cond].append(_rate(ev))
+            cells.append(success(ev))
+            experts.append(_rate(ev, "expert"))
+        shown = [e for e in experts if e is not None]
+        lines.append(f"| `robust-seed{s}` | " + " | ".join(cells) + f" | {_f(min(shown)) if shown else '—'} (lowest) |")
+    if len(seeds) > 1:
+        lines.append("| mean [min, max] | " + " | ".join(spread(per[c]) for c in conditions) + " | |")
+    ev = runs.get("robust-seed0@wide-0.5")
+    lines += ["", f"Each cell: `{command(ev)}` with that column's profile and rate." if ev else "", ""]
+    return lines
+
+
+def permute_section(client, runs: dict) -> list[str]:
+    seeds = [s for s in SEEDS if f"permute-seed{s}" in runs]
+    lines = ["## N cubes (`task=permute`)", ""]
+    if not seeds:
+        return [*lines, f"Not in this store: `{MAKE}` makes it.", ""]
+    ns = (2, 3, 4, 5, 6)
+    lines += [
+        "Closed-loop success on the grid at failure_p 0.2 (the training failure model, `wide`), derangements (every "
+        "cube moves), 10,000 batched episodes per cell for the networks and the expert, 500 one at a time for "
+        "FF-Replan and the open-loop plan; the recipes were trained on 2 to 4 cubes, so 5 and 6 are held out.",
+        "",
+        "| policy | " + " | ".join(f"N = {n}" for n in ns) + " |",
+        "|---|" + "---|" * len(ns),
+    ]
+    set_rates = {n: [_rate(runs.get(f"permute-seed{s}@n{n}")) for s in seeds] for n in ns}
+    lines.append("| set network (`experiment=permute`), seeds " + "/".join(map(str, seeds)) + " | "
+                 + " | ".join(spread(set_rates[n]) for n in ns) + " |")  # fmt: skip
+    slots = {n: _rate(runs.get(f"permute-slots-seed0@n{n}")) for n in ns}
+    lines.append(
+        "| slots network (`encoding=slots model=lstm3`), seed 0 | "
+        + " | ".join(
+            _f(slots[n]) if slots[n] is not None else "— (4 slots)" if n > 4 and any(slots.values()) else "—"
+            for n in ns
+        )
+        + " |"
+    )
+    expert = {n: [_rate(runs.get(f"permute-seed{s}@n{n}"), "expert") for s in seeds] for n in ns}
+    lines.append("| expert | " + " | ".join(spread(expert[n]) for n in ns) + " |")
+    for policy, label in (("pddl", "FF-Replan (Fast Downward)"), ("open_loop", "open-loop plan")):
+        lines.append(
+            f"| {label} | " + " | ".join(success(runs.get(f"permute-seed0@n{n}-planners"), policy) for n in ns) + " |"
+        )
+    ev = runs.get("permute-seed0@n4")
+    lines += ["", f"Each network cell: `{command(ev)}` with that N." if ev else "", ""]
+    people = [runs.get(f"permute-seed{s}@n4-wide-people") for s in seeds]
+    lines += [
+        "N = 4 with the `wide` profile and people: " + ", ".join(f"`permute-seed{s}` {success(r)}" for s, r in zip(seeds, people, strict=True)) + ".",
+        "",
+    ]  # fmt: skip
+    sweep = runs.get("permute-seed0@n4-sweep")
+    if sweep is not None:
+        values = json.loads(sweep.data.params.get("eval.sweep.failure_p", "[]").replace("'", '"'))
+        lines += ["Success against failure_p at N = 4 (`permute-seed0`, 10,000 batched episodes per point):", "",
+                  "| failure_p | " + " | ".join(f"{v:g}" for v in values) + " |", "|---|" + "---|" * len(values)]  # fmt: skip
+        for policy in ("lstm", "expert"):
+            _, ys = history(client, sweep.info.run_id, f"{policy}/sweep_failure_p/success_rate")
+            lines.append(f"| {'set network' if policy == 'lstm' else policy} | " + " | ".join(_f(y) for y in ys) + " |")
+        lines += ["", f"`{command(sweep)}`", ""]
+    held = {label: runs.get(f"permute-cycles23-seed0@{label}") for label in ("4", "5", "2+2", "2+3")}
+    if any(held.values()):
+        train = runs.get("permute-cycles23-seed0")
+        lines += [
+            "Held-out goal structure: trained on transpositions and 3-cycles (2 to 5 cubes; the other cubes stay "
+            "home), evaluated at 5 cubes on cycle types it never saw (10,000 batched episodes each):", "",
+            "| cycle type | 4 | 5 | 2+2 | 2+3 |", "|---|---|---|---|---|",
+            "| `permute-cycles23-seed0` | " + " | ".join(success(held[k]) for k in ("4", "5", "2+2", "2+3")) + " |",
+            "| expert | " + " | ".join(_f(_rate(held[k], "expert")) for k in ("4", "5", "2+2", "2+3")) + " |", "",
+            f"Trained by `{command(train)}`." if train else "", "",
+        ]  # fmt: skip
+    return lines
+
+
+def arm_section(runs: dict) -> list[str]:
+    rows = [(name, r) for name, r in runs.items() if name and "@arm-" in name]
+    lines = ["## The arm (robosuite)", ""]
+    if not rows:
+        return [*lines, f"Not in this store: `{MAKE}` makes it.", ""]
+    lines += [
+        "Closed loop on a simulated arm, failure_p 0.2 (the checkpoint's failure model), the expert on the same "
+        "episodes; injected failures are recovered where the episode succeeds.",
+        "",
+        "| run | LSTM | expert | injected / recovered (LSTM) | physical failures | wall s / episode (median) | command |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in sorted(rows):
+        m = r.data.metrics
+        injected = sum(m.get(f"lstm/injected_{k}", 0) for k in ("pick_slip", "misplace", "carry_drop"))
+        recovered = sum(m.get(f"lstm/recovered_{k}", 0) for k in ("pick_slip", "misplace", "carry_drop"))
+        episodes = int(m.get("lstm/episodes", 0))
+        wins = round(m.get("lstm/success_rate", 0) * episodes)
+        lines.append(
+            f"| `{name}` | {wins}/{episodes} = {success(r)} | {_f(m.get('expert/success_rate'), 2)} "
+            f"| {int(injected)} / {int(recovered)} | {int(m.get('lstm/physical_failures', 0))} "
+            f"| {_f(m.get('lstm/wall_s_median'), 1)} | `{command(r)}` |"
+        )
+    return [*lines, ""]
+
+
+ROBUST_CONDITIONS = ("paper-0.2", "paper-0.5", "wide-0.2", "wide-0.5", "wide-people-0.2", "adversarial-0.2")
+
+
+def write_results(client, experiment: str, out_md: Path, draw: Callable[[dict], list[str]] | None = None) -> Path:
+    """docs/results.md from the store's named runs; ``draw(runs)``, if given, draws the figures and returns lines to
+    add about them."""
+    runs = named_runs(client, experiment)
+    lines = [
+        "# Results",
+        "",
+        f"Written by `python figures.py --all` from the MLflow store, every number from a run named in its row; "
+        f"`{MAKE}` makes every run (its steps: `python scripts/reference_runs.py --list`). Accuracies are "
+        "teacher-forced per-step accuracies on held-out expert sequences; closed-loop rates are `evaluate.py` "
+        "summaries with 95% Wilson intervals.",
+        "",
+        *paper_section(client, runs),
+        *_simple_section(
+            "`fast`",
+            [("fast-seed0", "fast-seed0@grid-0.2")],
+            runs,
+            "The paper's network with 10x the data, batch 64 and a cosine-annealed 2e-2 learning rate.",
+        ),  # fmt: skip
+        *robust_section(runs, dict.fromkeys(ROBUST_CONDITIONS, "")),
+        *permute_section(client, runs),
+        *arm_section(runs),
+    ]
+    if draw is not None:
+        lines += draw(runs)
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    out_md.write_text("\n".join(lines).rstrip() + "\n")
+    return out_md
