@@ -2,6 +2,7 @@
 
     python figures.py --all                     # docs/results.md and the figures, from the runs named
                                                 # paper-seed0..2, robust-seed0..2, ... (make reference-runs)
+    python figures.py --all --readme README.md  # and the README's result and robot tables
     python figures.py --run <run_id>            # Fig. 6a/6b/7a/7b of one training run
     python figures.py --runs <id>,<id>,<id>     # the same over a group (seeds): mean and min-max band
     python figures.py --tag sweep_id=<id>       # the group: finished training runs with that tag
@@ -30,7 +31,7 @@ from src import REPO_ROOT  # noqa: E402
 # PAPER_FIGURES: the names it draws, re-exported for the tests.
 from src.tracking.figures import PAPER_FIGURES, history, save_figure, seed_group_figures  # noqa: E402, F401
 from src.tracking.figures import paper_figures as tracked_paper_figures  # noqa: E402
-from src.tracking.results import write_results  # noqa: E402
+from src.tracking.results import write_readme_tables, write_results  # noqa: E402
 from src.tracking.store import DEFAULT_TRACKING_URI  # noqa: E402
 
 
@@ -162,6 +163,7 @@ def main(argv=None) -> int:
     )
     p.add_argument("--out", default=str(REPO_ROOT / "docs" / "figures"))
     p.add_argument("--results-md", default=str(REPO_ROOT / "docs" / "results.md"))
+    p.add_argument("--readme", help="with --all: also rewrite this README's result and robot tables (README.md)")
     args = p.parse_args(argv)
     client = MlflowClient(args.tracking_uri)
     out = Path(args.out)
@@ -187,6 +189,11 @@ def main(argv=None) -> int:
         size_figure(client, args.experiment, args.sweep, out)
     if args.all:
         print(write_results(client, args.experiment, Path(args.results_md), draw_named(client, out)))
+        if args.readme:
+            try:
+                print(write_readme_tables(client, args.experiment, Path(args.readme)))
+            except ValueError as exc:
+                raise FiguresError(str(exc)) from exc
     return 0
 
 

@@ -63,10 +63,8 @@ class Step:
 
 def steps() -> list[Step]:
     out = []
-    for s in SEEDS:  # the paper's recipe, with the long split at today's failure rate (0.5) and at the paper's (0.2)
+    for s in SEEDS:  # the paper's recipe
         out.append(Step(f"paper-seed{s}", "train.py", ("experiment=paper", f"seed={s}"), pairs=True))
-        long = ("experiment=paper", f"seed={s}", "data.long_failure_p=0.2")
-        out.append(Step(f"paper-long0.2-seed{s}", "train.py", long, pairs=True))
     for s in SEEDS:
         out.append(Step(f"paper-seed{s}@grid-0.2", "evaluate.py", tuple(GRID_10K), f"paper-seed{s}"))
     out.append(Step("fast-seed0", "train.py", ("experiment=fast",)))

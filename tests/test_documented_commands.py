@@ -21,6 +21,7 @@ from tests.helpers import CONF_DIR, REPO
 SCRIPTS = {"train.py": "train", "evaluate.py": "eval", "train_perception.py": "train_perception"}
 COMMAND = re.compile(r"python (train|evaluate|train_perception)\.py(?=\s|$)")
 PLACEHOLDER = re.compile(r"<[^<>]*>")  # runs:/<training run id>, <ckpt>, <same overrides>
+HOLE = "PLACEHOLDER"
 
 
 def documented_commands(text: str) -> list[tuple[str, str]]:
@@ -50,7 +51,8 @@ def _commands_in(line: str) -> list[tuple[str, str]]:
 def overrides_of(args: str) -> list[str]:
     """The Hydra overrides of a command's arguments, a sweep's first value standing for the sweep (one job of
     ``-m`` composes as the first one does); flags such as ``-m`` and words of prose are dropped."""
-    tokens = [t for t in shlex.split(PLACEHOLDER.sub("X", args)) if "=" in t and not t.startswith("-")]
+    tokens = [t for t in shlex.split(PLACEHOLDER.sub(HOLE, args)) if "=" in t and not t.startswith("-")]
+    tokens = [t for t in tokens if t.split("=", 1)[1] != HOLE]  # key=<value>: a template, nothing to compose
     out = []
     for override in OverridesParser.create().parse_overrides(tokens):
         if override.is_sweep_override():
@@ -85,13 +87,13 @@ def test_a_command_broken_by_hand_does_not_compose(tmp_path):
     text = (
         (REPO / "README.md")
         .read_text()
-        .replace("python train.py experiment=fast", "python train.py experiment=fastest", 1)
+        .replace("python train.py experiment=robust", "python train.py experiment=robuste", 1)
     )
-    broken = [(s, a) for s, a in documented_commands(text) if "experiment=fastest" in a]
-    assert broken, "the README shows `python train.py experiment=fast`"
-    with pytest.raises(Exception, match="fastest"):
+    broken = [(s, a) for s, a in documented_commands(text) if "experiment=robuste" in a]
+    assert broken, "the README shows `python train.py experiment=robust`"
+    with pytest.raises(Exception, match="robuste"):
         compose_command(*broken[0][:1], overrides_of(broken[0][1]))
-    assert overrides_of("-m seed=0,1,2 model=lstm3  # three seeds") == ["seed=0", "model=lstm3"]
+    assert overrides_of("-m seed=0,1,2 model=lstm3 eval/failures=<profile>") == ["seed=0", "model=lstm3"]
     assert documented_commands("run `python evaluate.py checkpoint=runs:/<run id>\neval.episodes=5` then") == [
         ("evaluate.py", "checkpoint=runs:/<run id> eval.episodes=5")
     ]

@@ -36,7 +36,9 @@ def _training_run(client, exp: str, name: str, overrides: str, val_low: int = 15
             metrics.append(Metric(key, value, 0, e))  # fmt: skip
     for i in range(0, len(metrics), 900):
         client.log_batch(rid, metrics=metrics[i : i + 900])
-    for key, value in (("long/action_acc", 0.82), ("long/arg_acc", 0.75), ("time/fit_seconds", 480.0)):
+    finals = (("test/action_acc", 0.98), ("test/arg_acc", 0.96), ("long/action_acc", 0.82), ("long/arg_acc", 0.75),
+              ("time/fit_seconds", 480.0))  # fmt: skip
+    for key, value in finals:
         client.log_metric(rid, key, value)
     client.set_terminated(rid, "FINISHED")
     return rid
@@ -76,7 +78,7 @@ def test_results_after_a_plain_make_train_cover_that_run(store, tmp_path):
     assert figures.main(["--tracking-uri", uri, "--all", "--out", str(out), "--results-md", str(md)]) == 0
     text = md.read_text()
     assert (
-        "| `paper-seed0` | 0.9750 | 0.9700 | 0.8200 | 0.7500 | — | — | — | 8.0 min | `python train.py experiment=paper` |"
+        "| `paper-seed0` | 0.9750 | 0.9700 | 0.9800 | 0.9600 | 0.8200 | 0.7500 | — | 8.0 min | `python train.py experiment=paper` |"
         in text
     )
     assert "| `paper-seed0` | 15 | 1.00x |" in text, "Fig. 7a's shape: the lowest validation loss, no spike"
@@ -90,7 +92,6 @@ def test_results_from_the_reference_runs_fill_every_table(store, tmp_path):
     uri, client, exp = store
     for s, (low, spike) in enumerate(((14, 1.0), (17, 2.5), (12, 1.0))):
         _training_run(client, exp, f"paper-seed{s}", f"experiment=paper seed={s}", low, spike)
-        _training_run(client, exp, f"paper-long0.2-seed{s}", f"experiment=paper seed={s} data.long_failure_p=0.2")
         _eval_run(client, exp, f"paper-seed{s}@grid-0.2", "eval.batched=true", {"lstm": 0.85 + s / 100, "expert": 1.0})
     _training_run(client, exp, "robust-seed0", "experiment=robust")
     for cond, rate in (("wide-0.5", 0.9996), ("adversarial-0.2", 0.9978)):
@@ -118,3 +119,40 @@ def test_results_from_the_reference_runs_fill_every_table(store, tmp_path):
     assert "`robust-seed0@arm-Panda` | 10000/10000" in text
     assert "Not in this store" not in text.split("## `fast`")[0], "the paper's section is complete"
     assert (out / "paper_seeds_fig7a_action_loss.png").exists(), "three seeds: the band"
+
+
+def test_readme_tables_from_the_store_between_their_markers(store, tmp_path):
+    uri, client, exp = store
+    for s in SEEDS_OF_TEST:
+        _training_run(client, exp, f"permute-seed{s}", "experiment=permute")
+        _eval_run(client, exp, f"permute-seed{s}@n4", "task.n_cubes=4", {"lstm": 0.998 + s / 1000, "expert": 1.0})
+    _eval_run(client, exp, "robust-seed0@arm-Panda", "env=robosuite", {"lstm": 1.0, "expert": 1.0})
+    readme = tmp_path / "README.md"
+    readme.write_text(
+        "# x\n<!-- results:start -->\nold\n<!-- results:end -->\nmiddle\n<!-- robots:start -->\n<!-- robots:end -->\n"
+    )
+    args = ["--tracking-uri", uri, "--all", "--out", str(tmp_path / "f"), "--results-md", str(tmp_path / "r.md")]
+    assert figures.main([*args, "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert "old" not in text and "middle" in text
+    assert (
+        "| `permute`, N cubes: closed loop at 4 cubes (trained on 2 to 4) / 6 cubes (held out) | 0.9990 [0.9980, 1.0000] / — |"
+        in text
+    )
+    assert "| Panda | 10000/10000 (10000/10000) | — | — | — |" in text
+    assert (
+        len(
+            [
+                line
+                for line in text.split("<!-- results:start -->")[1].split("<!-- results:end -->")[0].splitlines()
+                if line.startswith("| ")
+            ]
+        )
+        <= 12
+    )
+    readme.write_text("# no markers\n")
+    assert figures.cli([*args, "--readme", str(readme)]) == 2
+    assert readme.read_text() == "# no markers\n"
+
+
+SEEDS_OF_TEST = (0, 1, 2)

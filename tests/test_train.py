@@ -373,3 +373,16 @@ def test_config_checks_name_the_key(tmp_path):
         with pytest.raises(ConfigError, match="not writable"):
             run_training(cfg)
     assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()
+
+
+def test_a_length_range_the_failure_rate_never_draws_is_one_line_before_any_run(tmp_path, tiny_overrides):
+    """Episodes of 31..100 steps at failure_p 0.01: (almost) never drawn; the long split's keys are named, with the rate."""
+    from src.config.errors import ConfigError
+
+    cfg = compose_train([*tiny_overrides, "data.long_failure_p=0.01", "data.n_long=5"], tmp_path)
+    with pytest.raises(ConfigError) as info:
+        run_training(cfg)
+    message = str(info.value)
+    assert message.startswith("data.long_min_len..data.long_max_len=") and "pick 0.01, place 0.01" in message, message
+    assert "\n" not in message and "raise data.long_failure_p" in message
+    assert not (tmp_path / "mlruns").exists()

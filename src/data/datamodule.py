@@ -17,7 +17,7 @@ from src.config.errors import ConfigError
 from src.data.cache import config_key, load_or_build
 from src.data.checks import split_problem
 from src.data.encoding import Encoder, with_reports, with_start_cells
-from src.data.generator import GENERATORS
+from src.data.generator import GENERATORS, LengthRangeError
 from src.task.events import INJECTED_FAILURES
 from src.task.spec import as_spec
 from src.task.world import PLACE, FailureModel, failure_model, min_episode_len
@@ -215,7 +215,17 @@ class ExpertDataModule(L.LightningDataModule):
         c = self.split_config(split)
         generate = GENERATORS[self.generator]
         failures = FailureModel(**c["failures"])
-        arrays = generate(c["n"], c["grid_size"], failures, c["seed"], c["min_len"], c["max_len"], task=self.task)
+        try:
+            arrays = generate(c["n"], c["grid_size"], failures, c["seed"], c["min_len"], c["max_len"], task=self.task)
+        except LengthRangeError as exc:  # the settings ask for lengths this failure rate (almost) never makes
+            keys = ("data.long_min_len..data.long_max_len", "data.long_failure_p") if split == "long" else (
+                "data.maxlen", "data.failure_p")  # fmt: skip
+            raise ConfigError(
+                f"{keys[0]}={exc.min_len}..{exc.max_len} is not allowed at failure rates pick "
+                f"{failures.pick_fail_p:g}, place {failures.place_fail_p:g}: "
+                f"{exc.kept} of {exc.attempts} episodes drawn had such a length, too few for the {split} split's "
+                f"{exc.n}; widen the range or raise {keys[1]}"
+            ) from exc
         return {k: arrays[k] for k in ("obs", "action", "place", "lengths", "event")}
 
     def arrays(self, split: str) -> dict[str, np.ndarray]:

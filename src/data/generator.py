@@ -74,6 +74,14 @@ def run_expert_episode(
     )
 
 
+class LengthRangeError(RuntimeError):
+    """Episodes of the asked lengths are too rare at these failure rates to draw ``n`` of them."""
+
+    def __init__(self, n: int, min_len: int, max_len: int, kept: int, attempts: int):
+        self.n, self.min_len, self.max_len, self.kept, self.attempts = n, min_len, max_len, kept, attempts
+        super().__init__(f"could not draw {n} episodes of length {min_len}..{max_len} (kept {kept} of {attempts})")
+
+
 def generate_episodes(
     n: int,
     grid_size: int,
@@ -90,10 +98,7 @@ def generate_episodes(
     while len(episodes) < n:
         attempts += 1
         if attempts > 1000 * max(n, 1) + 10_000:
-            raise RuntimeError(
-                f"could not draw {n} episodes of length {min_len}..{max_len} "
-                f"(kept {len(episodes)} of {attempts}); widen the length range or raise failure_p"
-            )
+            raise LengthRangeError(n, min_len, max_len, len(episodes), attempts)
         ep = run_expert_episode(grid_size, rng, failures, task=task)
         if min_len <= len(ep) <= max_len:
             episodes.append(ep)
@@ -191,10 +196,7 @@ def generate_padded_batched(
     have, attempts, rate = 0, 0, 1.0
     while have < n:
         if attempts > 1000 * max(n, 1) + 10_000:
-            raise RuntimeError(
-                f"could not draw {n} episodes of length {min_len}..{max_len} "
-                f"(kept {have} of {attempts}); widen the length range or raise failure_p"
-            )
+            raise LengthRangeError(n, min_len, max_len, have, attempts)
         # Size each round from the acceptance seen so far (deterministic for a seed).
         size = int(min(chunk_cap, (n - have) / max(rate, 1e-3) * 1.1 + 64))
         batch = simulate_batch(size, grid_size, failures, rng, max_len, task)

@@ -18,6 +18,7 @@ from src.tracking.figures import history
 SEEDS = (0, 1, 2)
 PAPER = {"val_action_acc": 0.973, "val_arg_acc": 0.995, "long_action_acc": 0.91}
 MAKE = "make reference-runs"  # the command that makes every named run
+LONG_AT_PAPER_RATE = "python train.py experiment=paper data.long_failure_p=0.2"
 
 
 def named_runs(client, experiment: str) -> dict[str, object]:
@@ -99,43 +100,50 @@ def paper_section(client, runs: dict) -> list[str]:
     if not seeds:
         return [*lines, f"No run named `paper-seed0` in this store: `make train` (or `{MAKE}`) makes it.", ""]
     lines += [
-        "Teacher-forced accuracy on held-out expert sequences: val (<= 30 steps, the best epoch), the long split "
-        "(31-100 steps, never seen in training; at the best checkpoint) drawn at today's failure rate 0.5 and at "
-        "the paper's 0.2, and closed-loop success on the grid (10,000 batched episodes at failure_p 0.2, with 95% "
-        "Wilson intervals).",
+        "Teacher-forced accuracy on held-out expert sequences: val (<= 30 steps, the best epoch), test (1,000 "
+        "episodes at the paper's failure rate 0.2, at the best checkpoint), the long split (31-100 steps, never seen "
+        "in training, drawn at failure_p 0.5), and closed-loop success on the grid (10,000 batched episodes at "
+        "failure_p 0.2, with 95% Wilson intervals).",
         "",
-        "| run | val action | val arg | long action (0.5) | long arg (0.5) | long action (0.2) | long arg (0.2) "
+        "| run | val action | val arg | test action | test arg | long action (0.5) | long arg (0.5) "
         "| closed loop 0.2 | fit | command |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        f"| the paper (Keras) | {PAPER['val_action_acc']} | {PAPER['val_arg_acc']} | {PAPER['long_action_acc']} "
-        "(failure rate not given) | — | — | — | not reported | — | — |",
+        f"| the paper (Keras) | {PAPER['val_action_acc']} | {PAPER['val_arg_acc']} | — | — "
+        f'| {PAPER["long_action_acc"]} ("maxlen = 100", failure rate not given) | — | not reported | — | — |',
     ]
-    cols = {k: [] for k in ("va", "vg", "la", "lg", "la2", "lg2", "cl")}
+    cols = {k: [] for k in ("va", "vg", "ta", "tg", "la", "lg", "cl")}
     for s in seeds:
-        r, long02 = runs[f"paper-seed{s}"], runs.get(f"paper-long0.2-seed{s}")
-        ev = runs.get(f"paper-seed{s}@grid-0.2")
+        r, ev = runs[f"paper-seed{s}"], runs.get(f"paper-seed{s}@grid-0.2")
         row = {
             "va": best(client, r, "val/action_acc"),
             "vg": best(client, r, "val/arg_acc"),
+            "ta": r.data.metrics.get("test/action_acc"),
+            "tg": r.data.metrics.get("test/arg_acc"),
             "la": r.data.metrics.get("long/action_acc"),
             "lg": r.data.metrics.get("long/arg_acc"),
-            "la2": long02.data.metrics.get("long/action_acc") if long02 else None,
-            "lg2": long02.data.metrics.get("long/arg_acc") if long02 else None,
             "cl": _rate(ev),
         }
         for k, v in row.items():
             cols[k].append(v)
         fit = r.data.metrics.get("time/fit_seconds")
         lines.append(
-            f"| `paper-seed{s}` | {_f(row['va'])} | {_f(row['vg'])} | {_f(row['la'])} | {_f(row['lg'])} "
-            f"| {_f(row['la2'])} | {_f(row['lg2'])} | {success(ev)} | {_f(fit / 60 if fit else None, 1)} min "
+            f"| `paper-seed{s}` | {_f(row['va'])} | {_f(row['vg'])} | {_f(row['ta'])} | {_f(row['tg'])} "
+            f"| {_f(row['la'])} | {_f(row['lg'])} | {success(ev)} | {_f(fit / 60 if fit else None, 1)} min "
             f"| `{command(r)}` |"
         )
     if len(seeds) > 1:
         lines.append(
-            f"| mean [min, max] | {spread(cols['va'])} | {spread(cols['vg'])} | {spread(cols['la'])} "
-            f"| {spread(cols['lg'])} | {spread(cols['la2'])} | {spread(cols['lg2'])} | {spread(cols['cl'])} | | |"
+            f"| mean [min, max] | {spread(cols['va'])} | {spread(cols['vg'])} | {spread(cols['ta'])} "
+            f"| {spread(cols['tg'])} | {spread(cols['la'])} | {spread(cols['lg'])} | {spread(cols['cl'])} | | |"
         )
+    lines += [
+        "",
+        "The long split at the paper's failure rate: at failure_p 0.2 an expert episode almost never runs past 30 "
+        f"steps, so no long split of 31-100 steps can be drawn (`{LONG_AT_PAPER_RATE}` says so in one line: 5 of "
+        '1,010,001 episodes drawn had such a length). Read literally, the paper\'s "maxlen = 100" at 0.2 is every '
+        "episode up to 100 steps at that rate, which is the test split's distribution (episodes of over 30 steps "
+        "are that rare): its action accuracy is the test column.",
+    ]
     shapes = [(s, *fig7a_shape(client, runs[f"paper-seed{s}"])) for s in seeds]
     lines += [
         "",
@@ -320,7 +328,7 @@ def write_results(client, experiment: str, out_md: Path, draw: Callable[[dict], 
             "`fast`",
             [("fast-seed0", "fast-seed0@grid-0.2")],
             runs,
-            "The paper's network with 10x the data, batch 64 and a cosine-annealed 2e-2 learning rate.",
+            "The paper's network with 10,000 episodes, batch 64 and a cosine-annealed 2e-2 learning rate, stopped early.",
         ),  # fmt: skip
         *robust_section(runs, dict.fromkeys(ROBUST_CONDITIONS, "")),
         *permute_section(client, runs),
@@ -331,3 +339,95 @@ def write_results(client, experiment: str, out_md: Path, draw: Callable[[dict], 
     out_md.parent.mkdir(parents=True, exist_ok=True)
     out_md.write_text("\n".join(lines).rstrip() + "\n")
     return out_md
+
+
+def _only(*prefixes: str) -> str:
+    return f'`{MAKE} ARGS="--only {" ".join(prefixes)}"`'
+
+
+def _seeds_of(runs: dict, name: str, policy: str = "lstm") -> str:
+    """A closed-loop rate over the seeds' evaluation runs ``name`` (with ``{s}`` for the seed): mean [min, max]."""
+    return spread([_rate(runs.get(name.format(s=s)), policy) for s in SEEDS])
+
+
+def readme_results(client, runs: dict) -> list[str]:
+    """The README's table of current results: at most ten rows, each with the command that makes its runs."""
+    seeds = [runs[f"paper-seed{s}"] for s in SEEDS if f"paper-seed{s}" in runs]
+    shapes = [fig7a_shape(client, r) for r in seeds]
+    rows = [
+        ("The paper's recipe: val action / argument accuracy (the paper: 0.973 / 0.995)",
+         f"{spread([best(client, r, 'val/action_acc') for r in seeds])} / "
+         f"{spread([best(client, r, 'val/arg_acc') for r in seeds])}", _only("paper-seed")),
+        ("The paper's recipe: action accuracy on 31-100-step episodes drawn at failure_p 0.5 / on episodes at the "
+         "paper's 0.2, where 5 in a million run past 30 steps (the paper: 0.91 at \"maxlen = 100\")",
+         f"{spread([r.data.metrics.get('long/action_acc') for r in seeds])} / "
+         f"{spread([r.data.metrics.get('test/action_acc') for r in seeds])}", _only("paper-seed")),
+        ("The paper's recipe: Fig. 7a, epoch of the lowest validation loss (the paper: about 15) / largest "
+         "training-loss jump after epoch 120 (the paper: a spike)",
+         ", ".join(str(e) for e, _ in shapes) + " / " + ", ".join("—" if j is None else f"{j:.2f}x" for _, j in shapes)
+         if shapes else "—", _only("paper-seed")),
+        ("The paper's recipe: closed loop on the grid, failure_p 0.2", _seeds_of(runs, "paper-seed{s}@grid-0.2"),
+         _only("paper-seed")),
+        ("`fast`: val action accuracy / closed loop, failure_p 0.2",
+         f"{_f(best(client, runs['fast-seed0'], 'val/action_acc')) if 'fast-seed0' in runs else '—'} / "
+         f"{success(runs.get('fast-seed0@grid-0.2'))}", _only("fast")),
+        ("`robust`: closed loop on held-out failures, `wide` 0.5 / `wide` + people 0.2 / `adversarial` 0.2",
+         " / ".join(_seeds_of(runs, f"robust-seed{{s}}@{c}") for c in ("wide-0.5", "wide-people-0.2", "adversarial-0.2")),
+         _only("robust-seed")),
+        ("`permute`, N cubes: closed loop at 4 cubes (trained on 2 to 4) / 6 cubes (held out)",
+         f"{_seeds_of(runs, 'permute-seed{s}@n4')} / {_seeds_of(runs, 'permute-seed{s}@n6')}", _only("permute-seed")),
+        ("`permute`: 6 cubes, FF-Replan (Fast Downward) / the open-loop plan, same episodes",
+         f"{success(runs.get('permute-seed0@n6-planners'), 'pddl')} / "
+         f"{success(runs.get('permute-seed0@n6-planners'), 'open_loop')}", _only("permute-seed0@n6-planners")),
+        ("Trained on transpositions and 3-cycles, 5 cubes on held-out cycle types 2+2 / 2+3 / 5",
+         " / ".join(success(runs.get(f"permute-cycles23-seed0@{k}")) for k in ("2+2", "2+3", "5")),
+         _only("permute-cycles23")),
+    ]  # fmt: skip
+    lines = ["| result | measured (seeds: mean [min, max]) | reproduce |", "|---|---|---|"]
+    return [*lines, *(f"| {what} | {value} | {cmd} |" for what, value, cmd in rows)]
+
+
+def readme_robots(runs: dict) -> list[str]:
+    """The README's robot table: each arm's closed loop with the swap (state and camera observers) and 3 cubes."""
+    robots = sorted({n.split("@arm-")[1].split("-")[0] for n in runs if n and "@arm-" in n})
+    cols = (("swap, state observer", "robust-seed0@arm-{r}"), ("swap, camera", "robust-seed0@arm-{r}-camera"),
+            ("3 cubes, state observer", "permute-seed0@arm-{r}-state-n3"),
+            ("3 cubes, camera", "permute-seed0@arm-{r}-camera-n3"))  # fmt: skip
+    lines = [
+        "Closed loop at failure_p 0.2 (the checkpoint's failure model), successes / episodes, the expert on the same "
+        f"episodes in brackets: {_only('robust-seed0@arm', 'permute-seed0@arm')}.",
+        "",
+        "| robot | " + " | ".join(c for c, _ in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    if not robots:
+        return [f"Not in this store: {_only('robust-seed0@arm', 'permute-seed0@arm')} makes it."]
+    for robot in robots:
+        cells = []
+        for _, name in cols:
+            r = runs.get(name.format(r=robot))
+            if r is None:
+                cells.append("—")
+                continue
+            m = r.data.metrics
+            n = int(m.get("lstm/episodes", 0))
+            cells.append(
+                f"{round(m.get('lstm/success_rate', 0) * n)}/{n} ({round(m.get('expert/success_rate', 0) * n)}/{n})"
+            )
+        lines.append(f"| {robot} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_readme_tables(client, experiment: str, readme: Path) -> Path:
+    """Replace the README's result and robot tables (between their ``<!-- name:start -->`` and ``<!-- name:end -->``
+    markers) with the store's."""
+    runs = named_runs(client, experiment)
+    text = readme.read_text()
+    for name, lines in (("results", readme_results(client, runs)), ("robots", readme_robots(runs))):
+        start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+        if start not in text or end not in text:
+            raise ValueError(f"{readme} has no {start} ... {end} block")
+        head, rest = text.split(start, 1)
+        text = head + start + "\n" + "\n".join(lines) + "\n" + end + rest.split(end, 1)[1]
+    readme.write_text(text)
+    return readme
