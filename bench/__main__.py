@@ -5,6 +5,7 @@ Every figure is a median over repeats; ratios compare runs measured in the same 
     python -m bench                  # everything quick (a few minutes)
     python -m bench --full           # also a full 150-epoch paper run and time-to-accuracy runs (~10 min more)
     python -m bench --only planner generator
+    python -m bench --only cubes     # N cubes: the set network's latency, FF-Replan's plans
     python -m bench --only keras     # the paper's stack beside the project (needs `make keras-venv`)
     python -m bench --only recipes   # fast and robust as a user runs them, robust's closed loop (~10 min)
 
@@ -17,7 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench import full_runs, generator, grid, keras_reference, planner, recipes, robosuite, serving, training
+from bench import cubes, full_runs, generator, grid, keras_reference, planner, recipes, robosuite, serving, training
 from bench.common import Recorder, machine
 from bench.markdown import write_markdown
 from src import REPO_ROOT
@@ -29,6 +30,7 @@ BENCHES = {
     "grid": grid,
     "robosuite": robosuite,
     "serving": serving,
+    "cubes": cubes,
 }
 # Run only when asked for with --only: they need something the project's environment does not have.
 OPTIONAL = {"keras": keras_reference, "recipes": recipes}
