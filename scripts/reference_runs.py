@@ -109,7 +109,7 @@ def steps() -> list[Step]:
         out.append(Step(f"robust-seed0@arm-{robot}-camera", "evaluate.py", args, "robust-seed0"))
     for robot, observer in (("Panda", "state"), ("Baxter", "state"), ("Panda", "camera")):
         args = (*ARM, "task=permute", "task.n_cubes=3", f"env.robot={robot}", f"env.observer={observer}",
-                "eval.episodes=20", "eval.baselines=[expert]")  # fmt: skip
+                "eval.episodes=50", "eval.baselines=[expert]")  # fmt: skip
         out.append(Step(f"permute-seed0@arm-{robot}-{observer}-n3", "evaluate.py", args, "permute-seed0"))
     return out
 
