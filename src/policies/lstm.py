@@ -93,6 +93,11 @@ def _weights(module) -> tuple[np.ndarray, np.ndarray]:
     return module.weight.detach().float().numpy(), module.bias.detach().float().numpy()
 
 
+def _weights_t(module) -> tuple[np.ndarray, np.ndarray]:
+    """A linear layer's weight transposed and contiguous (for ``x @ w``), and its bias."""
+    return np.ascontiguousarray(module.weight.detach().float().numpy().T), module.bias.detach().float().numpy()
+
+
 class SingleStep:
     """One recurrent step of a `RecurrentNet` in NumPy, for online decisions.
 
@@ -130,10 +135,11 @@ class SingleStep:
         return np.split(logits, self.splits), new_state
 
 
-def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
-    mean = x.mean(-1, keepdims=True)
-    var = ((x - mean) ** 2).mean(-1, keepdims=True)
-    return (x - mean) / np.sqrt(var + np.float32(eps)) * w + b
+def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: np.float32) -> np.ndarray:
+    inv = np.float32(1.0 / x.shape[-1])
+    centred = x - np.add.reduce(x, axis=-1, keepdims=True) * inv
+    var = np.add.reduce(centred * centred, axis=-1, keepdims=True) * inv
+    return centred / np.sqrt(var + eps) * w + b
 
 
 def _log_softmax(x: np.ndarray) -> np.ndarray:
@@ -144,30 +150,37 @@ def _log_softmax(x: np.ndarray) -> np.ndarray:
 class SetStep:
     """One step of a `SetRecurrentNet` in NumPy: the set encoder (pre-norm self-attention layers, as
     ``nn.TransformerEncoderLayer(norm_first=True)`` computes them), the `RecurrentCore` and the heads, in float32
-    like the network, so that decisions match a full forward pass (tests/test_cubes_planner.py)."""
+    like the network, so that decisions match a full forward pass (tests/test_cubes_planner.py).
+
+    A step over a few tokens is dozens of tiny array ops, so their count is its cost: the weights are kept
+    transposed and contiguous (``x @ w``), the attention's heads in one batched matmul, and the reductions as
+    ufunc reductions (``np.mean`` adds a Python layer per call)."""
 
     def __init__(self, net: SetRecurrentNet):
         self.sizes = (net.token_size, net.global_size, net.d_model, net.grid_size, net.n_temps)
-        self.token = _weights(net.token_embed)
-        self.glob = _weights(net.global_embed)
+        self.token = _weights_t(net.token_embed)
+        self.glob = _weights_t(net.global_embed)
         self.layers = []
         for layer in net.encoder.layers:
             attn = layer.self_attn
+            w_in = np.ascontiguousarray(attn.in_proj_weight.detach().float().numpy().T)
             self.layers.append(
                 {
                     "heads": attn.num_heads,
-                    "norm1": (*_weights(layer.norm1), layer.norm1.eps),
-                    "norm2": (*_weights(layer.norm2), layer.norm2.eps),
-                    "in": (attn.in_proj_weight.detach().float().numpy(), attn.in_proj_bias.detach().float().numpy()),
-                    "out": _weights(attn.out_proj),
-                    "ff1": _weights(layer.linear1),
-                    "ff2": _weights(layer.linear2),
+                    "norm1": (*_weights(layer.norm1), np.float32(layer.norm1.eps)),
+                    "norm2": (*_weights(layer.norm2), np.float32(layer.norm2.eps)),
+                    "in": (w_in, attn.in_proj_bias.detach().float().numpy()),
+                    "out": _weights_t(attn.out_proj),
+                    "ff1": _weights_t(layer.linear1),
+                    "ff2": _weights_t(layer.linear2),
                 }
             )
         self.core = RecurrentCore(net.rnn, net.cell)
-        self.kind, self.query, self.key, self.target = (
-            _weights(m) for m in (net.kind_head, net.query, net.key, net.target_head)
-        )
+        heads = (net.kind_head, net.query, net.target_head)  # all read h: one matvec, split after
+        self.heads = np.vstack([_weights(m)[0] for m in heads]), np.concatenate([_weights(m)[1] for m in heads])
+        self.head_splits = tuple(int(v) for v in np.cumsum([m.out_features for m in heads[:2]]))
+        self.key = _weights_t(net.key)
+        self.scale = np.float32(1.0 / np.sqrt(net.d_model))
 
     def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
         return int(x_out.argmax()), int(y_out.argmax())
@@ -176,19 +189,19 @@ class SetStep:
         return self.core.initial_state()
 
     @staticmethod
-    def _attend(seq: np.ndarray, allowed: np.ndarray, layer: dict) -> np.ndarray:
+    def _attend(seq: np.ndarray, mask: np.ndarray, layer: dict) -> np.ndarray:
+        """Multi-head self-attention over ``seq`` [n, d]; ``mask`` [n] is 0 for a token that may be attended to,
+        -inf for one that may not."""
         n, d = seq.shape
         heads = layer["heads"]
-        w, b = layer["in"]
-        q, k, v = np.split(seq @ w.T + b, 3, axis=-1)
         hd = d // heads
-        q, k, v = (m.reshape(n, heads, hd).transpose(1, 0, 2) for m in (q, k, v))
-        scores = q @ k.transpose(0, 2, 1) / np.float32(np.sqrt(hd))
-        scores = np.where(allowed[None, None, :], scores, -np.inf)
-        scores = np.exp(scores - scores.max(-1, keepdims=True))
-        mixed = (scores / scores.sum(-1, keepdims=True)) @ v  # [heads, n, hd]
+        w, b = layer["in"]
+        qkv = (seq @ w + b).reshape(n, 3, heads, hd).transpose(1, 2, 0, 3)  # [3, heads, n, hd]
+        scores = qkv[0] @ qkv[1].transpose(0, 2, 1) * np.float32(1.0 / np.sqrt(hd)) + mask
+        scores = np.exp(scores - np.maximum.reduce(scores, axis=-1, keepdims=True))
+        scores /= np.add.reduce(scores, axis=-1, keepdims=True)
         wo, bo = layer["out"]
-        return mixed.transpose(1, 0, 2).reshape(n, d) @ wo.T + bo
+        return (scores @ qkv[2]).transpose(1, 0, 2).reshape(n, d) @ wo + bo
 
     def __call__(self, x: np.ndarray, state) -> tuple[list[np.ndarray], list]:
         """x: [K tokens + global values] -> ([action log-probs, px, py], new state)."""
@@ -196,29 +209,32 @@ class SetStep:
         k = (len(x) - global_size) // token_size
         tokens, glob = x[: k * token_size].reshape(k, token_size), x[k * token_size :]
         present, held = tokens[:, -1] > 0.5, tokens[:, -2]
-        seq = np.vstack([glob @ self.glob[0].T + self.glob[1], tokens @ self.token[0].T + self.token[1]])
-        allowed = np.concatenate([[True], present])
+        seq = np.empty((k + 1, d), dtype=np.float32)
+        seq[0] = glob @ self.glob[0] + self.glob[1]
+        seq[1:] = tokens @ self.token[0] + self.token[1]
+        mask = np.zeros(k + 1, dtype=np.float32)
+        mask[1:][~present] = -np.inf
         for layer in self.layers:
-            seq = seq + self._attend(_layer_norm(seq, *layer["norm1"]), allowed, layer)
-            hidden = np.maximum(_layer_norm(seq, *layer["norm2"]) @ layer["ff1"][0].T + layer["ff1"][1], 0)
-            seq = seq + hidden @ layer["ff2"][0].T + layer["ff2"][1]
+            seq = seq + self._attend(_layer_norm(seq, *layer["norm1"]), mask, layer)
+            hidden = np.maximum(_layer_norm(seq, *layer["norm2"]) @ layer["ff1"][0] + layer["ff1"][1], 0)
+            seq = seq + hidden @ layer["ff2"][0] + layer["ff2"][1]
         cubes = seq[1:] * present[:, None]
-        mean = cubes.sum(0) / np.float32(max(int(present.sum()), 1))
-        h, new_state = self.core(np.concatenate([seq[0], (cubes * held[:, None]).sum(0), mean]), state)
-        kind = _log_softmax(self.kind[0] @ h + self.kind[1])
-        query = self.query[0] @ h + self.query[1]
-        scores = (cubes @ self.key[0].T + self.key[1]) @ query / np.float32(np.sqrt(d))
+        count = np.float32(max(int(present.sum()), 1))
+        h, new_state = self.core(np.concatenate([seq[0], held @ cubes, np.add.reduce(cubes, axis=0) / count]), state)
+        out, (a, b) = self.heads[0] @ h + self.heads[1], self.head_splits
+        kind, query, target = _log_softmax(out[:a]), out[a:b], out[b:]
+        scores = (cubes @ self.key[0] + self.key[1]) @ query * self.scale
         pointer = np.full(k, -np.inf, dtype=np.float32)
         pointer[present] = _log_softmax(scores[present])
         ids = np.full(k + 2, -np.inf, dtype=np.float32)
         picks = kind[0] + pointer
         ids[:2], ids[4:] = picks[:2], picks[2:]
         ids[world.PLACE], ids[world.END] = kind[1], kind[2]
-        choice = np.exp(_log_softmax(self.target[0] @ h + self.target[1]))
-        held_goal = (tokens[:, 2 * g : 4 * g] * held[:, None]).sum(0)
-        targets = np.vstack([held_goal, glob[: 2 * g * n_temps].reshape(n_temps, 2 * g)])
-        cells = choice @ targets
-        px, py = (np.log(np.maximum(cells[i * g : (i + 1) * g], np.float32(1e-12))) for i in (0, 1))
+        choice = np.exp(_log_softmax(target))
+        cells = choice[0] * (held @ tokens[:, 2 * g : 4 * g]) + choice[1:] @ glob[: 2 * g * n_temps].reshape(
+            n_temps, 2 * g
+        )
+        px, py = np.log(np.maximum(cells, np.float32(1e-12))).reshape(2, g)
         return [ids, px, py], new_state
 
 
