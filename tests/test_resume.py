@@ -14,12 +14,11 @@ from mlflow.tracking import MlflowClient
 from omegaconf import open_dict
 
 from src.config.errors import ConfigError
-from src.tracking.run_dirs import RUN_FILE, RunDirLock, mark_killed_if_orphaned, write_run_file
+from src.tracking.run_dirs import RUN_FILE, RunDirLock, mark_killed_if_orphaned, mark_orphans_killed, write_run_file
 from src.training.resume import (
     check_checkpoint_run,
     find_resumable,
     keyed_config,
-    mark_orphans_killed,
     requeued_checkpoint,
     resume_target,
     run_key,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 TABLE_COLUMNS = [
@@ -57,7 +58,7 @@ def write_reports(results: dict, out_dir: Path) -> list[Path]:
     """``summary.json`` and ``summary.md``; returns the paths written. Plots are separate (`plot_sweeps`), so
     that a figure that fails can never take the numbers with it."""
     json_path, md_path = out_dir / "summary.json", out_dir / "summary.md"
-    json_path.write_text(json.dumps(results, indent=1))
+    _write_atomically(json_path, json.dumps(results, indent=1))  # a kill mid-write leaves the last one whole
     rows = policy_rows(results)
     c = results["condition"]
     columns = TABLE_COLUMNS + [k for k in ARM_COLUMNS if any(k in r for r in rows)]
@@ -74,8 +75,14 @@ def write_reports(results: dict, out_dir: Path) -> list[Path]:
         md.append(f"\n## Success against {key}\n")
         flat = [{"policy": name, **row} for name, rows_ in table.items() for row in rows_]
         md.append(markdown_table(flat, ["policy", key, *SWEEP_COLUMNS]))
-    md_path.write_text("\n".join(md) + "\n")
+    _write_atomically(md_path, "\n".join(md) + "\n")
     return [json_path, md_path]
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def plot_sweeps(results: dict, out_dir: Path) -> list[Path]:

@@ -14,8 +14,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.config.errors import ConfigError
 from src.evaluation.report import NOT_POLICIES
+from src.tracking.run_dirs import EVALUATION_FILE
 
-IDENTITY_FILE = "evaluation.json"
 EPISODES_FILE = "episodes.jsonl"
 SUMMARY_FILE = "summary.json"
 # eval.* keys that change how the episodes run, not which: left out of the identity.
@@ -49,14 +49,14 @@ def identity(cfg: DictConfig) -> dict:
 def resume_dir(cfg: DictConfig, out_dir: Path) -> Path:
     """Where this evaluation writes: ``out_dir``, or with ``eval.resume=true`` and no evaluation in ``out_dir``, the
     newest unfinished evaluation with this identity under ``paths.resume_search_dirs`` (``out_dir`` if none)."""
-    if not cfg.eval.get("resume") or (out_dir / IDENTITY_FILE).is_file():
+    if not cfg.eval.get("resume") or (out_dir / EVALUATION_FILE).is_file():
         return out_dir
     want = identity(cfg)
     found = [
         p
         for root in cfg.paths.resume_search_dirs
         if Path(root).is_dir()
-        for p in Path(root).glob(f"**/{IDENTITY_FILE}")
+        for p in Path(root).glob(f"**/{EVALUATION_FILE}")
     ]
     for path in sorted(found, key=lambda p: p.stat().st_mtime, reverse=True):
         try:
@@ -73,7 +73,7 @@ def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
     holds none or another one's. Reads only: nothing is written or removed here."""
     if not cfg.eval.get("resume"):
         return None
-    path = out_dir / IDENTITY_FILE
+    path = out_dir / EVALUATION_FILE
     if not path.is_file():
         raise ConfigError(
             f"eval.resume=true: no unfinished evaluation with this checkpoint, eval.* and env.* is in {out_dir} or "
@@ -99,7 +99,13 @@ def load_resumable(cfg: DictConfig, out_dir: Path) -> Resumed | None:
     resumed = Resumed(mlflow_run_id=stored.get("mlflow_run_id"))
     summary_path = out_dir / SUMMARY_FILE
     if summary_path.is_file():
-        summary = json.loads(summary_path.read_text())
+        try:
+            summary = json.loads(summary_path.read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(
+                f"eval.resume=true: {summary_path} cannot be read ({type(exc).__name__}: {exc}); the evaluation "
+                "cannot go on from it: leave eval.resume out, or use another hydra.run.dir"
+            ) from exc
         resumed.summaries = {k: v for k, v in summary.items() if k not in NOT_POLICIES}
         resumed.sweeps = summary.get("sweeps", {})
     condition = ("failure_p", "disturb_p")
@@ -121,27 +127,38 @@ def start_output(cfg: DictConfig, out_dir: Path, resumed: Resumed | None, mlflow
     elif episodes.exists():
         rows = _rows(episodes)
         episodes.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    record = {"identity": identity(cfg), "mlflow_run_id": mlflow_run_id}
-    (out_dir / IDENTITY_FILE).write_text(json.dumps(record, indent=1) + "\n")
+    tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") is not None else None
+    record = {"identity": identity(cfg), "mlflow_run_id": mlflow_run_id, "tracking_uri": tracking_uri}
+    (out_dir / EVALUATION_FILE).write_text(json.dumps(record, indent=1) + "\n")
 
 
 def mark_finished(out_dir: Path) -> None:
     """Recorded once everything is written, so that a later ``eval.resume=true`` does not pick this one."""
-    path = out_dir / IDENTITY_FILE
+    path = out_dir / EVALUATION_FILE
     record = json.loads(path.read_text())
     path.write_text(json.dumps({**record, "finished": True}, indent=1) + "\n")
 
 
 def _rows(path: Path) -> list[dict]:
-    """The complete JSON lines of ``path`` (a kill can leave the last one half-written)."""
+    """The JSON lines of ``path``. Only the last line may be unreadable (a kill tears the line being written): it is
+    left out; an unreadable line before it is damage, refused with one line naming the file and the line."""
     if not path.is_file():
         return []
+    lines = path.read_text().splitlines()
     rows = []
-    for line in path.read_text().splitlines():
+    for number, line in enumerate(lines, 1):
         try:
             rows.append(json.loads(line))
-        except ValueError:
-            break
+        except ValueError as exc:
+            if number == len(lines):
+                break
+            raise ConfigError(
+                f"eval.resume=true: {path} line {number} of {len(lines)} is not a JSON episode row ({exc}); only "
+                "the last line may be torn by a kill, so this file was damaged: nothing was changed; repair or "
+                "remove that line, or leave eval.resume out"
+            ) from exc
+        if not isinstance(rows[-1], dict):
+            raise ConfigError(f"eval.resume=true: {path} line {number} is not a JSON object; nothing was changed")
     return rows
 
 

@@ -188,7 +188,7 @@ def run_evaluation(cfg: DictConfig) -> dict:
     check_eval_config(cfg)
     import torch
 
-    from src.tracking.runs import SigtermInterrupts
+    from src.tracking.run_dirs import RunDirLock
 
     planner = load_planner(cfg.checkpoint, cfg)
     task = eval_task(cfg, planner)
@@ -202,9 +202,26 @@ def run_evaluation(cfg: DictConfig) -> dict:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(threads)
-    e = cfg.eval
     out_dir = resume_dir(cfg, Path(cfg.paths.output_dir))
+    lock = RunDirLock(out_dir)  # one process per evaluation directory, as per training run directory
+    if not lock.acquire():
+        raise ConfigError(
+            f"{out_dir} is in use by another evaluate.py (pid {lock.owner()}); wait for it to end, or use another "
+            "hydra.run.dir"
+        )
+    try:
+        return _run_locked(cfg, planner, task, extra, out_dir)
+    finally:
+        lock.release()
+
+
+def _run_locked(cfg: DictConfig, planner: Planner, task: TaskSpec, extra: dict, out_dir: Path) -> dict:
+    from src.tracking.run_dirs import mark_orphans_killed
+    from src.tracking.runs import SigtermInterrupts
+
+    e = cfg.eval
     resumed = load_resumable(cfg, out_dir)  # before anything is written: a wrong resume is refused
+    mark_orphans_killed(cfg)  # evaluations and training runs whose process died are closed KILLED
     if resumed is not None and out_dir != Path(cfg.paths.output_dir):
         log.info("eval.resume=true: going on with the interrupted evaluation in %s", out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,8 +1,9 @@
-"""Run directories: the ``run.json`` that names a directory's MLflow run, and the lock a live process holds on it.
+"""Run directories: the record that names a directory's MLflow run, and the lock a live process holds on it.
 
-Every training run directory holds ``run.json`` (the run key, the keyed config, the MLflow run id and its store)
-and, while a process works in it, an exclusive lock on ``.lock``. The lock is how two processes never attach to one
-run, and how a RUNNING run whose process died (kill -9) is told from a live one.
+Every training run directory holds ``run.json`` (the run key, the keyed config, the MLflow run id and its store),
+every evaluation's ``evaluation.json`` (its identity, the MLflow run id and its store), and, while a process works
+in it, an exclusive lock on ``.lock``. The lock is how two processes never attach to one run, and how a RUNNING run
+whose process died (kill -9) is told from a live one.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from omegaconf import DictConfig
 log = logging.getLogger(__name__)
 
 RUN_FILE = "run.json"  # in each run's output dir: what resume needs to find and continue it
+EVALUATION_FILE = "evaluation.json"  # in each evaluation's output dir: what eval.resume needs
+RECORDS = (RUN_FILE, EVALUATION_FILE)
 LOCK_FILE = ".lock"
 
 
@@ -100,12 +103,34 @@ def run_status(cfg: DictConfig, info: dict) -> str | None:
 
 
 def mark_killed_if_orphaned(cfg: DictConfig, run_dir: Path) -> str | None:
-    """The run of ``run_dir`` marked KILLED if it is RUNNING and no process holds its lock; its id, or None."""
+    """The MLflow run of ``run_dir`` (a training run's or an evaluation's) marked KILLED if it is RUNNING and no
+    process holds the directory's lock; its id, or None."""
     from mlflow.tracking import MlflowClient
 
-    info = read_run_file(run_dir / RUN_FILE) if (run_dir / RUN_FILE).is_file() else None
+    record = next((run_dir / name for name in RECORDS if (run_dir / name).is_file()), None)
+    info = read_run_file(record) if record is not None else None
     if info is None or run_status(cfg, info) != "RUNNING" or RunDirLock(run_dir).is_held_elsewhere():
         return None
     MlflowClient(cfg.logger.tracking_uri).set_terminated(info["mlflow_run_id"], "KILLED")
     log.warning("MLflow run %s was left RUNNING by a dead process; marked KILLED", info["mlflow_run_id"])
     return info["mlflow_run_id"]
+
+
+def record_files(cfg: DictConfig, name: str = RUN_FILE) -> list[Path]:
+    """Every ``name`` (run.json, evaluation.json) under ``paths.resume_search_dirs``, the newest first."""
+    files = []
+    for root in cfg.paths.resume_search_dirs:
+        files += list(Path(root).glob(f"**/{name}")) if Path(root).is_dir() else []
+    return sorted(files, key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+def mark_orphans_killed(cfg: DictConfig) -> list[str]:
+    """Training runs and evaluations left RUNNING by a process that died (no one holds their directory's lock) are
+    marked KILLED; resume still accepts them. Returns their run ids."""
+    if cfg.get("logger") is None:
+        return []
+    uri = str(cfg.logger.tracking_uri)
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
+        return []  # no store yet, so no run in it (and no store is created here, outside the safe path)
+    found = [f.parent for name in RECORDS for f in record_files(cfg, name)]
+    return [run_id for run_dir in dict.fromkeys(found) if (run_id := mark_killed_if_orphaned(cfg, run_dir))]

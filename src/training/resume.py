@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from src.config.errors import ConfigError
 from src.policies.checkpoint_path import CheckpointError
-from src.tracking.run_dirs import RUN_FILE, mark_killed_if_orphaned, read_run_file, run_status, same_store
+from src.tracking.run_dirs import RUN_FILE, read_run_file, record_files, run_status, same_store
 
 log = logging.getLogger(__name__)
 
@@ -57,21 +57,7 @@ def config_differences(old: dict, new: dict) -> list[str]:
 
 
 def _run_files(cfg: DictConfig) -> list[Path]:
-    files = []
-    for root in cfg.paths.resume_search_dirs:
-        files += list(Path(root).glob(f"**/{RUN_FILE}")) if Path(root).is_dir() else []
-    return sorted(files, key=lambda p: p.stat().st_mtime, reverse=True)
-
-
-def mark_orphans_killed(cfg: DictConfig) -> list[str]:
-    """Runs left RUNNING by a process that died (no one holds their lock) are marked KILLED; resume still
-    accepts them. Returns their run ids."""
-    if cfg.get("logger") is None:
-        return []
-    uri = str(cfg.logger.tracking_uri)
-    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
-        return []  # no store yet, so no run in it (and no store is created here, outside the safe path)
-    return [run_id for run_file in _run_files(cfg) if (run_id := mark_killed_if_orphaned(cfg, run_file.parent))]
+    return record_files(cfg, RUN_FILE)
 
 
 def find_resumable(cfg: DictConfig, key: str) -> Path:

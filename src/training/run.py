@@ -17,7 +17,7 @@ from omegaconf import DictConfig, open_dict
 from src.config.cores import usable_cores
 from src.config.errors import ConfigError, exit_on_config_error
 from src.training.model_kinds import PLANNER, ModelKind
-from src.training.resume import keyed_config, mark_orphans_killed, resume_target, run_key
+from src.training.resume import keyed_config, resume_target, run_key
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +83,7 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
 
     from src.callbacks.lifecycle import EndWithParentProcess
     from src.callbacks.timing import FitTimer
-    from src.tracking.run_dirs import RunDirLock, write_run_file
+    from src.tracking.run_dirs import RunDirLock, mark_orphans_killed, write_run_file
     from src.tracking.runs import close_failed_run, log_config, open_training_logger
     from src.tracking.store import server_gone, start_system_metrics
 
