@@ -1,5 +1,5 @@
-"""The dataset cache: reused by a second run, rebuilt when damaged, refused when its labels were edited, and
-written with the umask's mode."""
+"""The dataset cache: reused by a second run, rebuilt when damaged, refused when its labels were edited or a
+directory stands where a file belongs, and written with the umask's mode."""
 
 from __future__ import annotations
 
@@ -34,6 +34,24 @@ def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path
     third.setup()
     assert "rebuilt" in third.cache_status.values()
     assert torch.equal(first.splits["train"].obs, third.splits["train"].obs)
+
+
+def test_a_directory_where_a_cache_file_belongs_is_one_line_and_left_alone(tmp_path):
+    from src.config.errors import ConfigError
+    from src.data.datamodule import ExpertDataModule
+    from src.data.encoding import DiscreteEncoder
+
+    def dm():
+        return ExpertDataModule(DiscreteEncoder(10), n_train=8, n_val=4, n_test=4, n_long=2, cache_dir=str(tmp_path))
+
+    dm().setup()
+    victim = sorted(tmp_path.glob("*.npz"))[0]
+    victim.unlink()
+    victim.mkdir()
+    (victim / "a user's file").write_text("kept")
+    with pytest.raises(ConfigError, match=rf"{victim.name} there is a directory") as info:
+        dm().setup()
+    assert "\n" not in str(info.value) and (victim / "a user's file").read_text() == "kept"
 
 
 @pytest.mark.slow

@@ -201,6 +201,27 @@ def test_a_run_killed_before_its_first_epoch_is_marked_killed_later(tmp_path):
     assert statuses[run.info.run_id] == "KILLED"
 
 
+@pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
+def test_a_run_killed_before_its_first_checkpoint_resumes_from_the_start_into_its_run(tmp_path):
+    env = {**os.environ, EPOCH_SLEEP: "30"}
+    proc = subprocess.Popen(
+        train_args(tmp_path, "run1", "early", FAULT), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    wait_until((tmp_path / "run1" / RUN_FILE).exists, proc, "run.json", 240)
+    proc.kill()
+    proc.wait()
+    assert not (tmp_path / "run1" / "checkpoints" / "last.ckpt").exists()
+    (run,) = mlflow_runs(tmp_path, "early")
+    metrics = train_in_process(tmp_path, "run2", "early", FAULT, "resume=true")
+    (after,) = mlflow_runs(tmp_path, "early")
+    assert metrics["run_id"] == run.info.run_id == after.info.run_id and after.info.status == "FINISHED"
+    assert (tmp_path / "run1" / "checkpoints" / "best.ckpt").is_file(), "in its own directory"
+    history = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db").get_metric_history(run.info.run_id, "val/loss")
+    assert [m.step for m in history] == list(range(TRAIN_EPOCHS)), "every epoch once, from the first"
+
+
 # ---- the rules, on synthetic run directories ------------------------------------------------------------------
 
 
@@ -322,7 +343,13 @@ def test_a_requeued_slurm_job_goes_on_from_its_own_last_checkpoint(tmp_path, mon
     with open_dict(cfg):
         cfg.paths.output_dir = str(tmp_path / "fresh")
         cfg.ckpt_path = None
-    assert requeued_checkpoint(cfg) is None, "a requeued job that never wrote a checkpoint starts afresh"
+    assert requeued_checkpoint(cfg) is None, "a requeued job that never started its run starts afresh"
+    early = _run_dir(tmp_path, "early", cfg, ckpt=False)
+    with open_dict(cfg):
+        cfg.paths.output_dir = str(early)
+    ckpt, run_id = resume_target(cfg, lambda path: pytest.fail("no checkpoint to check"))
+    assert ckpt == early / "checkpoints" / "last.ckpt" and not ckpt.exists(), "killed before its first checkpoint"
+    assert run_id == json.loads((early / RUN_FILE).read_text())["mlflow_run_id"], "it goes on in its own run"
 
 
 def test_the_run_key_ignores_paths_threads_and_tracking_names(tmp_path):

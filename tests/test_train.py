@@ -146,6 +146,7 @@ BAD_INPUTS = [
     ("data.carry_drop_p=1.0", "data.carry_drop_p"),
     ("encoding.start_cells=maybe", "encoding.start_cells"),
     ("trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
+    ("hydra.run.dir=/proc/self/run", "hydra.run.dir"),
 ]
 
 
@@ -366,6 +367,7 @@ def test_config_checks_name_the_key(tmp_path):
     for key, value in (
         ("paths.cache_dir", "/proc/self/nocache"),
         ("logger.tracking_uri", "sqlite:////proc/self/x/m.db"),
+        ("logger.artifact_location", "/proc/self/artifacts"),
     ):
         cfg = compose_train(["debug=tiny"], tmp_path)
         node, leaf = key.rsplit(".", 1)

@@ -63,7 +63,8 @@ def check_choice(cfg, key: str, allowed: Iterable) -> None:
 def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
     """Reject ``group=option`` overrides naming an option that has no file in ``conf/<group>/``.
 
-    Hydra would fail too, but with a multi-line report; this gives the one-line error early.
+    Hydra would fail too, but with a multi-line report; this gives the one-line error early. A ``hydra.run.dir`` or
+    ``hydra.sweep.dir`` given here must be a directory this process can make and write.
     Sweep values (``a,b``) are checked one by one; Hydra's own groups (``hydra/launcher``, ``hydra/sweeper``, ...)
     against the options Hydra and its plugins offer.
     """
@@ -74,6 +75,9 @@ def check_group_overrides(argv: Iterable[str], conf_dir: Path) -> None:
             continue
         key, value = arg.split("=", 1)
         key = key.lstrip("+")
+        if key in ("hydra.run.dir", "hydra.sweep.dir") and "${" not in value:  # Hydra makes it before any check
+            check_writable_dir(key, value)
+            continue
         if key.lstrip("~").startswith("hydra/") and "(" not in value:
             _check_hydra_group(key, value, conf_dir)
             continue
@@ -138,6 +142,9 @@ TRACKING_SCHEMES = ("sqlite", "http", "https", "postgresql", "mysql", "mssql", "
 def check_logger(cfg) -> None:
     """``logger.*`` as both entry points use it: a tracking URI MLflow serves and a non-empty experiment name."""
     check_tracking_uri(str(cfg.logger.tracking_uri))
+    artifacts = cfg.logger.get("artifact_location")
+    if artifacts and "://" not in str(artifacts) and str(cfg.logger.tracking_uri).startswith("sqlite:"):
+        check_writable_dir("logger.artifact_location", artifacts)  # a local store's artifacts, written by this process
     name = cfg.logger.get("experiment_name")
     if not isinstance(name, str) or not name.strip():
         raise ConfigError(f"logger.experiment_name={name!r} is not allowed; it must be a non-empty name")

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from src.config.errors import ConfigError
+
 log = logging.getLogger(__name__)
 
 # Bump when the generator's output for a given config changes, so old caches are not reused.
@@ -71,6 +73,12 @@ def load_or_build(
     cache_dir.mkdir(parents=True, exist_ok=True)
     key = config_key(config)
     data_path, meta_path = cache_dir / f"{key}.npz", cache_dir / f"{key}.json"
+    for path in (data_path, meta_path):
+        if path.exists() and not path.is_file():  # not damage to rebuild over: something of a user's is there
+            raise ConfigError(
+                f"paths.cache_dir={str(cache_dir)!r}: {path.name} there is a directory, where this split's cache file "
+                "belongs; move it away, or use another paths.cache_dir"
+            )
     status = "built"
     if data_path.exists() or meta_path.exists():
         try:

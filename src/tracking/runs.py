@@ -103,8 +103,10 @@ def close_failed_run(client, run_id: str, exc: BaseException, interrupted: bool)
     if interrupted:
         client.set_terminated(run_id, "KILLED")
         return
-    client.log_text(run_id, "".join(traceback.format_exception(exc)), "traceback.txt")
-    client.set_terminated(run_id, "FAILED")
+    try:  # the artifact store may be what failed (a full disk, an unwritable root): the status still goes in
+        client.log_text(run_id, "".join(traceback.format_exception(exc)), "traceback.txt")
+    finally:
+        client.set_terminated(run_id, "FAILED")
 
 
 def finish_training_run(

@@ -61,15 +61,18 @@ def _run_files(cfg: DictConfig) -> list[Path]:
 
 
 def find_resumable(cfg: DictConfig, key: str) -> Path:
-    """The last.ckpt of the newest unfinished run with this run key, or a ConfigError."""
+    """The last.ckpt of the newest unfinished run with this run key, or a ConfigError. A run killed before its first
+    checkpoint (its MLflow run RUNNING or KILLED, no last.ckpt yet) has the path its last.ckpt would have: it goes on
+    from the start, in its own directory and MLflow run."""
     for run_file in _run_files(cfg):
         info = read_run_file(run_file)
         ckpt = run_file.parent / "checkpoints" / "last.ckpt"
-        if info is None or info.get("run_key") != key or not ckpt.is_file():
+        if info is None or info.get("run_key") != key:
             continue
         if cfg.get("logger") is not None and not same_store(cfg, info):
             continue  # a run of another MLflow store: resuming it here would fail
-        if run_status(cfg, info) == "FINISHED":
+        status = run_status(cfg, info)
+        if status == "FINISHED" or (not ckpt.is_file() and status not in ("RUNNING", "KILLED")):
             continue
         return ckpt
     raise ConfigError(
@@ -111,14 +114,18 @@ def requeued_checkpoint(cfg: DictConfig) -> Path | None:
     if int(os.environ.get("SLURM_RESTART_COUNT") or 0) < 1 or cfg.get("resume") or cfg.get("ckpt_path"):
         return None
     ckpt = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
-    return ckpt if ckpt.is_file() and (ckpt.parent.parent / RUN_FILE).is_file() else None
+    return ckpt if (ckpt.parent.parent / RUN_FILE).is_file() else None  # no last.ckpt yet: from the start
 
 
 def resume_target(cfg: DictConfig, check_checkpoint: Callable[[Path], None]) -> tuple[Path | None, str | None]:
     """(checkpoint to continue from, its MLflow run id) for a requeued SLURM job, resume=true or ckpt_path=..., else
-    (None, None). ``check_checkpoint`` (the model kind's) raises `CheckpointError` for a file its run cannot continue
-    from; the run id is the run directory's (`RUN_FILE`), whichever model the run trains."""
+    (None, None). A run killed before its first checkpoint gets the path its last.ckpt would have (not there yet):
+    it goes on from the start, in its own directory and MLflow run. ``check_checkpoint`` (the model kind's) raises
+    `CheckpointError` for a file its run cannot continue from; the run id is the run directory's (`RUN_FILE`),
+    whichever model the run trains."""
     requeued = requeued_checkpoint(cfg)
+    if requeued is not None and not requeued.is_file():  # requeued before its first checkpoint
+        return requeued, (read_run_file(requeued.parent.parent / RUN_FILE) or {}).get("mlflow_run_id")
     if requeued is not None:  # SLURM runs this job again: it goes on from its own last checkpoint
         with open_dict(cfg):
             cfg.ckpt_path = str(requeued)
@@ -129,6 +136,9 @@ def resume_target(cfg: DictConfig, check_checkpoint: Callable[[Path], None]) -> 
         check_checkpoint_run(ckpt, cfg)
     elif cfg.get("resume"):
         ckpt = find_resumable(cfg, run_key(cfg))
+        if not ckpt.is_file():  # killed before its first checkpoint: from the start, into its own run
+            info = read_run_file(ckpt.parent.parent / RUN_FILE) or {}
+            return ckpt, info.get("mlflow_run_id")
     else:
         return None, None
     try:

@@ -116,26 +116,28 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
         datamodule.setup()  # data generated or read, and checked, before any MLflow run exists
 
         logger = open_training_logger(cfg, resume_run_id, out_dir)
-        fit_timer = FitTimer()
-        callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
-        trainer: L.Trainer = hydra.utils.instantiate(
-            cfg.trainer, callbacks=[*callbacks, fit_timer, EndWithParentProcess()], logger=logger or False
-        )
-        if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
-            log_config(logger, cfg)
-            logger.log_hyperparams({"runtime/threads": threads})
-        # run.json is how resume=true and ckpt_path= find and check this run.
-        info = {
-            "run_key": key,
-            "config": keyed,
-            "mlflow_run_id": logger.run_id if logger else None,
-            "tracking_uri": cfg.logger.tracking_uri if logger else None,
-        }
-        write_run_file(out_dir, info)
         monitor = None
-        if logger is not None and cfg.logger.get("system_metrics"):
-            monitor = start_system_metrics(logger.run_id, cfg.logger.tracking_uri, resumed=resume_run_id is not None)
-        try:
+        try:  # from here on the MLflow run exists: whatever fails closes it FAILED (or KILLED)
+            fit_timer = FitTimer()
+            callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+            trainer: L.Trainer = hydra.utils.instantiate(
+                cfg.trainer, callbacks=[*callbacks, fit_timer, EndWithParentProcess()], logger=logger or False
+            )
+            if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
+                log_config(logger, cfg)
+                logger.log_hyperparams({"runtime/threads": threads})
+            # run.json is how resume=true and ckpt_path= find and check this run.
+            info = {
+                "run_key": key,
+                "config": keyed,
+                "mlflow_run_id": logger.run_id if logger else None,
+                "tracking_uri": cfg.logger.tracking_uri if logger else None,
+            }
+            write_run_file(out_dir, info)
+            if logger is not None and cfg.logger.get("system_metrics"):
+                monitor = start_system_metrics(
+                    logger.run_id, cfg.logger.tracking_uri, resumed=resume_run_id is not None
+                )
             return _fit_and_test(
                 cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, kind
             )
@@ -173,7 +175,8 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
     sigterm.check()  # a SIGTERM whose raise was lost in what ran before (SigtermInterrupts)
     sigterm.deferred = True  # inside fit, Lightning's own handler stops cleanly at the next batch
     try:
-        trainer.fit(model, datamodule=datamodule, ckpt_path=str(resume_ckpt) if resume_ckpt else None)
+        start = str(resume_ckpt) if resume_ckpt is not None and resume_ckpt.is_file() else None  # else from epoch 0
+        trainer.fit(model, datamodule=datamodule, ckpt_path=start)
     finally:
         sigterm.deferred = False
     # This process's share plus what the interrupted ones spent; after a spawned fit, the first worker's count.
