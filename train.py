@@ -9,6 +9,7 @@ import hydra
 from omegaconf import DictConfig
 
 from src.config.checks import check_group_overrides
+from src.config.commands import run_hydra_main
 from src.config.errors import exit_on_config_error
 from src.config.resolvers import register_resolvers
 from src.config.sweeps import check_sweep, is_multirun
@@ -32,4 +33,4 @@ if __name__ == "__main__":
         from src.training.model_kinds import PLANNER
 
         exit_on_config_error(check_sweep, sys.argv[1:], CONF_DIR, "train", PLANNER.check)
-    main()
+    run_hydra_main(main, sys.argv[1:], CONF_DIR, "train")

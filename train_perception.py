@@ -10,6 +10,7 @@ import hydra
 from omegaconf import DictConfig
 
 from src.config.checks import check_group_overrides
+from src.config.commands import run_hydra_main
 from src.config.errors import exit_on_config_error
 from src.config.resolvers import register_resolvers
 
@@ -27,4 +28,4 @@ def main(cfg: DictConfig) -> float | None:
 
 if __name__ == "__main__":
     exit_on_config_error(check_group_overrides, sys.argv[1:], CONF_DIR)
-    main()
+    run_hydra_main(main, sys.argv[1:], CONF_DIR, "train_perception")

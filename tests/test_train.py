@@ -388,3 +388,31 @@ def test_a_length_range_the_failure_rate_never_draws_is_one_line_before_any_run(
     assert message.startswith("data.long_min_len..data.long_max_len=") and "pick 0.01, place 0.01" in message, message
     assert "\n" not in message and "raise data.long_failure_p" in message
     assert not (tmp_path / "mlruns").exists()
+
+
+@pytest.mark.parametrize(
+    "script,override,line",
+    [
+        (
+            "train.py",
+            "trainer.max_epoch=3",
+            "the config has no key trainer.max_epoch; did you mean trainer.max_epochs?",
+        ),
+        ("train.py", "tracking.uri=x", "the config has no key tracking.uri; did you mean logger.tracking_uri?"),
+        ("evaluate.py", "eval.episode=3", "the config has no key eval.episode; did you mean eval.episodes?"),
+        ("train.py", "model.optimizer.lr=[1", "model.optimizer.lr=[1 is not allowed"),
+    ],
+)
+def test_a_misspelt_key_is_one_line_naming_the_nearest(script, override, line, tmp_path):
+    proc = subprocess.run([sys.executable, script, override, f"hydra.run.dir={tmp_path}/o"], cwd=REPO,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert line in one_line_error(proc)
+
+
+def test_an_added_trainer_key_lightning_does_not_take_is_refused_before_the_data(tmp_path, tiny_overrides):
+    from src.config.errors import ConfigError
+
+    cfg = compose_train([*tiny_overrides, "+trainer.max_epoch=3"], tmp_path)
+    with pytest.raises(ConfigError, match=r"Trainer takes no argument max_epoch; did you mean trainer.max_epochs\?"):
+        run_training(cfg)
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "mlruns").exists()

@@ -87,6 +87,7 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
     from src.tracking.runs import close_failed_run, log_config, open_training_logger
     from src.tracking.store import server_gone, start_system_metrics
 
+    check_trainer_arguments(cfg)
     mark_orphans_killed(cfg)
     key, keyed = run_key(cfg), keyed_config(cfg)  # before the resume below points the callbacks at its dirs
     threads = set_threads(cfg.get("threads"))
@@ -153,6 +154,26 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
             raise
     finally:
         lock.release()
+
+
+def check_trainer_arguments(cfg: DictConfig) -> None:
+    """Every ``trainer.*`` key an argument of Lightning's Trainer (``+trainer.max_epoch=3`` would otherwise fail in
+    its constructor, after the data): checked once Lightning is loaded, before any data or run exists."""
+    import difflib
+    import inspect
+
+    import lightning as L
+
+    if cfg.trainer.get("_target_") != "lightning.pytorch.Trainer":
+        return
+    allowed = [p for p in inspect.signature(L.Trainer.__init__).parameters if p != "self"]
+    for key in cfg.trainer:
+        if not key.startswith("_") and key not in allowed:
+            near = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+            hint = f"; did you mean trainer.{near[0]}?" if near else ""
+            raise ConfigError(
+                f"trainer.{key}={cfg.trainer[key]!r} is not allowed: Lightning's Trainer takes no argument {key}{hint}"
+            )
 
 
 def interrupted(exc: BaseException) -> bool:
