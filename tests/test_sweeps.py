@@ -399,3 +399,23 @@ def test_a_killed_optuna_search_goes_on_to_n_trials(tmp_path):
         max(r.data.metrics["val/action_acc"] for r in runs.values() if r.info.status == "FINISHED")
     )
     assert set(best["best_params"]) == {"model.optimizer.lr", "data.batch_size", "model.net.hidden_size"}
+
+
+def test_an_optuna_storage_that_is_mlflows_store_or_no_database_is_refused_untouched(tmp_path, seeded_store):
+    import sqlite3
+
+    from src.config.errors import ConfigError
+    from src.config.sweeps import check_sweep
+    from src.training.model_kinds import PLANNER
+
+    not_a_db = tmp_path / "notes.db"
+    not_a_db.write_text("my notes\n")
+    cases = [(seeded_store, "is an MLflow tracking store"), (not_a_db, "is a file but no SQLite database")]
+    for path, words in cases:
+        before = path.read_bytes()
+        argv = ["-m", "hparams_search=optuna", f"hydra.sweeper.storage=sqlite:///{path}", "seed=0,1"]
+        with pytest.raises(ConfigError, match=words) as info:
+            check_sweep(argv, REPO / "conf", "train", PLANNER.check)
+        assert "\n" not in str(info.value) and path.read_bytes() == before
+    tables = {r[0] for r in sqlite3.connect(seeded_store).execute("select name from sqlite_master where type='table'")}
+    assert "studies" not in tables

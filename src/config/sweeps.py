@@ -124,19 +124,42 @@ def _check_sweeper(sweeper) -> None:
     try:
         url = sqlalchemy.engine.make_url(str(storage))
         shown = url.render_as_string(hide_password=True)  # the line may land in a shared log
+        tables = None
         if url.get_backend_name() == "sqlite":
             url.get_dialect().import_dbapi()
             if url.database and not Path(url.database).parent.is_dir():
                 raise ValueError(f"no directory {Path(url.database).parent} for the database file")
+            if url.database and Path(url.database).is_file():
+                with open(url.database, "rb") as f:
+                    if f.read(16) != b"SQLite format 3\x00":
+                        raise ValueError(f"{url.database} is a file but no SQLite database")
+                tables = _table_names(sqlalchemy, url)
         else:  # a database server: reached now, before any job, with the URL's own credentials
-            engine = sqlalchemy.create_engine(url)
-            engine.connect().close()
-            engine.dispose()
+            tables = _table_names(sqlalchemy, url)
     except Exception as exc:  # SQLAlchemy's ArgumentError, NoSuchModuleError, OperationalError; a driver's ImportError
         raise ConfigError(
             f"hydra.sweeper.storage={shown} cannot be used ({_first_line(exc)}); it must be a database URL such as "
             "sqlite:///optuna.db or postgresql+psycopg://user:password@host:5432/db, or null (in memory)"
         ) from exc
+
+    if tables is not None and MLFLOW_TABLES <= tables and "studies" not in tables:
+        raise ConfigError(
+            f"hydra.sweeper.storage={shown} is not allowed: it is an MLflow tracking store, and Optuna would add its "
+            "tables to it; give the study a database of its own, e.g. sqlite:///optuna.db"
+        )
+
+
+# Tables every MLflow tracking store has (Optuna's has "studies"): a storage that holds them is MLflow's.
+MLFLOW_TABLES = frozenset({"experiments", "runs", "metrics", "params"})
+
+
+def _table_names(sqlalchemy, url) -> set[str]:
+    engine = sqlalchemy.create_engine(url)
+    try:
+        with engine.connect() as connection:
+            return set(sqlalchemy.inspect(connection).get_table_names())
+    finally:
+        engine.dispose()
 
 
 def check_sweep(argv: list[str], conf_dir: Path, config_name: str, validate: Callable) -> None:

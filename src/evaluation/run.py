@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -26,7 +27,15 @@ from src.evaluation.episodes import evaluate_batch, evaluate_policy
 from src.evaluation.parallel import EpisodePool
 from src.evaluation.recording import JsonlRecorder, video_watch
 from src.evaluation.report import SWEEP_COLUMNS, plot_sweeps, write_reports
-from src.evaluation.resume import EPISODES_FILE, Resumed, load_resumable, mark_finished, resume_dir, start_output
+from src.evaluation.resume import (
+    EPISODES_FILE,
+    EVALUATION_FILE,
+    Resumed,
+    load_resumable,
+    mark_finished,
+    resume_dir,
+    start_output,
+)
 from src.policies.baselines import build_baseline
 from src.policies.expert import BatchExpert, ExpertPolicy
 from src.task.spec import TaskError, TaskSpec, as_spec
@@ -176,8 +185,15 @@ def episode_pool(cfg: DictConfig, env, policies: dict, out_dir: Path) -> Episode
 
 
 def evaluate_command(cfg: DictConfig) -> None:
-    """`run_evaluation` as a command runs it: a user's bad value is one line and exit status 2."""
-    exit_on_config_error(run_evaluation, cfg)
+    """`run_evaluation` as a command runs it: a user's bad value is one line and exit status 2, a tracking server
+    that stopped answering or failed one line and exit status 1 (not the user's mistake)."""
+    from src.tracking.store import TrackingServerUnavailable
+
+    try:
+        exit_on_config_error(run_evaluation, cfg)
+    except TrackingServerUnavailable as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
 
 
 def run_evaluation(cfg: DictConfig) -> dict:
@@ -189,7 +205,11 @@ def run_evaluation(cfg: DictConfig) -> dict:
     import torch
 
     from src.tracking.run_dirs import RunDirLock
+    from src.tracking.store import bound_http_retries, check_server_answers
 
+    tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") is not None else None
+    bound_http_retries(tracking_uri)
+    check_server_answers(tracking_uri)  # a server that never answers: one line now, not after MLflow's retries
     planner = load_planner(cfg.checkpoint, cfg)
     task = eval_task(cfg, planner)
     if cfg.eval.get("max_steps") is None:  # the task's budget, recorded as such
@@ -211,6 +231,14 @@ def run_evaluation(cfg: DictConfig) -> dict:
         )
     try:
         return _run_locked(cfg, planner, task, extra, out_dir)
+    except Exception as exc:
+        from src.tracking.store import server_unavailable
+
+        started = (out_dir / EVALUATION_FILE).is_file()  # written once its MLflow run exists
+        failing = server_unavailable(exc, tracking_uri, run_started=started, resume="eval.resume=true")
+        if failing is None:
+            raise
+        raise failing from exc
     finally:
         lock.release()
 
@@ -268,7 +296,13 @@ def _run_locked(cfg: DictConfig, planner: Planner, task: TaskSpec, extra: dict, 
             reports = write_reports(results, out_dir)
             if run is not None:
                 interrupted = isinstance(exc, KeyboardInterrupt)
-                run.finish(_artifacts(out_dir, reports), None, "KILLED" if interrupted else "FAILED")
+                try:
+                    run.finish(_artifacts(out_dir, reports), None, "KILLED" if interrupted else "FAILED")
+                except Exception as closing:  # a server that fails its requests fails this one too
+                    from src.tracking.store import server_unavailable
+
+                    if server_unavailable(closing, cfg.logger.tracking_uri) is None:
+                        raise
             if sigterm.received:
                 raise SystemExit(128 + signal.SIGTERM) from exc
             raise

@@ -137,24 +137,58 @@ def bound_http_retries(tracking_uri: str | None) -> None:
             os.environ.setdefault(key, value)
 
 
-def server_unavailable(exc: BaseException, tracking_uri: str | None) -> TrackingServerUnavailable | None:
+def server_unavailable(
+    exc: BaseException, tracking_uri: str | None, run_started: bool = True, resume: str = "resume=true"
+) -> TrackingServerUnavailable | None:
     """The one-line error for ``exc`` if it comes from a tracking server that stopped answering (a refused or
-    timed-out connection anywhere in its chain), else None."""
+    timed-out connection anywhere in its chain) or answered with a server error (HTTP 5xx), else None. Its advice
+    says what exists: with ``run_started``, a run to resume (with ``resume``); without, nothing to resume."""
     if not is_server(tracking_uri):
         return None
     import requests
+    from mlflow.exceptions import MlflowException
 
+    advice = (
+        f"the run and what it finished are kept: once the server answers again, rerun the same command with {resume}"
+        if run_started
+        else "no run was started: rerun the same command once the server answers"
+    )
     seen, e = set(), exc
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         gone = isinstance(e, requests.exceptions.ConnectionError | requests.exceptions.Timeout)
         if gone or "Max retries exceeded" in str(e):
             return TrackingServerUnavailable(
-                f"the tracking server {tracking_uri} stopped answering ({type(e).__name__}); the run and its "
-                "checkpoints are kept: start the server again, then rerun the same command with resume=true"
+                f"the tracking server {tracking_uri} stopped answering ({type(e).__name__}); {advice}"
+            )
+        if isinstance(e, MlflowException) and e.get_http_status_code() >= 500:
+            said = " ".join(str(e).split())[:200]
+            return TrackingServerUnavailable(
+                f"the tracking server {tracking_uri} failed (HTTP {e.get_http_status_code()}: {said}); {advice}"
             )
         e = e.__cause__ or e.__context__
     return None
+
+
+# How long the first request to a tracking server may take before a command gives up, with no retries: a server that
+# accepts connections and never answers ends the command here, before any run exists.
+FIRST_ANSWER_TIMEOUT_S = 10
+
+
+def check_server_answers(tracking_uri: str | None) -> None:
+    """A tracking server answers its ``/health`` within `FIRST_ANSWER_TIMEOUT_S` (any status is an answer), else
+    `TrackingServerUnavailable` saying that no run was started."""
+    if not is_server(tracking_uri):
+        return
+    import requests
+
+    try:
+        requests.get(f"{str(tracking_uri).rstrip('/')}/health", timeout=FIRST_ANSWER_TIMEOUT_S)
+    except requests.exceptions.RequestException as exc:
+        raise TrackingServerUnavailable(
+            f"the tracking server {tracking_uri} did not answer within {FIRST_ANSWER_TIMEOUT_S} s "
+            f"({type(exc).__name__}); no run was started: rerun the same command once the server answers"
+        ) from exc
 
 
 def server_gone(exc: BaseException, tracking_uri: str | None, timeout: float = 2.0) -> bool:

@@ -57,10 +57,16 @@ def run_training(cfg: DictConfig, kind: ModelKind = PLANNER) -> dict[str, float]
     kind.check(cfg)
     resume_ckpt, resume_run_id = resume_target(cfg, kind.check_checkpoint)
     from src.tracking.runs import SigtermInterrupts
-    from src.tracking.store import bound_http_retries, server_unavailable
+    from src.tracking.store import (
+        TrackingServerUnavailable,
+        bound_http_retries,
+        check_server_answers,
+        server_unavailable,
+    )
 
     tracking_uri = cfg.logger.tracking_uri if cfg.get("logger") else None
     bound_http_retries(tracking_uri)
+    check_server_answers(tracking_uri)  # a server that never answers: one line now, not after MLflow's retries
     try:
         with SigtermInterrupts() as sigterm:
             try:
@@ -70,8 +76,10 @@ def run_training(cfg: DictConfig, kind: ModelKind = PLANNER) -> dict[str, float]
                 if sigterm.received:
                     raise SystemExit(128 + signal.SIGTERM) from exc
                 raise
+    except TrackingServerUnavailable:
+        raise
     except Exception as exc:
-        gone = server_unavailable(exc, tracking_uri)
+        gone = server_unavailable(exc, tracking_uri, run_started=resume_run_id is not None)
         if gone is None:
             raise
         raise gone from exc
@@ -85,7 +93,7 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
     from src.callbacks.timing import FitTimer
     from src.tracking.run_dirs import RunDirLock, mark_orphans_killed, write_run_file
     from src.tracking.runs import close_failed_run, log_config, open_training_logger
-    from src.tracking.store import server_gone, start_system_metrics
+    from src.tracking.store import server_gone, server_unavailable, start_system_metrics
 
     check_trainer_arguments(cfg)
     mark_orphans_killed(cfg)
@@ -145,9 +153,17 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
         except BaseException as exc:
             if monitor is not None:
                 monitor.finish()
+            uri = cfg.logger.tracking_uri if logger is not None else None
             # Not to a server that is gone: each closing request would wait out its retries before failing too.
-            if logger is not None and not server_gone(exc, cfg.logger.tracking_uri):
-                close_failed_run(logger.experiment, logger.run_id, exc, interrupted(exc))
+            if logger is not None and not server_gone(exc, uri):
+                try:
+                    close_failed_run(logger.experiment, logger.run_id, exc, interrupted(exc))
+                except Exception as closing:  # a server that fails its requests fails this one too
+                    if server_unavailable(closing, uri) is None:
+                        raise
+            failing = server_unavailable(exc, uri) if isinstance(exc, Exception) else None
+            if failing is not None:  # the run exists: the line says to resume it
+                raise failing from exc
             if isinstance(exc, SystemExit) and exc.code in (None, 0):
                 # Lightning's SIGTERMException is a SystemExit with no code: exit 128 + SIGTERM instead.
                 raise SystemExit(128 + signal.SIGTERM) from exc
