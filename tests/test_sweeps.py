@@ -419,3 +419,40 @@ def test_an_optuna_storage_that_is_mlflows_store_or_no_database_is_refused_untou
         assert "\n" not in str(info.value) and path.read_bytes() == before
     tables = {r[0] for r in sqlite3.connect(seeded_store).execute("select name from sqlite_master where type='table'")}
     assert "studies" not in tables
+
+
+def _objective_sweep(tmp_path, name: str, n_trials: int, *extra: str, env: dict | None = None):
+    """tests/apps/objective.py under hydra/sweeper=optuna_study, its study in ``tmp_path/optuna.db``."""
+    return subprocess.run(
+        [sys.executable, "tests/apps/objective.py", "-m", "hydra/sweeper=optuna_study",
+         f"hydra.sweeper.storage=sqlite:///{tmp_path}/optuna.db", "hydra.sweeper.study_name=s",
+         f"hydra.sweeper.n_trials={n_trials}", "+hydra.sweeper.sampler={_target_: optuna.samplers.TPESampler, seed: 0}",
+         "+x=interval(0,1)", f"hydra.sweep.dir={tmp_path}/{name}", *extra],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO), **(env or {})}, capture_output=True, text=True,
+        timeout=120,
+    )  # fmt: skip
+
+
+def _trials(tmp_path):
+    import optuna
+
+    return optuna.load_study(study_name="s", storage=f"sqlite:///{tmp_path}/optuna.db").trials
+
+
+def test_a_resumed_optuna_study_draws_new_points(tmp_path):
+    assert _objective_sweep(tmp_path, "first", 2).returncode == 0
+    assert _objective_sweep(tmp_path, "again", 4).returncode == 0, "the same command, n_trials raised"
+    points = [t.params["+x"] for t in _trials(tmp_path)]
+    assert len(points) == 4 and len(set(points)) == 4, points
+
+
+def test_a_lost_job_of_an_optuna_batch_keeps_its_finished_sibling(tmp_path):
+    proc = _objective_sweep(tmp_path, "lost", 2, "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
+                            "hydra.sweeper.n_jobs=2", env={"SWAP_TEST_DIE_JOB": "0"})  # fmt: skip
+    out = proc.stdout + proc.stderr  # Hydra logs to stdout
+    assert proc.returncode == 1 and "#0 (+x=" in out and "was killed by signal SIGKILL" in out, out[-3000:]
+    (lost, done) = _trials(tmp_path)
+    assert lost.state.name == "FAIL" and done.state.name == "COMPLETE" and done.value == done.params["+x"]
+    again = _objective_sweep(tmp_path, "again", 2, "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
+                             "hydra.sweeper.n_jobs=2")  # fmt: skip
+    assert again.returncode == 0 and [t.state.name for t in _trials(tmp_path)] == ["FAIL", "COMPLETE", "COMPLETE"]

@@ -4,7 +4,7 @@ joblib's loky pool ends every running job when one of its workers dies (``Termin
 ``kill -9`` leaves all of them unfinished. Here a job whose process dies fails alone: the others run on, the lost
 job gets a FAILED result naming its overrides and the signal, and Hydra's ``on_job_end`` callbacks get that result
 in this process (the project's callback marks the job's MLflow run KILLED). A sweep that lost a job exits 1 after
-its summary line. A SIGTERM to the sweep goes on to the running jobs, no new job starts, and the sweep exits 143.
+its summary line (`SweepEnded`, which carries every job's result for a sweeper to record first). A SIGTERM to the sweep goes on to the running jobs, no new job starts, and the sweep exits 143.
 After Ctrl-C (SIGINT, which the terminal sends to the jobs as well) no new job starts, the running ones end as
 they handle it, and the sweep exits 130.
 """
@@ -46,6 +46,16 @@ ConfigStore.instance().store(group="hydra/launcher", name="processes", node=Proc
 
 class JobLost(RuntimeError):
     """A job whose process ended without returning a result: killed by a signal, or never started."""
+
+
+class SweepEnded(SystemExit):
+    """The sweep ends with ``code`` (1: it lost a job; 128 + a signal: it was stopped) after its summary line.
+    ``returns`` holds every job's result, in order, the lost ones FAILED, so that a sweeper that catches it can
+    record what finished before it lets the sweep end."""
+
+    def __init__(self, code: int, returns: list[JobReturn]):
+        super().__init__(code)
+        self.returns = returns
 
 
 @dataclass
@@ -152,12 +162,13 @@ class ProcessesLauncher(Launcher):
         failed = [job for job in jobs if results[job.num].status == JobStatus.FAILED]
         if failed:
             log.error("sweep: %d of %d jobs failed: %s", len(failed), len(jobs), "; ".join(j.failure for j in failed))
+        returns = [results[job.num] for job in jobs]
         if self.stopped_by is not None:
-            raise SystemExit(128 + self.stopped_by)
+            raise SweepEnded(128 + self.stopped_by, returns)
         if any(job.result is None for job in failed):
             # A lost job has no traceback to show: the line above is the report (Hydra's would add its own frames).
-            raise SystemExit(1)
-        return [results[job.num] for job in jobs]
+            raise SweepEnded(1, returns)
+        return returns
 
     def _run(self, jobs: list[_Job]) -> dict[int, JobReturn]:
         """Start jobs up to n_jobs at a time and collect each one's result as its process ends."""

@@ -42,6 +42,8 @@ SWEEP_ATTR = "sweep"
 @dataclass
 class OptunaStudySweeperConf:
     _target_: str = "hydra_plugins.swap_cubes_sweeper.optuna_study_sweeper.OptunaStudySweeper"
+    # The sampler arrives as its config, instantiated here: a resumed study reseeds it from its seed (`_reseed`).
+    _recursive_: bool = False
     # An optuna sampler, instantiated: {_target_: optuna.samplers.TPESampler, seed: 0}; null is optuna's default.
     sampler: Any = None
     # "maximize" or "minimize", or a list of them for several objectives (the job returns as many values).
@@ -114,8 +116,9 @@ def _alive_here(sweep: str) -> bool:
 
 class OptunaStudySweeper(Sweeper):
     def __init__(self, sampler, direction, storage, study_name, n_trials, n_jobs, max_failure_rate, params) -> None:
-        # Hydra instantiates the sweeper's config recursively: a sampler config arrives as the sampler.
-        self.sampler = instantiate(sampler) if isinstance(sampler, (dict, DictConfig)) else sampler
+        # A sampler config (the conf's `_recursive_: false` keeps it one), or an optuna sampler object.
+        self.sampler_config = sampler if isinstance(sampler, (dict, DictConfig)) else None
+        self.sampler = instantiate(sampler) if self.sampler_config is not None else sampler
         self.directions = (
             list(direction) if isinstance(direction, (list, tuple)) or OmegaConf.is_list(direction) else [direction]
         )
@@ -147,6 +150,9 @@ class OptunaStudySweeper(Sweeper):
             directions=[str(d) for d in self.directions],
             load_if_exists=True,
         )
+        if study.trials:  # a resumed or shared study: the seed that drew its first points would draw them again
+            self._reseed(len(study.trials))
+            study.sampler = self.sampler
         me = f"{socket.gethostname()}:{os.getpid()}"
         for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
             owner = trial.user_attrs.get(SWEEP_ATTR, "")
@@ -175,7 +181,13 @@ class OptunaStudySweeper(Sweeper):
                 trial.set_user_attr(SWEEP_ATTR, me)
             overrides = [fixed + [f"{k}={v}" for k, v in t.params.items()] for t in trials]
             # Job numbers are the study's trial numbers, so a resumed search's jobs take their own directories.
-            returns = self.launcher.launch(overrides, initial_job_idx=trials[0].number)
+            ended = None
+            try:
+                returns = self.launcher.launch(overrides, initial_job_idx=trials[0].number)
+            except SystemExit as exc:  # a launcher that lost a job or was stopped: record what finished first
+                returns, ended = getattr(exc, "returns", None), exc
+                if returns is None:
+                    raise
             launched += batch
             failed = []
             for trial, ret in zip(trials, returns, strict=True):
@@ -185,11 +197,24 @@ class OptunaStudySweeper(Sweeper):
                     failed.append(ret)
                 else:
                     study.tell(trial, values=values)
+            if ended is not None:
+                self._save_results(study)
+                raise ended
             if failed and len(failed) / len(returns) > self.max_failure_rate:
                 for ret in failed:
                     _ = ret.return_value  # raises the job's own error, as Hydra's basic sweeper does
                 raise RuntimeError(f"{len(failed)} of {len(returns)} trials returned no value to optimise")
         self._save_results(study)
+
+    def _reseed(self, trials_so_far: int) -> None:
+        """The sampler seeded anew from its seed and the study's size, so a resumed study draws new points, the same
+        ones for the same seed and size; a sampler given as an object (no config) gets a fresh random seed."""
+        if self.sampler_config is None or self.sampler_config.get("seed") is None:
+            if self.sampler is not None:
+                self.sampler.reseed_rng()
+            return
+        seed = (int(self.sampler_config["seed"]) * 1_000_003 + trials_so_far) % 2**32
+        self.sampler = instantiate({**OmegaConf.to_container(OmegaConf.create(self.sampler_config)), "seed": seed})
 
     def _values(self, ret) -> list[float] | None:
         """The job's objective values, or None when it failed or returned something not one float per direction."""
