@@ -456,3 +456,29 @@ def test_a_lost_job_of_an_optuna_batch_keeps_its_finished_sibling(tmp_path):
     again = _objective_sweep(tmp_path, "again", 2, "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
                              "hydra.sweeper.n_jobs=2")  # fmt: skip
     assert again.returncode == 0 and [t.state.name for t in _trials(tmp_path)] == ["FAIL", "COMPLETE", "COMPLETE"]
+
+
+@pytest.mark.slow
+def test_jobs_killed_with_their_sweep_while_drawing_data_never_open_a_run(tmp_path):
+    """kill -9 of a processes-launcher sweep while its two jobs generate a large training set: the jobs end with
+    it (they watch their parent from their first line), and no MLflow run is opened."""
+    import psutil
+
+    proc = subprocess.Popen(
+        _multirun_args(tmp_path, "orphans", "seed=0,1", "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
+                       tiny=[*TINY, "data.n_train=400000"]),
+        cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    sweep = psutil.Process(proc.pid)
+    wait_until(lambda: len(sweep.children()) >= 2 and len(list((tmp_path / "sweep").glob("*/.hydra"))) >= 2,
+               proc, "both jobs' start", 240)  # fmt: skip
+    time.sleep(3)  # into the data generation (400,000 episodes: tens of seconds)
+    jobs = sweep.children(recursive=True)
+    assert not list((tmp_path / "sweep").glob("*/run.json")), "still drawing data"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    gone, alive = psutil.wait_procs(jobs, timeout=30)
+    assert not alive, f"jobs ran on after their sweep was killed: {alive}"
+    db = tmp_path / "mlruns" / "mlflow.db"
+    exp = MlflowClient(f"sqlite:///{db}").get_experiment_by_name("orphans") if db.exists() else None
+    assert exp is None or not MlflowClient(f"sqlite:///{db}").search_runs([exp.experiment_id])

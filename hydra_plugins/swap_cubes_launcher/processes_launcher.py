@@ -30,6 +30,7 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
 from src.config.cores import usable_cores
+from src.config.parent import end_with_parent
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +80,9 @@ class _Job:
 
 
 def run_in_child(payload: bytes, conn: multiprocessing.connection.Connection) -> None:
-    """The job's process: the state Hydra's own launchers give a job, `run_job`, and its result to the parent."""
+    """The job's process: the state Hydra's own launchers give a job, `run_job`, and its result to the parent. It
+    ends with the sweep's process, from its first line: a job killed with its sweep never opens an MLflow run."""
+    end_with_parent()
     hydra_context, task_function, config, singleton_state = pickle.loads(payload)
     setup_globals()
     Singleton.set_state(singleton_state)
