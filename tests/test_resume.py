@@ -358,3 +358,32 @@ def test_the_run_key_ignores_paths_threads_and_tracking_names(tmp_path):
     assert run_key(_cfg(tmp_path, "logger.run_name=x", "threads=2", "resume=true")) == base
     assert run_key(_cfg(tmp_path, "callbacks.progress_bar=null")) == base
     assert run_key(_cfg(tmp_path, "seed=1")) != base and run_key(_cfg(tmp_path, "data.n_train=7")) != base
+
+
+@pytest.mark.usefixtures("seeded_store")
+def test_a_run_killed_while_logging_its_model_ends_with_one_model_after_resume(tmp_path, tiny_overrides):
+    """The kill lands inside the model's logging: a logged model exists that the run's tag never named. resume=true
+    removes it and logs the model once."""
+    from dataclasses import replace
+
+    from src.training.model_kinds import PLANNER
+    from src.training.run import run_training
+
+    def killed_while_logging(cfg, run_id, best, metrics):
+        client = MlflowClient(cfg.logger.tracking_uri)
+        client.create_logged_model(client.get_run(run_id).info.experiment_id, name="planner", source_run_id=run_id)
+        raise KeyboardInterrupt("killed while logging the model")
+
+    cfg = compose_train([*tiny_overrides, "logger.experiment_name=model-kill"], tmp_path)
+    with pytest.raises(KeyboardInterrupt):
+        run_training(cfg, replace(PLANNER, log_model=killed_while_logging))
+    client = _client(tmp_path)
+    (run,) = client.search_runs([client.get_experiment_by_name("model-kill").experiment_id])
+    assert run.info.status == "KILLED"
+    resumed = run_training(
+        compose_train([*tiny_overrides, "logger.experiment_name=model-kill", "resume=true"], tmp_path)
+    )
+    assert resumed["run_id"] == run.info.run_id
+    models = client.search_logged_models([run.info.experiment_id], filter_string=f"source_run_id = '{run.info.run_id}'")
+    assert [(m.name, m.status.name) for m in models] == [("planner", "READY")]
+    assert client.get_run(run.info.run_id).data.tags["planner_model"] == f"models:/{models[0].model_id}"

@@ -119,6 +119,7 @@ def finish_training_run(
     log_model: Callable[[Path], None],
     figures: bool = True,
     model_tag: str = "planner_model",
+    model_name: str = "planner",
 ) -> None:
     """Everything a finished training run promises, then FINISHED: fit time, the data splits as datasets, the
     paper's figures (with ``figures``: the planner's), the best checkpoint, and the model ``log_model(best)`` logs
@@ -140,6 +141,12 @@ def finish_training_run(
     if best:
         log_file_as(client, run_id, Path(best), "checkpoints", BEST_CHECKPOINT)
         if model_tag not in run.data.tags:
+            # A kill while the model was being logged leaves a logged model the tag never named: removed first,
+            # so that the run ends with one.
+            earlier = client.search_logged_models([run.info.experiment_id], filter_string=f"source_run_id = '{run_id}'")
+            for model in earlier:
+                if model.name == model_name:
+                    client.delete_logged_model(model.model_id)
             log_model(Path(best))
     client.set_terminated(run_id, "FINISHED")
 

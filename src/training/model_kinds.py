@@ -24,6 +24,7 @@ class ModelKind:
     check_checkpoint: Callable[[Path], None]
     figures: bool = True  # the paper's figures (the planner's curves)
     model_tag: str = "planner_model"  # the run's tag that holds the logged model's URI
+    model_name: str = "planner"  # the logged model's name in the run
 
 
 def _check_planner(cfg: DictConfig) -> None:
@@ -154,4 +155,5 @@ BOARD_ENCODER = ModelKind(
     _check_board_encoder_checkpoint,
     figures=False,
     model_tag="encoder_model",
+    model_name="board_encoder",
 )

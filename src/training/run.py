@@ -254,6 +254,7 @@ def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm,
             lambda path: kind.log_model(cfg, logger.run_id, path, metrics),
             figures=kind.figures,
             model_tag=kind.model_tag,
+            model_name=kind.model_name,
         )
         metrics["run_id"] = logger.run_id
     log.info("metrics: %s", {k: v for k, v in metrics.items() if k.split("/")[0] in set(datamodule.splits) - {"train"}})
