@@ -13,7 +13,16 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from tests.helpers import REPO, mlflow_runs, train_args, train_in_process, wait_for_checkpoint, wait_until
+from tests.helpers import (
+    EPOCH_SLEEP,
+    FAULT,
+    REPO,
+    mlflow_runs,
+    train_args,
+    train_in_process,
+    wait_for_checkpoint,
+    wait_until,
+)
 
 
 @pytest.mark.slow
@@ -119,3 +128,36 @@ def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
             child.kill()
             raise AssertionError("the child went on running after its parent was killed")
         time.sleep(0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("seeded_store")
+def test_kill_9_of_one_ddp_worker_is_one_line_and_a_killed_run(tmp_path):
+    """trainer=ddp_cpu trainer.devices=2, one worker killed with SIGKILL mid-fit: train.py ends with one line naming
+    the process and the signal, exit 1, and the run is KILLED (resume=true continues it), not FAILED."""
+    import psutil
+
+    args = train_args(tmp_path, "ddp", "ddp-kill", FAULT, "trainer=ddp_cpu", "trainer.devices=2")
+    proc = subprocess.Popen(args, cwd=REPO, env={**os.environ, EPOCH_SLEEP: "5"}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    train = psutil.Process(proc.pid)
+
+    def workers() -> list:
+        found = []
+        for child in train.children():
+            try:
+                if "spawn_main" in " ".join(child.cmdline()):  # not multiprocessing's resource tracker
+                    found.append(child)
+            except psutil.Error:  # ended meanwhile
+                continue
+        return found
+
+    wait_until(lambda: (tmp_path / "ddp" / "checkpoints" / "last.ckpt").exists() and len(workers()) >= 2, proc,
+               "an epoch of two workers", 300)  # fmt: skip
+    sorted(workers(), key=lambda c: c.create_time())[-1].kill()
+    _, stderr = proc.communicate(timeout=120)
+    errors = [line for line in stderr.splitlines() if line.startswith("error: ")]
+    assert proc.returncode == 1 and len(errors) == 1, stderr[-3000:]
+    assert "was killed by signal SIGKILL; the run is KILLED" in errors[0] and "Traceback" not in stderr
+    (run,) = mlflow_runs(tmp_path, "ddp-kill")
+    assert run.info.status == "KILLED"

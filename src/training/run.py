@@ -31,15 +31,21 @@ def set_threads(threads: int | None) -> int:
 
 
 def train_command(cfg: DictConfig, kind: ModelKind = PLANNER) -> float | None:
-    """`run_training` as a command runs it: a user's bad value is one line and exit status 2, a tracking server that
-    stopped answering one line and exit status 1 (not the user's mistake). Returns the value an optimising sweeper
-    maximises (``optimized_metric``), or None."""
+    """`run_training` as a command runs it: a user's bad value is one line and exit status 2; a tracking server that
+    stopped answering, or a training process killed by a signal, one line and exit status 1 (not the user's
+    mistake). Returns the value an optimising sweeper maximises (``optimized_metric``), or None."""
     from src.tracking.store import TrackingServerUnavailable
 
     try:
         metrics = exit_on_config_error(run_training, cfg, kind)
     except TrackingServerUnavailable as err:  # nothing to add to the line
         print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    except Exception as exc:
+        lost = killed_worker(exc)
+        if lost is None:
+            raise
+        print(f"error: {lost}; the run is KILLED: rerun the same command with resume=true", file=sys.stderr)
         sys.exit(1)
     objective = cfg.get("optimized_metric")
     return metrics.get(objective) if objective else None
@@ -193,12 +199,28 @@ def check_trainer_arguments(cfg: DictConfig) -> None:
 
 
 def interrupted(exc: BaseException) -> bool:
-    """Whether ``exc`` ends a run as KILLED (Ctrl-C, SIGTERM, a non-zero exit) rather than FAILED."""
+    """Whether ``exc`` ends a run as KILLED (Ctrl-C, SIGTERM, a non-zero exit, a training process killed by a signal)
+    rather than FAILED."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
-    return isinstance(exc, KeyboardInterrupt | SIGTERMException) or (
-        isinstance(exc, SystemExit) and exc.code not in (0, None)
+    return (
+        isinstance(exc, KeyboardInterrupt | SIGTERMException)
+        or (isinstance(exc, SystemExit) and exc.code not in (0, None))
+        or killed_worker(exc) is not None
     )
+
+
+def killed_worker(exc: BaseException) -> str | None:
+    """For a spawned training process (``ddp_spawn``) killed by a signal: which one and how, else None."""
+    from torch.multiprocessing import ProcessExitedException
+
+    seen, e = set(), exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, ProcessExitedException) and e.signal_name:
+            return f"training process {e.error_index} (pid {e.error_pid}) was killed by signal {e.signal_name}"
+        e = e.__cause__ or e.__context__
+    return None
 
 
 def _fit_and_test(cfg, trainer, model, datamodule, logger, resume_ckpt, sigterm, fit_timer, monitor, kind) -> dict:
