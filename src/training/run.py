@@ -32,13 +32,13 @@ def set_threads(threads: int | None) -> int:
 
 def train_command(cfg: DictConfig, kind: ModelKind = PLANNER) -> float | None:
     """`run_training` as a command runs it: a user's bad value is one line and exit status 2; a tracking server that
-    stopped answering, or a training process killed by a signal, one line and exit status 1 (not the user's
+    stopped answering, a full disk, or a training process killed by a signal, one line and exit status 1 (not the user's
     mistake). Returns the value an optimising sweeper maximises (``optimized_metric``), or None."""
     from src.tracking.store import TrackingServerUnavailable
 
     try:
         metrics = exit_on_config_error(run_training, cfg, kind)
-    except TrackingServerUnavailable as err:  # nothing to add to the line
+    except (TrackingServerUnavailable, NoSpace) as err:  # nothing to add to the line
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     except Exception as exc:
@@ -82,13 +82,16 @@ def run_training(cfg: DictConfig, kind: ModelKind = PLANNER) -> dict[str, float]
                 if sigterm.received:
                     raise SystemExit(128 + signal.SIGTERM) from exc
                 raise
-    except TrackingServerUnavailable:
+    except (TrackingServerUnavailable, NoSpace):
         raise
     except Exception as exc:
         gone = server_unavailable(exc, tracking_uri, run_started=resume_run_id is not None)
-        if gone is None:
-            raise
-        raise gone from exc
+        if gone is not None:
+            raise gone from exc
+        full = no_space(exc)
+        if full is not None:  # before the run existed (the data cache, the run directory)
+            raise NoSpace(f"{full}; no run was started: free some space, then rerun the same command") from exc
+        raise
 
 
 def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, resume_run_id: str | None) -> dict:
@@ -170,6 +173,12 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
             failing = server_unavailable(exc, uri) if isinstance(exc, Exception) else None
             if failing is not None:  # the run exists: the line says to resume it
                 raise failing from exc
+            full = no_space(exc)
+            if full is not None:
+                raise NoSpace(
+                    f"{full}; the run is KILLED and keeps what it wrote: free some space, then rerun the same command "
+                    "with resume=true"
+                ) from exc
             if isinstance(exc, SystemExit) and exc.code in (None, 0):
                 # Lightning's SIGTERMException is a SystemExit with no code: exit 128 + SIGTERM instead.
                 raise SystemExit(128 + signal.SIGTERM) from exc
@@ -199,15 +208,33 @@ def check_trainer_arguments(cfg: DictConfig) -> None:
 
 
 def interrupted(exc: BaseException) -> bool:
-    """Whether ``exc`` ends a run as KILLED (Ctrl-C, SIGTERM, a non-zero exit, a training process killed by a signal)
-    rather than FAILED."""
+    """Whether ``exc`` ends a run as KILLED (Ctrl-C, SIGTERM, a non-zero exit, a training process killed by a signal,
+    a full disk: resumable) rather than FAILED."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     return (
         isinstance(exc, KeyboardInterrupt | SIGTERMException)
         or (isinstance(exc, SystemExit) and exc.code not in (0, None))
         or killed_worker(exc) is not None
+        or no_space(exc) is not None  # what it wrote is kept: it resumes once there is space
     )
+
+
+class NoSpace(RuntimeError):
+    """The disk filled up; ``str()`` is the one line the user gets, saying whether there is a run to resume."""
+
+
+def no_space(exc: BaseException) -> str | None:
+    """For a write that found the disk (or the quota) full anywhere in ``exc``'s chain: what could not be written."""
+    import errno
+
+    seen, e = set(), exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return f"no space left on the device writing {e.filename}" if e.filename else "no space left on the device"
+        e = e.__cause__ or e.__context__
+    return None
 
 
 def killed_worker(exc: BaseException) -> str | None:
