@@ -265,15 +265,18 @@ def test_resume_takes_the_newest_unfinished_run_of_the_same_config(tmp_path):
     newest = _run_dir(tmp_path, "newest", cfg)
     _age(newest, 10)
     assert find_resumable(cfg, run_key(cfg)) == newest / "checkpoints" / "last.ckpt"
-    # Newer than both, but each unusable: finished, of another config, without a checkpoint, of another store.
+    # Newer than both, but each unusable: finished, of another config, failed with no checkpoint, of another store.
     _run_dir(tmp_path, "finished", cfg, status="FINISHED")
     _run_dir(tmp_path, "other-config", _cfg(tmp_path, "seed=1"))
-    _run_dir(tmp_path, "no-ckpt", cfg, ckpt=False)
+    _run_dir(tmp_path, "no-ckpt", cfg, status="FAILED", ckpt=False)
     _run_dir(tmp_path, "other-store", cfg, status=None, tracking_uri="sqlite:////elsewhere/mlflow.db")
     (tmp_path / "runs" / "damaged" / "checkpoints").mkdir(parents=True)
     (tmp_path / "runs" / "damaged" / RUN_FILE).write_text("{not json")
     (tmp_path / "runs" / "damaged" / "checkpoints" / "last.ckpt").write_bytes(b"x")
     assert find_resumable(cfg, run_key(cfg)) == newest / "checkpoints" / "last.ckpt"
+    # A run killed before its first checkpoint goes on from the start: the path its last.ckpt will have.
+    early = _run_dir(tmp_path, "killed-early", cfg, status="KILLED", ckpt=False)
+    assert find_resumable(cfg, run_key(cfg)) == early / "checkpoints" / "last.ckpt"
 
 
 @pytest.mark.usefixtures("seeded_store")
