@@ -21,7 +21,8 @@ $(STAMP): requirements.lock
 train: $(STAMP)
 	$(BIN)/python train.py experiment=paper $(ARGS)
 
-# The whole suite on two worker processes (faster than one on 2 cores: docs/testing.md); TEST_WORKERS=0 runs it in one.
+# The whole suite on two worker processes (on 2 cores faster than one: most of its time is single-threaded
+# processes starting); TEST_WORKERS=0 runs it in one.
 # loadgroup: the tests that share one fixed-seed run (xdist_group) go to one worker.
 TEST_WORKERS ?= 2
 test: $(STAMP)

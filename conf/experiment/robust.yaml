@@ -25,7 +25,7 @@ data:
   misplace_onto_special: true
   carry_drop_p: 0.05
   disturb_goal_p: 0.1
-  # Disturbed episodes run longer: 76% of them end within 30 steps, 96% within 60 (docs/performance.md).
+  # Disturbed episodes run longer: at these rates 76% of them end within 30 steps, 96% within 60.
   maxlen: 60
   long_min_len: 61
   long_max_len: 150
