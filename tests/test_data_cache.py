@@ -36,7 +36,7 @@ def test_second_run_reuses_the_dataset_cache_and_rebuilds_a_damaged_one(tmp_path
     assert torch.equal(first.splits["train"].obs, third.splits["train"].obs)
 
 
-def test_a_directory_where_a_cache_file_belongs_is_one_line_and_left_alone(tmp_path):
+def test_a_directory_where_a_cache_file_belongs_is_one_line(tmp_path):
     from src.config.errors import ConfigError
     from src.data.datamodule import ExpertDataModule
     from src.data.encoding import DiscreteEncoder

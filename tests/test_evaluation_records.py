@@ -44,7 +44,7 @@ def test_a_damaged_episode_row_is_refused_and_nothing_is_deleted(tiny_checkpoint
     assert "\n" not in str(info.value) and jsonl.read_bytes() == before
 
 
-def test_a_torn_last_row_is_dropped_and_the_evaluation_goes_on_to_the_same_result(tiny_checkpoint, tmp_path):
+def test_a_torn_last_row_is_dropped_and_the_result_is_unchanged(tiny_checkpoint, tmp_path):
     cfg, out, first = _interrupted(tiny_checkpoint, tmp_path, "~logger")
     jsonl = out / "episodes.jsonl"
     lines = jsonl.read_text().splitlines()[:20]

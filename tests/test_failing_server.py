@@ -68,7 +68,7 @@ def silent_server():
     listener.close()
 
 
-def test_a_server_answering_500_ends_training_in_one_line_saying_no_run_was_started(tmp_path, failing_server):
+def test_a_server_answering_500_ends_training_in_one_line(tmp_path, failing_server):
     cfg = compose_train(["debug=tiny", f"logger.tracking_uri={failing_server}"], tmp_path)
     with pytest.raises(TrackingServerUnavailable) as info:
         run_training(cfg)

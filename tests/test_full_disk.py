@@ -34,9 +34,7 @@ def _grow(disk: Path) -> None:
 
 
 @pytest.mark.usefixtures("seeded_store")
-def test_a_full_disk_at_the_first_checkpoint_is_one_line_and_the_run_resumes_once_there_is_space(
-    tmp_path, small_disk
-):
+def test_a_full_disk_is_one_line_and_the_run_resumes_after(tmp_path, small_disk):
     args = train_args(tmp_path, "disk/run", "full-disk")
     proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300)
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]

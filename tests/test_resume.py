@@ -203,7 +203,7 @@ def test_a_run_killed_before_its_first_epoch_is_marked_killed_later(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_a_run_killed_before_its_first_checkpoint_resumes_from_the_start_into_its_run(tmp_path):
+def test_a_run_killed_before_its_first_checkpoint_resumes_from_the_start(tmp_path):
     env = {**os.environ, EPOCH_SLEEP: "30"}
     proc = subprocess.Popen(
         train_args(tmp_path, "run1", "early", FAULT), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
@@ -364,7 +364,7 @@ def test_the_run_key_ignores_paths_threads_and_tracking_names(tmp_path):
 
 
 @pytest.mark.usefixtures("seeded_store")
-def test_a_run_killed_while_logging_its_model_ends_with_one_model_after_resume(tmp_path, tiny_overrides):
+def test_a_run_killed_while_logging_its_model_ends_with_one_model(tmp_path, tiny_overrides):
     """The kill lands inside the model's logging: a logged model exists that the run's tag never named. resume=true
     removes it and logs the model once."""
     from dataclasses import replace

@@ -401,7 +401,7 @@ def test_a_killed_optuna_search_goes_on_to_n_trials(tmp_path):
     assert set(best["best_params"]) == {"model.optimizer.lr", "data.batch_size", "model.net.hidden_size"}
 
 
-def test_an_optuna_storage_that_is_mlflows_store_or_no_database_is_refused_untouched(tmp_path, seeded_store):
+def test_an_optuna_storage_that_is_mlflows_store_or_no_database_is_refused(tmp_path, seeded_store):
     import sqlite3
 
     from src.config.errors import ConfigError

@@ -377,7 +377,7 @@ def test_config_checks_name_the_key(tmp_path):
     assert not (tmp_path / "mlruns").exists() and not (tmp_path / "cache").exists()
 
 
-def test_a_length_range_the_failure_rate_never_draws_is_one_line_before_any_run(tmp_path, tiny_overrides):
+def test_a_length_range_the_failure_rate_never_draws_is_one_line(tmp_path, tiny_overrides):
     """Episodes of 31..100 steps at failure_p 0.01: (almost) never drawn; the long split's keys are named, with the rate."""
     from src.config.errors import ConfigError
 
@@ -409,7 +409,7 @@ def test_a_misspelt_key_is_one_line_naming_the_nearest(script, override, line, t
     assert line in one_line_error(proc)
 
 
-def test_an_added_trainer_key_lightning_does_not_take_is_refused_before_the_data(tmp_path, tiny_overrides):
+def test_a_trainer_key_lightning_does_not_take_is_refused_before_the_data(tmp_path, tiny_overrides):
     from src.config.errors import ConfigError
 
     cfg = compose_train([*tiny_overrides, "+trainer.max_epoch=3"], tmp_path)
