@@ -132,7 +132,7 @@ def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
-def test_kill_9_of_a_ddp_worker_is_one_line_and_a_killed_run(tmp_path):
+def test_a_killed_ddp_worker_is_one_line_and_a_killed_run(tmp_path):
     """trainer=ddp_cpu trainer.devices=2, one worker killed with SIGKILL mid-fit: train.py ends with one line naming
     the process and the signal, exit 1, and the run is KILLED (resume=true continues it), not FAILED."""
     import psutil
