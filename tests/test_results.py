@@ -14,15 +14,16 @@ import figures  # the repo-root script
 EPOCHS = 130
 
 
-def _training_run(client, exp: str, name: str, overrides: str, val_low: int = 15, spike: float = 1.0) -> str:
-    """A finished training run: per-epoch curves whose validation action loss is lowest at ``val_low`` and whose
-    training loss jumps ``spike`` times its running minimum at epoch 125; test and long metrics."""
+def _training_run(client, exp: str, name: str, overrides: str, leaves: int = 15, spike: float = 1.0) -> str:
+    """A finished training run: per-epoch curves whose validation action loss follows the training loss until epoch
+    ``leaves`` and stays above twice it from there, the validation loss ``spike`` times its level at epoch 125; test
+    and long metrics."""
     run = client.create_run(exp, run_name=name, tags={"overrides": overrides})
     rid = run.info.run_id
     metrics = []
     for e in range(EPOCHS):
-        train_loss = spike / e if e == 125 else 1.0 / (1 + e)  # epoch 124's loss is 1/125
-        val_loss = 0.5 + abs(e - val_low) * 0.01
+        train_loss = 1.0 / (1 + min(e, 100))  # flat from epoch 100: no spike but what the run is given
+        val_loss = (train_loss if e < leaves else 2 * train_loss + 0.1) * (spike if e == 125 else 1.0)
         for key, value in (
             ("train/action_loss", train_loss),
             ("val/action_loss", val_loss),
@@ -81,7 +82,7 @@ def test_results_after_a_plain_make_train_cover_that_run(store, tmp_path):
         "| `paper-seed0` | 0.9750 | 0.9700 | 0.9800 | 0.9600 | 0.8200 | 0.7500 | — | 8.0 min | `python train.py experiment=paper` |"
         in text
     )
-    assert "| `paper-seed0` | 15 | 1.00x |" in text, "Fig. 7a's shape: the lowest validation loss, no spike"
+    assert "| `paper-seed0` | 15 | 1.00x | 1.00x |" in text, "Fig. 7a's shape: validation leaves at 15, no spike"
     assert text.count("Not in this store: `make reference-runs` makes it.") == 4  # fast, robust, permute, the arm
     for name in figures.PAPER_FIGURES:
         assert (out / f"{name}.png").exists()
@@ -110,7 +111,7 @@ def test_results_from_the_reference_runs_fill_every_table(store, tmp_path):
     assert figures.main(["--tracking-uri", uri, "--all", "--out", str(out), "--results-md", str(md)]) == 0
     text = md.read_text()
     assert "| mean [min, max] | 0.9750 [0.9750, 0.9750]" in text
-    assert "| `paper-seed1` | 17 | 2.50x |" in text, "the seed whose training loss jumped after epoch 120"
+    assert "| `paper-seed1` | 17 | 1.00x | 2.50x |" in text, "the seed whose validation loss spiked at epoch 125"
     assert "0.8600 [0.8500, 0.8700]" in text, "closed loop over the three seeds"
     assert "| `robust-seed0` | — | — | — | 0.9996 [0.9986, 0.9996] | — | 0.9978 [0.9968, 0.9978] |" in text
     assert "| set network (`experiment=permute`), seeds 0 | 1.0000 | — | 0.9993 | — | 0.9800 |" in text

@@ -42,6 +42,14 @@ def command(run) -> str:
     return f"python {script} {overrides if overrides != '(none)' else ''}".strip()
 
 
+def _or_dash(v) -> str:
+    return "—" if v is None else str(v)
+
+
+def _ratio(v: float | None) -> str:
+    return "—" if v is None else f"{v:.2f}x"
+
+
 def _f(v, digits: int = 4) -> str:
     return "—" if v is None else f"{v:.{digits}f}"
 
@@ -75,23 +83,35 @@ def best(client, run, key: str) -> float | None:
     return max(ys) if ys else None
 
 
-def fig7a_shape(client, run) -> tuple[int | None, float | None]:
-    """Fig. 7a as the paper describes it: the epoch where the validation action loss is lowest (after which it
-    leaves the training loss: the paper says about 15), and the largest jump of the training action loss over its
-    running minimum after epoch 120 (the paper sees a spike there), as a ratio."""
+# Fig. 7a, read as the paper describes it: validation "deviates" from training once it stays above this multiple of
+# the training loss; a "spike" is a loss after epoch 120 measured against the median of epochs 100 to 150.
+DEVIATES = 1.5
+SPIKE_AFTER, SPIKE_BASE = 120, (100, 150)
+
+
+def fig7a_shape(client, run) -> tuple[int | None, float | None, float | None]:
+    """Fig. 7a as the paper describes it ("immediately after the first 15 epochs, the validation loss starts to
+    deviate from the training loss"; "the spike observed after 120 epochs"): the first epoch from which the
+    validation action loss stays above `DEVIATES` times the training action loss, and the largest training and
+    validation action losses from epoch `SPIKE_AFTER` on over their medians of epochs `SPIKE_BASE`."""
     epochs, val = history(client, run.info.run_id, "val/action_loss")
     t_epochs, train = history(client, run.info.run_id, "train/action_loss")
-    if not val:
-        return None, None
-    leaves = epochs[val.index(min(val))]
-    late = [(e, v) for e, v in zip(t_epochs, train, strict=True) if e > 120]
-    if not late:
-        return leaves, None
-    low, jump = min(train[: t_epochs.index(late[0][0])] or [late[0][1]]), 1.0
-    for _, v in late:
-        jump = max(jump, v / low)
-        low = min(low, v)
-    return leaves, jump
+    train_at = dict(zip(t_epochs, train, strict=True))
+    pairs = [(e, train_at[e], v) for e, v in zip(epochs, val, strict=True) if e in train_at]
+    if not pairs:
+        return None, None, None
+    leaves = None
+    for e, t, v in reversed(pairs):
+        if v < DEVIATES * t:
+            break
+        leaves = e
+
+    def spike(points: list[tuple[int, float]]) -> float | None:
+        base = [v for e, v in points if SPIKE_BASE[0] <= e <= SPIKE_BASE[1]]
+        late = [v for e, v in points if e >= SPIKE_AFTER]
+        return max(late) / statistics.median(base) if late and base and statistics.median(base) > 0 else None
+
+    return leaves, spike([(e, t) for e, t, _ in pairs]), spike([(e, v) for e, _, v in pairs])
 
 
 def paper_section(client, runs: dict) -> list[str]:
@@ -148,13 +168,15 @@ def paper_section(client, runs: dict) -> list[str]:
     lines += [
         "",
         "Fig. 7a's shape, as the paper describes it (\"immediately after the first 15 epochs, the validation loss "
-        'starts to deviate from the training loss"; "the spike observed after 120 epochs"): per seed, the epoch '
-        "of the lowest validation action loss, after which it rises while the training loss falls, and the largest "
-        "jump of the training action loss over its running minimum after epoch 120:",
+        'starts to deviate from the training loss"; "the spike observed after 120 epochs"): per seed, the first '
+        f"epoch from which the validation action loss stays above {DEVIATES}x the training action loss, and the "
+        f"largest action loss after epoch {SPIKE_AFTER} over its median of epochs {SPIKE_BASE[0]}-{SPIKE_BASE[1]} "
+        "(training, validation):",
         "",
-        "| run | validation loss lowest at epoch | largest training-loss jump after epoch 120 |",
-        "|---|---|---|",
-        *(f"| `paper-seed{s}` | {e} | {'—' if j is None else f'{j:.2f}x'} |" for s, e, j in shapes),
+        f"| run | validation stays above {DEVIATES}x training from epoch | spike after epoch {SPIKE_AFTER}: training "
+        "| validation |",
+        "|---|---|---|---|",
+        *(f"| `paper-seed{s}` | {_or_dash(e)} | {_ratio(t)} | {_ratio(v)} |" for s, e, t, v in shapes),
         "",
     ]
     figs = "paper_seeds" if len(seeds) > 1 else "paper-seed0"
@@ -362,9 +384,9 @@ def readme_results(client, runs: dict) -> list[str]:
          "paper's 0.2, where 5 in a million run past 30 steps (the paper: 0.91 at \"maxlen = 100\")",
          f"{spread([r.data.metrics.get('long/action_acc') for r in seeds])} / "
          f"{spread([r.data.metrics.get('test/action_acc') for r in seeds])}", _only("paper-seed")),
-        ("The paper's recipe: Fig. 7a, epoch of the lowest validation loss (the paper: about 15) / largest "
-         "training-loss jump after epoch 120 (the paper: a spike)",
-         ", ".join(str(e) for e, _ in shapes) + " / " + ", ".join("—" if j is None else f"{j:.2f}x" for _, j in shapes)
+        (f"The paper's recipe, Fig. 7a: validation loss stays above {DEVIATES}x training from epoch (the paper: about "
+         f"15) / largest validation loss after epoch {SPIKE_AFTER} over its median (the paper: a spike)",
+         ", ".join(_or_dash(e) for e, _, _ in shapes) + " / " + ", ".join(_ratio(v) for _, _, v in shapes)
          if shapes else "—", _only("paper-seed")),
         ("The paper's recipe: closed loop on the grid, failure_p 0.2", _seeds_of(runs, "paper-seed{s}@grid-0.2"),
          _only("paper-seed")),
