@@ -104,6 +104,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.slow
 def test_a_spawned_training_process_ends_when_its_parent_is_killed(tmp_path):
     """What a ddp_spawn worker or a processes-launcher job does when train.py or the sweep gets kill -9."""
     import psutil

@@ -22,6 +22,7 @@ def planner():
         yield p
 
 
+@pytest.mark.slow  # Fast Downward runs, one a decision that left the plan
 @pytest.mark.parametrize("disturb_p", [0.0, 0.1])
 def test_solves_seeded_episodes_with_failures(planner, disturb_p):
     failures = world.FailureModel(0.2, 0.2, 0.0)
@@ -161,6 +162,7 @@ def _cubes_episode(planner, state, rng, failures, max_steps=200, blind=False):
     return state, False, surprises
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [3, 6])
 def test_replans_n_cubes_to_their_goals_through_failures(n):
     """FF-Replan on N cubes: every seeded episode (the widened failure model, people) ends with each cube home,

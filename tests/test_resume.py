@@ -151,6 +151,7 @@ def test_two_resumes_at_once_never_share_a_run(tmp_path):
     assert sorted(steps) == list(range(TRAIN_EPOCHS)), "each epoch logged once"
 
 
+@pytest.mark.slow
 @pytest.mark.usefixtures("seeded_store")
 def test_ckpt_path_of_another_config_or_a_finished_run_is_refused(tmp_path):
     train_in_process(tmp_path, "run1", "ck", "trainer.max_epochs=2")

@@ -439,6 +439,7 @@ def _trials(tmp_path):
     return optuna.load_study(study_name="s", storage=f"sqlite:///{tmp_path}/optuna.db").trials
 
 
+@pytest.mark.slow
 def test_a_resumed_optuna_study_draws_new_points(tmp_path):
     assert _objective_sweep(tmp_path, "first", 2).returncode == 0
     assert _objective_sweep(tmp_path, "again", 4).returncode == 0, "the same command, n_trials raised"
@@ -446,6 +447,7 @@ def test_a_resumed_optuna_study_draws_new_points(tmp_path):
     assert len(points) == 4 and len(set(points)) == 4, points
 
 
+@pytest.mark.slow
 def test_a_lost_job_of_an_optuna_batch_keeps_its_finished_sibling(tmp_path):
     proc = _objective_sweep(tmp_path, "lost", 2, "hydra/launcher=processes", "hydra.launcher.n_jobs=2",
                             "hydra.sweeper.n_jobs=2", env={"SWAP_TEST_DIE_JOB": "0"})  # fmt: skip
