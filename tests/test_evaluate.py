@@ -58,17 +58,18 @@ def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoin
     cfg = compose_eval(
         [
             f"checkpoint={tiny_checkpoint}",
-            "eval.episodes=300",
+            # Few episodes: the PDDL replanner's run one at a time, a Fast Downward run per plan (~0.1 s each).
+            "eval.episodes=40",
             "eval.batched=true",
             "eval.sweep.failure_p=[0.0,0.5]",
-            "eval.sweep.episodes=50",
+            "eval.sweep.episodes=20",
             "~logger",
         ],
         tmp_path,
     )
     results = run_evaluation(cfg)
     for name in ("lstm", "expert"):
-        assert results[name]["episodes"] == 300 and "episodes_per_s" in results[name]
+        assert results[name]["episodes"] == 40 and "episodes_per_s" in results[name]
     assert results["expert"]["success_rate"] == 1.0
     assert results["expert"]["recovered_misplace"] == results["expert"]["injected_misplace"] > 0
     assert "episodes_per_s" not in results["pddl"] and results["pddl"]["success_rate"] == 1.0
@@ -76,7 +77,7 @@ def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoin
     assert [r["failure_p"] for r in sweep] == [0.0, 0.5] and all(r["success_rate"] == 1.0 for r in sweep)
     # Only the one-by-one PDDL episodes have per-episode rows.
     lines = (Path(cfg.paths.output_dir) / "episodes.jsonl").read_text().splitlines()
-    assert len(lines) == 300 and all(json.loads(x)["policy"] == "pddl" for x in lines)
+    assert len(lines) == 40 and all(json.loads(x)["policy"] == "pddl" for x in lines)
 
 
 def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_checkpoint, tmp_path):
@@ -90,9 +91,9 @@ def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_che
                 f"checkpoint={tiny_checkpoint}",
                 f"eval/failures={profile}",
                 f"eval.batched={str(batched).lower()}",
-                "eval.episodes=200",
+                # The PDDL replanner once, one episode at a time, on fewer episodes (a Fast Downward run per plan).
+                "eval.episodes=" + ("30" if (profile, batched) == ("wide", False) else "200"),
                 "eval.failure_p=0.5",
-                # The PDDL replanner once, one episode at a time (the others are the expert's checks too).
                 "eval.baselines=" + ("[expert,pddl]" if (profile, batched) == ("wide", False) else "[expert]"),
                 "~logger",
             ],
