@@ -1,4 +1,5 @@
-"""The planner served by ``mlflow models serve`` beside `Planner.act`: one HTTP round trip per episode."""
+"""The planner served by ``serve.py`` beside `Planner.act`: one HTTP round trip per episode, and a small request's
+round trip while a 50 MB body is refused."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -48,7 +50,7 @@ def run(record: Recorder, requests_n: int = 200) -> None:
         uri = f"sqlite:///{tmp}/mlflow.db"
         mlflow.set_tracking_uri(uri)
         with mlflow.start_run():
-            info = log_planner_model(tmp / "best.ckpt", REPO_ROOT / "src")
+            log_planner_model(tmp / "best.ckpt", REPO_ROOT / "src", registered_model_name="bench-planner")
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
@@ -58,19 +60,7 @@ def run(record: Recorder, requests_n: int = 200) -> None:
             "MLFLOW_TRACKING_URI": uri,
         }
         proc = subprocess.Popen(
-            [
-                "mlflow",
-                "models",
-                "serve",
-                "-m",
-                info.model_uri,
-                "--env-manager",
-                "local",
-                "-h",
-                "127.0.0.1",
-                "-p",
-                str(port),
-            ],
+            [sys.executable, str(REPO_ROOT / "serve.py"), "-m", "models:/bench-planner/1", "-p", str(port)],
             env=env,
             cwd=tmp,
             stdout=subprocess.DEVNULL,
@@ -93,6 +83,7 @@ def run(record: Recorder, requests_n: int = 200) -> None:
                 t0 = time.perf_counter()
                 session.post(f"{url}/invocations", json=body, timeout=30).raise_for_status()
                 times.append(time.perf_counter() - t0)
+            refusal, during, grown = _huge_body(port, session, f"{url}/invocations", body, proc.pid)
         finally:
             os.killpg(proc.pid, 15)
             proc.wait(timeout=30)
@@ -105,7 +96,7 @@ def run(record: Recorder, requests_n: int = 200) -> None:
             act.append(time.perf_counter() - t0)
     record(
         "serving",
-        "mlflow models serve: one 10-step episode per POST, median / p99",
+        "serve.py: one 10-step episode per POST, median / p99",
         f"{1e3 * statistics.median(times):.1f} / {1e3 * np.percentile(times, 99):.1f} ms",
         f"{requests_n} requests over loopback; untrained 3x50 LSTM",
     )
@@ -115,3 +106,43 @@ def run(record: Recorder, requests_n: int = 200) -> None:
         f"{1e6 * statistics.median(act):.0f} us",
         "same checkpoint; the served episode is 10 such decisions plus HTTP and JSON",
     )
+    record(
+        "serving",
+        "serve.py: a 50 MB POST refused (413) / a small POST while a chunked 50 MB body is refused",
+        f"{1e3 * refusal:.1f} / {1e3 * during:.1f} ms",
+        f"the server's memory grew {grown / 1024:.1f} MiB over both; the bound is 1 MiB",
+    )
+
+
+def _rss_kib(pid: int) -> int:
+    line = next(x for x in Path(f"/proc/{pid}/status").read_text().splitlines() if x.startswith("VmRSS:"))
+    return int(line.split()[1])
+
+
+def _huge_body(port: int, session, url: str, small: dict, pid: int) -> tuple[float, float, int]:
+    """Seconds to a 413 for a 50 MB body with its length; a small POST's seconds while a chunked 50 MB body is on
+    its way; the server's memory growth (KiB) over both."""
+    before = _rss_kib(pid)
+
+    def post(head: bytes, parts) -> None:
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+            s.sendall(b"POST /invocations HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n" + head + b"\r\n")
+            try:
+                for part in parts:
+                    s.sendall(part)
+            except OSError:  # refused and closed mid-body
+                pass
+            assert s.recv(64).split(b" ")[1] == b"413"
+
+    piece = b" " * 2**20
+    t0 = time.perf_counter()
+    post(f"Content-Length: {50 * 2**20}\r\n".encode(), [piece])
+    refusal = time.perf_counter() - t0
+    chunks = (f"{len(piece):x}\r\n".encode() + piece + b"\r\n" for _ in range(50))
+    sender = threading.Thread(target=post, args=(b"Transfer-Encoding: chunked\r\n", chunks))
+    sender.start()
+    t0 = time.perf_counter()
+    session.post(url, json=small, timeout=30).raise_for_status()
+    during = time.perf_counter() - t0
+    sender.join()
+    return refusal, during, _rss_kib(pid) - before

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,7 +19,6 @@ import requests
 from omegaconf import open_dict
 
 from tests.helpers import (
-    BIN,
     REPO,
     backend_store,
     compose_train,
@@ -161,43 +163,55 @@ def test_the_registered_model_decides_as_planner_act(trained, tmp_path, monkeypa
         assert decisions == got, ref
 
 
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no VmRSS for process {pid}")
+
+
+def _raw_post(port: int, head: str, body_parts) -> tuple[int, dict]:
+    """A POST written by hand (a length it never sends in full, a chunked body); the status and JSON answered."""
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+        s.sendall(f"POST /invocations HTTP/1.1\r\nHost: 127.0.0.1\r\n{head}\r\n".encode())
+        try:
+            for part in body_parts:
+                s.sendall(part)
+        except (BrokenPipeError, ConnectionResetError):  # refused and closed while the body was on its way
+            pass
+        answer = b""
+        while chunk := s.recv(65536):  # a refusal closes the connection after its answer
+            answer += chunk
+    status = int(answer.split(b" ", 2)[1])
+    return status, json.loads(answer.split(b"\r\n\r\n", 1)[1])
+
+
 @pytest.mark.slow
-def test_mlflow_models_serve_answers_an_episode(trained):
+def test_serve_py_answers_an_episode_and_refuses_what_it_must(trained):
+    """serve.py answers a registered planner's episode as Planner.act decides it; what Planner.act refuses is a
+    one-line 400; a body over the bound is a 413 before it is read (with a length, or chunked, 50 MB), while a small
+    request is answered; CSV is a one-line 415; the server's memory does not grow with the refused bodies."""
     from src.policies.lstm import Planner
 
     uri, tmp = trained
     port = free_port()
     proc = subprocess.Popen(
-        [
-            str(BIN / "mlflow"),
-            "models",
-            "serve",
-            "-m",
-            f"models:/{MODEL}/1",
-            "--env-manager",
-            "local",
-            "-h",
-            "127.0.0.1",
-            "-p",
-            str(port),
-        ],
+        [sys.executable, str(REPO / "serve.py"), "-m", f"models:/{MODEL}/1", "-p", str(port)],
         cwd=tmp,
         env=server_env(MLFLOW_TRACKING_URI=uri),
         stdout=subprocess.DEVNULL,
         stderr=(tmp / "serve.log").open("w"),
         start_new_session=True,
     )
+    url = f"http://127.0.0.1:{port}/invocations"
     try:
         try:
             wait_http(f"http://127.0.0.1:{port}/ping", proc, timeout=120)
         except AssertionError as e:
             raise AssertionError(f"{e}: {(tmp / 'serve.log').read_text()[-3000:]}") from None
         frame = _episode_observations(seed=5)
-        r = requests.post(
-            f"http://127.0.0.1:{port}/invocations",
-            timeout=30,
-            json={"dataframe_split": {"columns": list(frame.columns), "data": frame.values.tolist()}},
-        )
+        episode = {"dataframe_split": {"columns": list(frame.columns), "data": frame.values.tolist()}}
+        r = requests.post(url, timeout=30, json=episode)
         assert r.status_code == 200, r.text
         served = [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]]
         want = _planner_decisions(Planner.from_checkpoint(tmp / "run" / "checkpoints" / "best.ckpt"), frame)
@@ -210,28 +224,68 @@ def test_mlflow_models_serve_answers_an_episode(trained):
             "must be an integer": [[3.5, *good[0][1:]]],
             "off the grid": [[-1, *good[0][1:]]],
             "one cell": [[*good[0][:2], *good[0][:2], *good[0][4:]]],
-            "at most": [good[0]] * 10_000,
+            "at most": [good[0]] * 5_000,
         }
         for words, rows in bad_requests.items():
-            r = requests.post(
-                f"http://127.0.0.1:{port}/invocations",
-                timeout=60,
-                json={"dataframe_split": {"columns": list(frame.columns), "data": rows}},
-            )
+            r = requests.post(url, timeout=60, json={"dataframe_split": {"columns": list(frame.columns), "data": rows}})
             body = r.json()
             assert r.status_code == 400 and words in body["message"], (words, r.status_code, r.text[:2000])
             assert "\n" not in body["message"] and "stack_trace" not in body, (words, r.text[:2000])
             assert len(body["message"]) < 300, (words, body["message"])
-        r = requests.post(
-            f"http://127.0.0.1:{port}/invocations",
-            timeout=30,
-            json={"dataframe_split": {"columns": list(frame.columns), "data": good}},
+
+        rss_before = _rss_kib(proc.pid)
+        big = 50 * 2**20
+        status, body = _raw_post(port, f"Content-Type: application/json\r\nContent-Length: {big}\r\n",
+                                 [b" " * 2**20] * 8)  # fmt: skip
+        assert status == 413 and "at most 1048576 bytes" in body["message"] and "stack_trace" not in body, body
+
+        # A chunked 50 MB body names no length: refused once what arrived passes the bound. A small request is
+        # answered while it is on its way.
+        def chunked():
+            piece = b" " * 2**20
+            for _ in range(50):
+                yield f"{len(piece):x}\r\n".encode() + piece + b"\r\n"
+            yield b"0\r\n\r\n"
+
+        refused = {}
+        sender = threading.Thread(
+            target=lambda: refused.update(
+                answer=_raw_post(port, "Content-Type: application/json\r\nTransfer-Encoding: chunked\r\n", chunked())
+            )
         )
+        sender.start()
+        r = requests.post(url, timeout=30, json=episode)
+        sender.join(timeout=60)
+        assert r.status_code == 200 and [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]] == want
+        assert refused["answer"][0] == 413, refused
+        assert _rss_kib(proc.pid) - rss_before < 32 * 1024, (rss_before, _rss_kib(proc.pid))
+
+        for ctype in ("text/csv", "application/x-parquet"):
+            r = requests.post(url, timeout=30, data=b"ax,ay\n1,2\n", headers={"Content-Type": ctype})
+            assert r.status_code == 415 and r.json()["message"].startswith(f"Content-Type {ctype} is not served")
+            assert "stack_trace" not in r.json() and "\n" not in r.json()["message"]
+        r = requests.post(url, timeout=30, json=episode)
         assert r.status_code == 200 and [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]] == want
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGTERM)
             proc.wait(timeout=30)
+
+
+def test_serve_py_refuses_a_model_it_cannot_serve_in_one_line(trained, tmp_path):
+    uri, _ = trained
+    for args, words in (
+        (["-m", str(tmp_path)], "is no model"),
+        (["-m", "models:/nosuch/1", "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"], "no MLflow store at"),
+        (["-m", f"models:/{MODEL}/7", "--tracking-uri", uri], "no such registered model"),
+        (["-m", str(tmp_path), "--max-body-bytes", "0"], "--max-body-bytes must be a positive"),
+        (["-m", str(tmp_path), "--port", "x"], "invalid int value"),
+    ):
+        done = subprocess.run([sys.executable, str(REPO / "serve.py"), *args], capture_output=True, text=True,
+                              cwd=tmp_path, timeout=120)  # fmt: skip
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and words in lines[0], (args, done.stderr)
+    assert not any(tmp_path.iterdir())  # no store made to look in
 
 
 _RACE = """

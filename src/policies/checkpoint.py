@@ -18,7 +18,7 @@ def resolve_checkpoint(ref: str | Path, tracking_uri: str | None = None) -> Path
     run's ``checkpoints/best*.ckpt``; or a registered model,
     ``models:/<name>/<version>`` or ``models:/<name>@<alias>``: the checkpoint inside it. Fetched from MLflow."""
     if isinstance(ref, str) and ref.startswith("models:/"):
-        path = _download_registered_model(ref, tracking_uri)
+        path = download_registered_model(ref, tracking_uri)
         found = sorted(path.glob("artifacts/*.ckpt")) or sorted(path.rglob("*.ckpt"))
         if not found:
             raise CheckpointError(f"{ref!r}: the model holds no .ckpt; was it logged by train.py?")
@@ -74,7 +74,7 @@ def _run_named(name: str, tracking_uri: str | None) -> str:
     return found[0].info.run_id
 
 
-def _download_registered_model(ref: str, tracking_uri: str | None) -> Path:
+def download_registered_model(ref: str, tracking_uri: str | None) -> Path:
     """The files of ``models:/<name>/<version>`` or ``models:/<name>@<alias>``, resolved through a client bound
     to ``tracking_uri`` for both tracking and registry (MLflow's own models:/ path would consult the process's
     default registry, and create ``./mlflow.db`` for it)."""

@@ -1,0 +1,105 @@
+"""The served planner: MLflow's scoring app for a logged planner model, behind a guard on what a request may be.
+
+``python serve.py -m models:/<name>/<version>`` loads the model with ``mlflow.pyfunc.load_model`` and answers with
+the app ``mlflow models serve`` runs (``mlflow.pyfunc.scoring_server.init``), so an answer is the same from both.
+The app reads a whole body before it looks at it, with no bound, and its CSV reader cannot cast the planner's
+columns (typed ``Any``), so `RequestGuard` answers first, in one line and without reading what it refuses:
+
+- a body over ``max_body_bytes``: 413, from its ``Content-Length`` before a byte of it is read, or, for a chunked
+  body that names no length, as soon as what arrived passes the bound (what arrived is all it ever holds);
+- a POST that is not ``application/json`` (CSV, Parquet, none): 415;
+- a ``Content-Length`` that is not a whole number: 400.
+
+The refusals have MLflow's error shape, ``{"error_code": ..., "message": ...}``, with no stack trace.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+# An episode of 100 steps (the longest a planner model serves by default) is about 10 kB of JSON; 1 MiB leaves room
+# for a client's formatting and refuses what no episode needs.
+DEFAULT_MAX_BODY_BYTES = 1 << 20
+SERVED_CONTENT_TYPE = "application/json"
+
+Scope = dict[str, Any]
+Receive = Callable[[], Awaitable[dict]]
+Send = Callable[[dict], Awaitable[None]]
+
+
+class RequestGuard:
+    """An ASGI wrapper that refuses, in one line, a POST body over ``max_body_bytes`` or not JSON; it passes
+    everything else to ``app`` unchanged (the body it counted is handed on as one message)."""
+
+    def __init__(self, app: Callable, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES):
+        if max_body_bytes < 1:
+            raise ValueError(f"max_body_bytes must be a positive number of bytes, not {max_body_bytes}")
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "POST":
+            await self.app(scope, receive, send)
+            return
+        headers = {k.lower(): v for k, v in scope.get("headers", [])}
+        given = headers.get(b"content-type", b"").split(b";")[0].strip().decode("latin-1").lower()
+        if given != SERVED_CONTENT_TYPE:
+            shown = given or "none"
+            await _refuse(send, 415, "UNSUPPORTED_MEDIA_TYPE",
+                          f"Content-Type {shown} is not served; send {SERVED_CONTENT_TYPE} (dataframe_split or "
+                          "dataframe_records)")  # fmt: skip
+            return
+        length = headers.get(b"content-length")
+        if length is not None:
+            if not length.strip().isdigit():
+                await _refuse(send, 400, "BAD_REQUEST", "Content-Length must be a whole number of bytes")
+                return
+            if int(length) > self.max_body_bytes:
+                await _refuse(send, 413, "REQUEST_TOO_LARGE", self._too_large(f"this one: {int(length)} bytes"))
+                return
+        chunks, size, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body_bytes:
+                await _refuse(send, 413, "REQUEST_TOO_LARGE", self._too_large("this one is longer"))
+                return
+            chunks.append(chunk)
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        handed = False
+
+        async def replay() -> dict:
+            nonlocal handed
+            if handed:  # after the body, the app only waits for the client to go
+                return await receive()
+            handed = True
+            return {"type": "http.request", "body": body, "more_body": False}
+
+        await self.app(scope, replay, send)
+
+    def _too_large(self, detail: str) -> str:
+        return f"a request body may hold at most {self.max_body_bytes} bytes ({detail}); send one episode per POST"
+
+
+async def _refuse(send: Send, status: int, code: str, message: str) -> None:
+    content = json.dumps({"error_code": code, "message": message}).encode()
+    # Connection: close, as the body it did not read is still on its way.
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(content)).encode()),
+               (b"connection", b"close")]  # fmt: skip
+    await send({"type": "http.response.start", "status": status, "headers": headers})
+    await send({"type": "http.response.body", "body": content})
+
+
+def guarded_app(model_dir: str | Path, max_body_bytes: int = DEFAULT_MAX_BODY_BYTES) -> RequestGuard:
+    """MLflow's scoring app for the pyfunc model in ``model_dir``, behind `RequestGuard`."""
+    import mlflow.pyfunc
+    from mlflow.pyfunc import scoring_server
+
+    return RequestGuard(scoring_server.init(mlflow.pyfunc.load_model(str(model_dir))), max_body_bytes)
