@@ -43,26 +43,46 @@ def main(argv: list[str] | None = None) -> None:
         help=f"the largest request body answered (default {DEFAULT_MAX_BODY_BYTES}: 1 MiB)",
     )
     p.add_argument(
+        "--limit-concurrency",
+        type=int,
+        default=64,
+        help="connections open at once; more are answered 503 (default 64)",
+    )
+    p.add_argument(
         "--tracking-uri",
         default=None,
         help="the store models:/ is read from (default: MLFLOW_TRACKING_URI, else mlruns/mlflow.db)",
     )
-    args = p.parse_args(argv)  # fmt: skip
+    args = p.parse_args(argv)
     if args.max_body_bytes < 1:
         _fail(f"--max-body-bytes must be a positive number of bytes, not {args.max_body_bytes}")
+    if args.limit_concurrency < 1:
+        _fail(f"--limit-concurrency must be at least 1, not {args.limit_concurrency}")
     if not 0 < args.port < 65536:
         _fail(f"--port must be between 1 and 65535, not {args.port}")
 
+    import logging
+
     from src.policies.checkpoint import download_registered_model
     from src.policies.checkpoint_path import CheckpointError
-    from src.tracking.store import DEFAULT_TRACKING_URI, sqlite_path
+    from src.tracking.store import DEFAULT_TRACKING_URI, TrackingServerUnavailable, check_server_answers, sqlite_path
 
+    # MLflow's INFO and WARNING lines (a store's tables made, a loader's warnings) and its download progress bars
+    # are not the server's to print.
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    logging.getLogger("mlflow").setLevel(logging.ERROR)
     uri = args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
     if args.model.startswith("models:/"):
         store = sqlite_path(uri)
-        if store is not None and not store.is_file():  # MLflow would create an empty store to look in
+        if store is not None and not _is_sqlite(store):  # MLflow would make a store in it to look in
             _fail(f"no MLflow store at {store}: pass --tracking-uri (or MLFLOW_TRACKING_URI) of the store that holds "
                   f"{args.model}")  # fmt: skip
+        try:
+            check_server_answers(uri)
+        except TrackingServerUnavailable as exc:
+            _fail(f"the tracking server {uri} did not answer ({type(exc.__cause__).__name__}); start it or pass "
+                  "another --tracking-uri")  # fmt: skip
+        _check_listen(args.host, args.port)
         try:
             model_dir = download_registered_model(args.model, uri)
         except CheckpointError as exc:
@@ -72,7 +92,7 @@ def main(argv: list[str] | None = None) -> None:
         if not (model_dir / "MLmodel").is_file():
             _fail(f"{args.model!r} is no model: pass models:/<name>/<version>, models:/<name>@<alias>, or a "
                   "directory holding an MLmodel file")  # fmt: skip
-
+        _check_listen(args.host, args.port)
     import uvicorn
 
     from src.policies.server import guarded_app
@@ -82,7 +102,28 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as exc:  # MLflow raises several types for a model it cannot load
         _fail(f"{args.model!r} could not be loaded as a planner model: {' '.join(str(exc).split())[:300]}")
     print(f"serving {args.model} on http://{args.host}:{args.port}/invocations", file=sys.stderr, flush=True)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
+    uvicorn.run(app, host=args.host, port=args.port, log_level="warning", limit_concurrency=args.limit_concurrency)
+
+
+def _check_listen(host: str, port: int) -> None:
+    """Before anything is fetched or loaded: a port in use, or an address not this machine's, is one line."""
+    import socket
+
+    try:
+        with socket.create_server((host, port)):
+            pass
+    except OSError as exc:
+        reason = os.strerror(exc.errno) if exc.errno and exc.errno > 0 else (exc.strerror or exc)
+        _fail(f"cannot listen on {host}:{port}: {reason}")
+
+
+def _is_sqlite(path: Path) -> bool:
+    """Whether ``path`` is an SQLite database file (its 16-byte header)."""
+    try:
+        with path.open("rb") as f:
+            return f.read(16) == b"SQLite format 3\x00"
+    except OSError:
+        return False
 
 
 if __name__ == "__main__":

@@ -264,6 +264,20 @@ def test_serve_py_answers_an_episode_and_refuses_what_it_must(trained):
             r = requests.post(url, timeout=30, data=b"ax,ay\n1,2\n", headers={"Content-Type": ctype})
             assert r.status_code == 415 and r.json()["message"].startswith(f"Content-Type {ctype} is not served")
             assert "stack_trace" not in r.json() and "\n" not in r.json()["message"]
+        # The one JSON type in any case, with a UTF-8 charset, is MLflow's application/json; anything else is a 415,
+        # two Content-Type headers too (MLflow would read the first, a check the last).
+        payload = json.dumps(episode).encode()
+        r = requests.post(url, timeout=30, data=payload, headers={"Content-Type": "Application/JSON; charset=UTF-8"})
+        assert r.status_code == 200 and [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]] == want
+        r = requests.post(url, timeout=30, data=payload, headers={"Content-Type": "application/json; charset=latin-1"})
+        assert r.status_code == 415 and "charset=latin-1" in r.json()["message"], r.text
+        status, body = _raw_post(port, f"Content-Type: text/csv\r\nContent-Type: application/json\r\n"
+                                 f"Content-Length: {len(payload)}\r\n", [payload])  # fmt: skip
+        assert status == 415 and "2 Content-Type headers" in body["message"] and "stack_trace" not in body, body
+        # JSON that Python's reader refuses (a number of 5,000 digits) is a one-line 400, not MLflow's 500.
+        huge_number = json.dumps(episode).replace("[[", "[[" + "9" * 5000 + ", ", 1).encode()
+        r = requests.post(url, timeout=30, data=huge_number, headers={"Content-Type": "application/json"})
+        assert r.status_code == 400 and "no JSON" in r.json()["message"] and "\n" not in r.json()["message"], r.text
         r = requests.post(url, timeout=30, json=episode)
         assert r.status_code == 200 and [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]] == want
     finally:
@@ -274,18 +288,26 @@ def test_serve_py_answers_an_episode_and_refuses_what_it_must(trained):
 
 def test_serve_py_refuses_a_model_it_cannot_serve_in_one_line(trained, tmp_path):
     uri, _ = trained
+    not_a_db = tmp_path.parent / f"{tmp_path.name}-notes.txt"
+    not_a_db.write_text("not a database\n")
+    busy = socket.create_server(("127.0.0.1", 0))  # a port in use
     for args, words in (
         (["-m", str(tmp_path)], "is no model"),
         (["-m", "models:/nosuch/1", "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"], "no MLflow store at"),
         (["-m", f"models:/{MODEL}/7", "--tracking-uri", uri], "no such registered model"),
         (["-m", str(tmp_path), "--max-body-bytes", "0"], "--max-body-bytes must be a positive"),
         (["-m", str(tmp_path), "--port", "x"], "invalid int value"),
+        (["-m", f"models:/{MODEL}/1", "--tracking-uri", f"sqlite:///{not_a_db}"], "no MLflow store at"),
+        (["-m", f"models:/{MODEL}/1", "--tracking-uri", f"http://127.0.0.1:{free_port()}"], "did not answer"),
+        (["-m", f"models:/{MODEL}/1", "--tracking-uri", uri, "-p", str(busy.getsockname()[1])], "cannot listen on"),
     ):
         done = subprocess.run([sys.executable, str(REPO / "serve.py"), *args], capture_output=True, text=True,
                               cwd=tmp_path, timeout=120)  # fmt: skip
         lines = done.stderr.strip().splitlines()
         assert done.returncode == 2 and len(lines) == 1 and words in lines[0], (args, done.stderr)
+    busy.close()
     assert not any(tmp_path.iterdir())  # no store made to look in
+    assert not_a_db.read_text() == "not a database\n"
 
 
 _RACE = """

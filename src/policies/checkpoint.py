@@ -82,8 +82,8 @@ def download_registered_model(ref: str, tracking_uri: str | None) -> Path:
     from mlflow.tracking import MlflowClient
 
     body = ref.removeprefix("models:/").strip("/")
-    client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
     try:
+        client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
         if "@" in body:
             name, alias = body.split("@", 1)
             version = client.get_model_version_by_alias(name, alias)

@@ -7,8 +7,12 @@ columns (typed ``Any``), so `RequestGuard` answers first, in one line and withou
 
 - a body over ``max_body_bytes``: 413, from its ``Content-Length`` before a byte of it is read, or, for a chunked
   body that names no length, as soon as what arrived passes the bound (what arrived is all it ever holds);
-- a POST that is not ``application/json`` (CSV, Parquet, none): 415;
-- a ``Content-Length`` that is not a whole number: 400.
+- a POST that is not ``application/json`` (CSV, Parquet, none, two types, a charset but UTF-8): 415;
+- a body that is no JSON Python's reader reads: 400.
+
+The app gets ``Content-Type: application/json`` as it compares it, whatever case and charset the client wrote. What
+is not HTTP at all (a ``Content-Length`` that is not a whole number, a bad chunk) uvicorn answers itself, with a
+plain-text 400.
 
 The refusals have MLflow's error shape, ``{"error_code": ..., "message": ...}``, with no stack trace.
 """
@@ -44,22 +48,19 @@ class RequestGuard:
         if scope["type"] != "http" or scope["method"] != "POST":
             await self.app(scope, receive, send)
             return
-        headers = {k.lower(): v for k, v in scope.get("headers", [])}
-        given = headers.get(b"content-type", b"").split(b";")[0].strip().decode("latin-1").lower()
-        if given != SERVED_CONTENT_TYPE:
-            shown = given or "none"
-            await _refuse(send, 415, "UNSUPPORTED_MEDIA_TYPE",
-                          f"Content-Type {shown} is not served; send {SERVED_CONTENT_TYPE} (dataframe_split or "
-                          "dataframe_records)")  # fmt: skip
+        types = [v for k, v in scope.get("headers", []) if k.lower() == b"content-type"]
+        problem = _content_type_problem(types)
+        if problem:
+            await _refuse(send, 415, "UNSUPPORTED_MEDIA_TYPE", problem)
             return
-        length = headers.get(b"content-length")
-        if length is not None:
-            if not length.strip().isdigit():
-                await _refuse(send, 400, "BAD_REQUEST", "Content-Length must be a whole number of bytes")
-                return
-            if int(length) > self.max_body_bytes:
-                await _refuse(send, 413, "REQUEST_TOO_LARGE", self._too_large(f"this one: {int(length)} bytes"))
-                return
+        # MLflow's app compares the type as written: it gets the one form it takes.
+        headers = [(k, v) for k, v in scope["headers"] if k.lower() != b"content-type"]
+        scope = {**scope, "headers": [*headers, (b"content-type", SERVED_CONTENT_TYPE.encode())]}
+        lengths = [v for k, v in headers if k.lower() == b"content-length"]
+        # h11 has already refused a length that is not a whole number, or two that differ.
+        if lengths and lengths[0].strip().isdigit() and int(lengths[0]) > self.max_body_bytes:
+            await _refuse(send, 413, "REQUEST_TOO_LARGE", self._too_large(f"this one: {int(lengths[0])} bytes"))
+            return
         chunks, size, more = [], 0, True
         while more:
             message = await receive()
@@ -73,6 +74,10 @@ class RequestGuard:
             chunks.append(chunk)
             more = message.get("more_body", False)
         body = b"".join(chunks)
+        problem = _json_problem(body)
+        if problem:
+            await _refuse(send, 400, "BAD_REQUEST", problem)
+            return
         handed = False
 
         async def replay() -> dict:
@@ -86,6 +91,33 @@ class RequestGuard:
 
     def _too_large(self, detail: str) -> str:
         return f"a request body may hold at most {self.max_body_bytes} bytes ({detail}); send one episode per POST"
+
+
+def _content_type_problem(types: list[bytes]) -> str | None:
+    """Why a POST's Content-Type headers are not the one JSON type served (None when they are): exactly one
+    header, ``application/json`` in any case, with no parameter but ``charset=utf-8``."""
+    if len(types) != 1:
+        shown = "none" if not types else f"{len(types)} Content-Type headers"
+        return f"Content-Type {shown} is not served; send one Content-Type: {SERVED_CONTENT_TYPE} (dataframe_split or dataframe_records)"
+    media, *params = [part.strip() for part in types[0].decode("latin-1").split(";")]
+    if media.lower() != SERVED_CONTENT_TYPE:
+        return f"Content-Type {media or 'none'} is not served; send {SERVED_CONTENT_TYPE} (dataframe_split or dataframe_records)"
+    for param in params:
+        key, _, value = param.partition("=")
+        if key.strip().lower() != "charset" or value.strip().strip('"').lower() not in ("utf-8", "utf8"):
+            return f"Content-Type parameter {param!r} is not served; send {SERVED_CONTENT_TYPE} (UTF-8) with no other"
+    return None
+
+
+def _json_problem(body: bytes) -> str | None:
+    """Why the body is no JSON the scoring app can read (None when it is): read here first, as what the app's
+    reader raises on some inputs (a number of over 4,300 digits, arrays nested past the recursion limit) is a
+    500 with a traceback in the server's log."""
+    try:
+        json.loads(body)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        return f"the body is no JSON this server reads: {' '.join(str(exc).split())[:160]}"
+    return None
 
 
 async def _refuse(send: Send, status: int, code: str, message: str) -> None:
