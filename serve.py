@@ -7,6 +7,7 @@ refuses, in one line, a body over ``--max-body-bytes`` before reading it and a r
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -58,6 +59,8 @@ def main(argv: list[str] | None = None) -> None:
         _fail(f"--max-body-bytes must be a positive number of bytes, not {args.max_body_bytes}")
     if args.limit_concurrency < 1:
         _fail(f"--limit-concurrency must be at least 1, not {args.limit_concurrency}")
+    if not args.host.strip():
+        _fail("--host must be an address to listen on, such as 127.0.0.1 or 0.0.0.0")
     if not 0 < args.port < 65536:
         _fail(f"--port must be between 1 and 65535, not {args.port}")
 
@@ -67,14 +70,14 @@ def main(argv: list[str] | None = None) -> None:
     from src.policies.checkpoint_path import CheckpointError
     from src.tracking.store import DEFAULT_TRACKING_URI, TrackingServerUnavailable, check_server_answers, sqlite_path
 
-    # MLflow's INFO and WARNING lines (a store's tables made, a loader's warnings) and its download progress bars
-    # are not the server's to print.
+    # MLflow's download progress bars and its INFO and WARNING lines while the model is fetched and loaded are not
+    # the start-up's to print; once serving, the scoring app's warnings about requests go to the log.
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
-    logging.getLogger("mlflow").setLevel(logging.ERROR)
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "ERROR")
     uri = args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
     if args.model.startswith("models:/"):
         store = sqlite_path(uri)
-        if store is not None and not _is_sqlite(store):  # MLflow would make a store in it to look in
+        if store is not None and not _is_mlflow_store(store):  # MLflow would make its tables in it to look in
             _fail(f"no MLflow store at {store}: pass --tracking-uri (or MLFLOW_TRACKING_URI) of the store that holds "
                   f"{args.model}")  # fmt: skip
         try:
@@ -102,6 +105,7 @@ def main(argv: list[str] | None = None) -> None:
     except Exception as exc:  # MLflow raises several types for a model it cannot load
         _fail(f"{args.model!r} could not be loaded as a planner model: {' '.join(str(exc).split())[:300]}")
     print(f"serving {args.model} on http://{args.host}:{args.port}/invocations", file=sys.stderr, flush=True)
+    logging.getLogger("mlflow").setLevel(logging.WARNING)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning", limit_concurrency=args.limit_concurrency)
 
 
@@ -117,13 +121,19 @@ def _check_listen(host: str, port: int) -> None:
         _fail(f"cannot listen on {host}:{port}: {reason}")
 
 
-def _is_sqlite(path: Path) -> bool:
-    """Whether ``path`` is an SQLite database file (its 16-byte header)."""
+def _is_mlflow_store(path: Path) -> bool:
+    """Whether ``path`` is an SQLite database holding MLflow's tables (opened read-only: nothing is written)."""
+    import sqlite3
+
     try:
         with path.open("rb") as f:
-            return f.read(16) == b"SQLite format 3\x00"
-    except OSError:
+            if f.read(16) != b"SQLite format 3\x00":
+                return False
+        with contextlib.closing(sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)) as db:
+            names = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    except (OSError, sqlite3.Error):
         return False
+    return {"experiments", "runs", "registered_models"} <= names
 
 
 if __name__ == "__main__":

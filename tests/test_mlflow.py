@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -278,6 +280,10 @@ def test_serve_py_answers_an_episode_and_refuses_what_it_must(trained):
         huge_number = json.dumps(episode).replace("[[", "[[" + "9" * 5000 + ", ", 1).encode()
         r = requests.post(url, timeout=30, data=huge_number, headers={"Content-Type": "application/json"})
         assert r.status_code == 400 and "no JSON" in r.json()["message"] and "\n" not in r.json()["message"], r.text
+        # A cell nested near Python's recursion limit (MLflow's error message about it fails, a 500) is a 400 too.
+        deep = json.dumps(episode).replace("[[", "[[" + "[" * 973 + "]" * 973 + ", ", 1).encode()
+        r = requests.post(url, timeout=30, data=deep, headers={"Content-Type": "application/json"})
+        assert r.status_code == 400 and "nests deeper" in r.json()["message"], r.text
         r = requests.post(url, timeout=30, json=episode)
         assert r.status_code == 200 and [(p["action"], p["x"], p["y"]) for p in r.json()["predictions"]] == want
     finally:
@@ -291,6 +297,10 @@ def test_serve_py_refuses_a_model_it_cannot_serve_in_one_line(trained, tmp_path)
     not_a_db = tmp_path.parent / f"{tmp_path.name}-notes.txt"
     not_a_db.write_text("not a database\n")
     busy = socket.create_server(("127.0.0.1", 0))  # a port in use
+    other_db = tmp_path.parent / f"{tmp_path.name}-other.db"  # an SQLite database, not MLflow's
+    with contextlib.closing(sqlite3.connect(other_db)) as db, db:
+        db.execute("CREATE TABLE t (x)")
+    other_before = other_db.read_bytes()
     for args, words in (
         (["-m", str(tmp_path)], "is no model"),
         (["-m", "models:/nosuch/1", "--tracking-uri", f"sqlite:///{tmp_path}/mlflow.db"], "no MLflow store at"),
@@ -298,6 +308,7 @@ def test_serve_py_refuses_a_model_it_cannot_serve_in_one_line(trained, tmp_path)
         (["-m", str(tmp_path), "--max-body-bytes", "0"], "--max-body-bytes must be a positive"),
         (["-m", str(tmp_path), "--port", "x"], "invalid int value"),
         (["-m", f"models:/{MODEL}/1", "--tracking-uri", f"sqlite:///{not_a_db}"], "no MLflow store at"),
+        (["-m", f"models:/{MODEL}/1", "--tracking-uri", f"sqlite:///{other_db}"], "no MLflow store at"),
         (["-m", f"models:/{MODEL}/1", "--tracking-uri", f"http://127.0.0.1:{free_port()}"], "did not answer"),
         (["-m", f"models:/{MODEL}/1", "--tracking-uri", uri, "-p", str(busy.getsockname()[1])], "cannot listen on"),
     ):
@@ -307,7 +318,7 @@ def test_serve_py_refuses_a_model_it_cannot_serve_in_one_line(trained, tmp_path)
         assert done.returncode == 2 and len(lines) == 1 and words in lines[0], (args, done.stderr)
     busy.close()
     assert not any(tmp_path.iterdir())  # no store made to look in
-    assert not_a_db.read_text() == "not a database\n"
+    assert not_a_db.read_text() == "not a database\n" and other_db.read_bytes() == other_before
 
 
 _RACE = """

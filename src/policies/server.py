@@ -96,9 +96,10 @@ class RequestGuard:
 def _content_type_problem(types: list[bytes]) -> str | None:
     """Why a POST's Content-Type headers are not the one JSON type served (None when they are): exactly one
     header, ``application/json`` in any case, with no parameter but ``charset=utf-8``."""
-    if len(types) != 1:
-        shown = "none" if not types else f"{len(types)} Content-Type headers"
-        return f"Content-Type {shown} is not served; send one Content-Type: {SERVED_CONTENT_TYPE} (dataframe_split or dataframe_records)"
+    if not types:
+        return f"a request with no Content-Type is not served; send {SERVED_CONTENT_TYPE} (dataframe_split or dataframe_records)"
+    if len(types) > 1:
+        return f"{len(types)} Content-Type headers are not served; send one, {SERVED_CONTENT_TYPE}"
     media, *params = [part.strip() for part in types[0].decode("latin-1").split(";")]
     if media.lower() != SERVED_CONTENT_TYPE:
         return f"Content-Type {media or 'none'} is not served; send {SERVED_CONTENT_TYPE} (dataframe_split or dataframe_records)"
@@ -109,14 +110,27 @@ def _content_type_problem(types: list[bytes]) -> str | None:
     return None
 
 
+# A request is an object of columns and rows of cells, a cell at most a list of [x, y] pairs: 6 levels. Deeper
+# nesting is no request, and near Python's recursion limit MLflow's own error message fails (a 500).
+MAX_JSON_DEPTH = 16
+
+
 def _json_problem(body: bytes) -> str | None:
     """Why the body is no JSON the scoring app can read (None when it is): read here first, as what the app's
     reader raises on some inputs (a number of over 4,300 digits, arrays nested past the recursion limit) is a
     500 with a traceback in the server's log."""
     try:
-        json.loads(body)
+        value = json.loads(body)
     except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         return f"the body is no JSON this server reads: {' '.join(str(exc).split())[:160]}"
+    level, todo = 1, [value]
+    while todo:  # breadth first, one level at a time
+        todo = [v for x in todo if isinstance(x, dict | list) for v in (x.values() if isinstance(x, dict) else x)]
+        todo = [x for x in todo if isinstance(x, dict | list)]
+        if todo:
+            level += 1
+        if level > MAX_JSON_DEPTH:
+            return f"the body nests deeper than {MAX_JSON_DEPTH} levels; a request needs 6 (rows of cells of [x, y])"
     return None
 
 
