@@ -51,42 +51,50 @@ def run(record: Recorder, requests_n: int = 200) -> None:
         mlflow.set_tracking_uri(uri)
         with mlflow.start_run():
             log_planner_model(tmp / "best.ckpt", REPO_ROOT / "src", registered_model_name="bench-planner")
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
         env = {
             **os.environ,
             "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
             "MLFLOW_TRACKING_URI": uri,
         }
-        proc = subprocess.Popen(
-            [sys.executable, str(REPO_ROOT / "serve.py"), "-m", "models:/bench-planner/1", "-p", str(port)],
-            env=env,
-            cwd=tmp,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            start_new_session=True,
-        )
-        try:
-            url = f"http://127.0.0.1:{port}"
-            for _ in range(600):
-                try:
-                    if requests.get(f"{url}/ping", timeout=1).status_code == 200:
-                        break
-                except requests.ConnectionError:
-                    time.sleep(0.2)
-            rows = np.tile([3, 4, 7, 1, 0, 0, 9], (10, 1)).tolist()
-            body = {"dataframe_split": {"columns": list(OBS_FIELDS), "data": rows}}
-            session = requests.Session()
-            times = []
-            for _ in range(requests_n):
-                t0 = time.perf_counter()
-                session.post(f"{url}/invocations", json=body, timeout=30).raise_for_status()
-                times.append(time.perf_counter() - t0)
-            refusal, during, grown = _huge_body(port, session, f"{url}/invocations", body, proc.pid)
-        finally:
-            os.killpg(proc.pid, 15)
-            proc.wait(timeout=30)
+        rows = np.tile([3, 4, 7, 1, 0, 0, 9], (10, 1)).tolist()
+        body = {"dataframe_split": {"columns": list(OBS_FIELDS), "data": rows}}
+        model = "models:/bench-planner/1"
+        times = {}
+        # The same requests to serve.py and to `mlflow models serve` (the same app without the guard), one run.
+        for name, cmd in (
+            ("serve.py", [sys.executable, str(REPO_ROOT / "serve.py"), "-m", model]),
+            ("mlflow models serve", ["mlflow", "models", "serve", "-m", model, "--env-manager", "local"]),
+        ):
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+            proc = subprocess.Popen(
+                [*cmd, "-p", str(port)],
+                env=env,
+                cwd=tmp,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+            try:
+                url = f"http://127.0.0.1:{port}"
+                for _ in range(600):
+                    try:
+                        if requests.get(f"{url}/ping", timeout=1).status_code == 200:
+                            break
+                    except requests.ConnectionError:
+                        time.sleep(0.2)
+                session = requests.Session()
+                times[name] = []
+                for _ in range(requests_n):
+                    t0 = time.perf_counter()
+                    session.post(f"{url}/invocations", json=body, timeout=30).raise_for_status()
+                    times[name].append(time.perf_counter() - t0)
+                if name == "serve.py":
+                    refusal, during, grown = _huge_body(port, session, f"{url}/invocations", body, proc.pid)
+            finally:
+                os.killpg(proc.pid, 15)
+                proc.wait(timeout=30)
         planner = Planner.from_checkpoint(tmp / "best.ckpt")
         obs = {"cube_a": (3, 4), "cube_b": (7, 1), "gripper_full": False, "temp": (0, 9)}
         act = []
@@ -94,12 +102,13 @@ def run(record: Recorder, requests_n: int = 200) -> None:
             t0 = time.perf_counter()
             planner.act(obs)
             act.append(time.perf_counter() - t0)
-    record(
-        "serving",
-        "serve.py: one 10-step episode per POST, median / p99",
-        f"{1e3 * statistics.median(times):.1f} / {1e3 * np.percentile(times, 99):.1f} ms",
-        f"{requests_n} requests over loopback; untrained 3x50 LSTM",
-    )
+    for name, took in times.items():
+        record(
+            "serving",
+            f"{name}: one 10-step episode per POST, median / p99",
+            f"{1e3 * statistics.median(took):.1f} / {1e3 * np.percentile(took, 99):.1f} ms",
+            f"{requests_n} requests over loopback; untrained 3x50 LSTM",
+        )
     record(
         "serving",
         "Planner.act in process, per decision, median",
