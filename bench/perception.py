@@ -1,6 +1,6 @@
 """Per-frame accuracy of the camera observer's detector, and its time per observation:
 ``python -m bench.perception [--robot Panda] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
-[--detector color|learned --checkpoint <train_perception.py best.ckpt>]``.
+[--detector color|learned --checkpoint <train_perception.py best.ckpt>] [--board model|markers]``.
 
 Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
 cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
@@ -8,7 +8,9 @@ cells (a cube on its own marker half the time). They are rendered by the percept
 the camera's pose),
 and with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
 wrong cell). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
-The layouts come from ``--seed`` (the tests use seed 0). docs/perception.md reports what this prints.
+The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
+the camera's pose from them in every frame (a frame they do not fit is unread). docs/perception.md reports what this
+prints.
 """
 
 from __future__ import annotations
@@ -29,19 +31,39 @@ def measure(
     detector: str = "color",
     checkpoint: str | None = None,
     min_confidence: float = 0.9,
+    board: str = "model",
 ) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
     from src.envs.arm.frames import random_layout
     from src.envs.arm.motion import Abort, Driver
     from src.envs.arm.observer import build_detector
-    from src.envs.arm.perception import BoardCamera, FrameRandomizer, Randomization
+    from src.envs.arm.perception import (
+        BOARD,
+        UNREADABLE,
+        BoardCamera,
+        Detection,
+        FrameRandomizer,
+        MarkerFit,
+        Randomization,
+    )
 
-    scene = build_scene(robot, 10, 0.04, offscreen=True)
+    scene = build_scene(robot, 10, 0.04, offscreen=True, fiducials=board == "markers")
     scene.reset()
     assert P.retract(scene).success
     camera = BoardCamera(scene)
-    detect = build_detector(detector, scene, camera.calibration, checkpoint, min_confidence)
+    detector_of_frame = build_detector(detector, scene, camera.calibration, checkpoint, min_confidence)
+    fit = MarkerFit(scene, camera.calibration) if board == "markers" else None
+
+    def detect(frame):
+        if fit is None:
+            return detector_of_frame(frame)
+        calibration = fit(frame)
+        if calibration is None:
+            return Detection(problems={BOARD: UNREADABLE})
+        detector_of_frame.calibrate(calibration)
+        return detector_of_frame(frame)
+
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
     recolour = FrameRandomizer(scene, Randomization(camera_shift=0.0, camera_turn_deg=0.0))
@@ -130,6 +152,7 @@ def main(argv=None) -> int:
     p.add_argument("--detector", default="color", choices=["color", "learned"])
     p.add_argument("--checkpoint", help="the learned detector's: a train_perception.py best.ckpt or runs:/<id>")
     p.add_argument("--min-confidence", type=float, default=0.9, help="the learned detector's")
+    p.add_argument("--board", default="model", choices=["model", "markers"], help="where the camera's pose comes from")
     args = p.parse_args(argv)
     measure(
         args.robot,
@@ -141,6 +164,7 @@ def main(argv=None) -> int:
         args.detector,
         args.checkpoint,
         args.min_confidence,
+        args.board,
     )
     return 0
 

@@ -112,6 +112,7 @@ def test_a_bad_perception_setting_is_one_line_and_exit_2(tiny_checkpoint, tmp_pa
     for bad, named in (
         (["env.perception.detector=sonar"], "env.perception.detector='sonar' is not allowed; one of: color, learned"),
         (["env.perception.width=8"], "env.perception.width=8 is not allowed; give pixels from 32 to 4096"),
+        (["env.perception.board=tags"], "env.perception.board='tags' is not allowed; one of: model, markers"),
         (
             ["env/perception=learned"],
             "env.perception.checkpoint is not set; give the best.ckpt (or runs:/<id>) of a train_perception.py run",

@@ -41,6 +41,7 @@ def build_scene(
     offscreen: bool = False,
     render_device: int | None = None,
     task: TaskSpec | None = None,
+    fiducials: bool = False,
 ) -> SwapCubes:
     """The robosuite ``SwapCubes`` scene; a robot robosuite does not know, or a grid off the table or out of
     the arm's reach, raises `EnvConfigError` before anything is simulated."""
@@ -60,6 +61,8 @@ def build_scene(
         cell_size=cell_size,
         has_offscreen_renderer=offscreen,
     )
+    if fiducials:  # only then: the scene without them renders as it always has
+        kwargs["fiducials"] = True
     if task is not None and not task.is_swap:
         kwargs["task"] = task.settings()
     if render_device is not None:  # the GPU that renders offscreen frames (EGL); robosuite's own choice otherwise
@@ -138,6 +141,7 @@ class ArmEnv:
             offscreen=self.video.get("episodes", 0) > 0 or observer == "camera",
             render_device=render_device,
             task=self.task,
+            fiducials=observer == "camera" and perception.get("board") == "markers",
         )
         self.observer = SceneObserver(self.scene)
         # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,

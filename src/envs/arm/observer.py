@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from src.envs.arm.motion import NAN_STATE, check_health
-from src.envs.arm.perception import BoardCamera, ColorDetector, Detection
+from src.envs.arm.perception import BOARD, UNREADABLE, BoardCamera, ColorDetector, Detection, MarkerFit
 from src.envs.arm.primitives import NOT_ON_TABLE, OFF_GRID, TIPPED, gripper_holds_something, held_cube
 from src.envs.arm.scene import TILT_TOL_DEG, SwapCubes, tilt_deg
 from src.envs.arm.settings import check_detector
@@ -127,10 +127,14 @@ class CameraObserver:
         height: int = 192,
         checkpoint: str | None = None,
         min_confidence: float = 0.9,
+        board: str = "model",
     ):
         self.env = env
         self.camera = BoardCamera(env, width, height)
         self.detector = build_detector(detector, env, self.camera.calibration, checkpoint, min_confidence)
+        # board=markers: the camera's pose fitted in every frame from the board's markers (the colour detector reads
+        # through it); board=model: the calibration taken from the simulator's model when the camera was built.
+        self.fit = MarkerFit(env, self.camera.calibration) if board == "markers" else None
         self._last: dict[str, Cell] = {}
         self.reset()
 
@@ -142,10 +146,21 @@ class CameraObserver:
         full = gripper_holds_something(self.env)
         held = last_picked if full else None
         labels = self.env.cube_labels
-        det = self.detector(self.camera.frame(), labels=[x for i, x in enumerate(labels) if i != held])
+        frame = self.camera.frame()
+        det = self.read_frame(frame, [x for i, x in enumerate(labels) if i != held])
         if det.readable:
             self._last.update(det.cells)
         return CameraReading(dict(self._last) if det.readable else {}, full, held, det)
+
+    def read_frame(self, frame: np.ndarray, labels) -> Detection:
+        """The cubes ``labels`` in ``frame``: through the pose its markers give (board=markers; a frame whose markers
+        cannot be fitted is ``unreadable:board``, no cube read) or through the model's calibration."""
+        if self.fit is not None:
+            calibration = self.fit(frame)
+            if calibration is None:
+                return Detection(problems={BOARD: UNREADABLE})
+            self.detector.calibrate(calibration)
+        return self.detector(frame, labels=labels)
 
     def observation(self, reading: CameraReading) -> dict:
         """The planner's observation dict from a readable ``reading``."""

@@ -19,6 +19,8 @@ OCCLUDED = "occluded"  # only part of it is in view
 UNSEEN = "unseen"  # nothing of it is in view
 AMBIGUOUS = "ambiguous"  # more than one candidate
 OFF_BOARD = "off_board"  # seen, but off the grid
+UNREADABLE = "unreadable"  # the board itself (its markers could not be fitted): no cube is read
+BOARD = "board"
 
 LABELS = ("A", "B")
 
@@ -56,6 +58,73 @@ class Calibration:
         ray = self.rot @ np.array([(u - self.width / 2) / self.focal, -(v - self.height / 2) / self.focal, -1.0])
         t = (z - self.pos[2]) / ray[2]
         return (self.pos + t * ray)[:2]
+
+
+# How far a frame's marker fit may stray and still be taken: the markers' corners reprojected within this (pixels,
+# mean), and the fitted camera within these of where the simulator's model puts it (a fit that far off is a wrong
+# fit, not a knocked camera).
+FIT_MAX_ERROR_PX = 1.5
+FIT_MAX_SHIFT_M = 0.05
+FIT_MAX_TURN_DEG = 10.0
+# One marker's four corners, 4.2 cm apart, leave the pose of a camera half a metre away ill-determined: the fit takes
+# two markers or more .
+FIT_MIN_MARKERS = 2
+
+
+class MarkerFit:
+    """The camera's pose fitted in every frame from the board's ArUco markers (`SwapCubes.fiducial_corners`).
+
+    The intrinsics are the model's (the camera's field of view); the pose comes from the markers found (at least
+    `FIT_MIN_MARKERS` of the four, four corners each), by OpenCV's ``solvePnP``. A frame with fewer, a fit whose corners
+    reproject further than `FIT_MAX_ERROR_PX`, or a pose further from the model's than `FIT_MAX_SHIFT_M` /
+    `FIT_MAX_TURN_DEG` gives None: the board is unreadable, and no cube is read from that frame.
+    """
+
+    def __init__(self, scene: SwapCubes, nominal: Calibration):
+        import cv2
+
+        from src.envs.arm.scene import FIDUCIAL_DICTIONARY
+
+        if not scene.fiducials:
+            raise ValueError("the scene has no fiducials to fit: build it with fiducials=True")
+        self.nominal, self.corners = nominal, scene.fiducial_corners
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, FIDUCIAL_DICTIONARY))
+        self.detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
+        f, w, h = nominal.focal, nominal.width, nominal.height
+        # OpenCV puts a pixel's centre at whole coordinates, `Calibration` at half ones: its centre is half a pixel up.
+        self.K = np.array([[f, 0, w / 2 - 0.5], [0, f, h / 2 - 0.5], [0, 0, 1]], dtype=float)
+        self.last_error_px: float | None = None
+        self.last_markers: list[int] = []
+
+    def __call__(self, frame: np.ndarray) -> Calibration | None:
+        import cv2
+
+        gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+        found, ids, _ = self.detector.detectMarkers(gray)
+        self.last_markers = [] if ids is None else sorted(int(i) for i in ids.ravel() if int(i) in self.corners)
+        self.last_error_px = None
+        if len(self.last_markers) < FIT_MIN_MARKERS:
+            return None
+        world, image = [], []
+        for corners, marker in zip(found, ids.ravel(), strict=True):
+            if int(marker) in self.corners:
+                world.append(self.corners[int(marker)])
+                image.append(corners.reshape(4, 2))
+        world, image = np.concatenate(world), np.concatenate(image).astype(float)
+        ok, rvec, tvec = cv2.solvePnP(world, image, self.K, None)
+        if not ok:
+            return None
+        projected, _ = cv2.projectPoints(world, rvec, tvec, self.K, None)
+        self.last_error_px = float(np.linalg.norm(projected.reshape(-1, 2) - image, axis=1).mean())
+        r_cv, _ = cv2.Rodrigues(rvec)
+        pos = (-r_cv.T @ tvec).ravel()
+        rot = r_cv.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV's camera looks along +z with y down; MuJoCo's along -z
+        turn = np.degrees(np.arccos(np.clip((np.trace(rot.T @ self.nominal.rot) - 1) / 2, -1, 1)))
+        shift = float(np.linalg.norm(pos - self.nominal.pos))
+        if self.last_error_px > FIT_MAX_ERROR_PX or shift > FIT_MAX_SHIFT_M or turn > FIT_MAX_TURN_DEG:
+            return None
+        n = self.nominal
+        return Calibration(pos, rot, n.focal, n.width, n.height)
 
 
 class BoardCamera:
@@ -112,11 +181,17 @@ class ColorDetector:
     """
 
     def __init__(self, scene: SwapCubes, calibration: Calibration, min_area: float = 0.6):
+        self.scene, self.min_area_share = scene, min_area
+        self.z = scene.table_top_z + scene.cube_half_size  # where a blob's centre is mapped
+        self.calibrate(calibration)
+
+    def calibrate(self, calibration: Calibration) -> None:
+        """Read the next frames through ``calibration``: the board's outline and a cube face's area in pixels."""
         import cv2
 
-        self.scene, self.calibration = scene, calibration
+        scene = self.scene
+        self.calibration = calibration
         n, top = scene.grid_size, scene.table_top_z
-        self.z = top + scene.cube_half_size  # where a blob's centre is mapped
         half = 0.5 * scene.cell_size * (n - 1) + scene.cell_size
         centre = scene.board_centre
         corners = [centre + np.array([sx * half, sy * half]) for sx, sy in ((-1, -1), (-1, 1), (1, 1), (1, -1))]
@@ -129,7 +204,7 @@ class ColorDetector:
             [[*(centre + [dx, dy]), top + 2 * h] for dx, dy in ((-h, -h), (-h, h), (h, h), (h, -h))]
         )
         self.face_area = float(cv2.contourArea(face.astype(np.float32)))
-        self.min_area = min_area * self.face_area
+        self.min_area = self.min_area_share * self.face_area
 
     def mask(self, frame: np.ndarray, label: str) -> np.ndarray:
         import cv2

@@ -87,6 +87,13 @@ CUBE_RGBA = {
 # A permute task's markers (faint, as the swap's): each start cell in the colour of the cube that starts there, and
 # the TEMP cells light grey (blue is cube C's colour there).
 TEMP_MARKER_RGBA = [0.8, 0.8, 0.8, 0.3]
+# The board's fiducials (visual only): four ArUco markers of OpenCV's 4x4 dictionary (ids 0-3) printed beside the
+# board as a real table could carry them, each 6 x 6 modules of 7 mm (4.2 cm, with a white margin of one module).
+# Placed where the perception camera sees them whole with the arm retracted: two beside the board's far half, two
+# beyond its near edge (`SwapCubes.fiducial_corners`).
+FIDUCIAL_DICTIONARY = "DICT_4X4_50"
+FIDUCIALS = (0, 1, 2, 3)
+FIDUCIAL_MODULE = 0.007  # m
 # The fixed camera the camera observer reads the board through (src/envs/arm/perception.py): steep, from beyond
 # the board's far side, so the arm (reaching in from the near side) hides as little of it as it can.
 PERCEPTION_CAMERA = "perceptionview"
@@ -164,6 +171,8 @@ class SwapCubes(ManipulationEnv):
             so the n-th `reset` lays out ``sample_initial_state(task, grid_size, np.random.default_rng(seed))``'s
             n-th draw whatever else consumes ``self.rng``.
         task: the `TaskSpec` (or its settings; None: the swap) whose cubes the scene holds; one cube count.
+        fiducials: draw the board's four ArUco markers beside it (`FIDUCIALS`), from which the camera observer
+            fits the camera's pose in every frame (``env.perception.board=markers``).
 
     Differences from robosuite's defaults, and why: ``use_camera_obs`` and ``has_offscreen_renderer`` default to
     False (the planner reads a symbolic observation); ``hard_reset`` defaults to False (the model never
@@ -213,8 +222,10 @@ class SwapCubes(ManipulationEnv):
         renderer_config=None,
         seed=None,
         task=None,
+        fiducials: bool = False,
     ):
         self.task: TaskSpec = as_spec(task)
+        self.fiducials = bool(fiducials)
         if len(self.task.n_cubes) > 1:
             raise EnvConfigError(
                 f"task.n_cubes={list(self.task.n_cubes)} is not allowed on the arm: its scene holds one cube count; "
@@ -471,6 +482,8 @@ class SwapCubes(ManipulationEnv):
                     group=1,
                 )
             )
+        if self.fiducials:
+            self._draw_fiducials(arena)
         lo, hi = self.cell_to_world((0, 0)), self.cell_to_world((self.grid_size - 1,) * 2)
         centre = 0.5 * (lo + hi)
         # From beyond the board's far side, looking back at it and the arm at ~50 degrees.
@@ -483,6 +496,50 @@ class SwapCubes(ManipulationEnv):
         arena.set_camera(
             PERCEPTION_CAMERA, eye, _look_at_quat(eye, board), camera_attribs={"fovy": str(PERCEPTION_FOVY)}
         )
+
+    def _fiducial_centres(self) -> list[np.ndarray]:
+        """World (x, y) of each marker's centre, in `FIDUCIALS` order: beside the board's far half (-x, away from
+        the perception camera), then beyond its near edge."""
+        half, side = 0.5 * self.cell_size * self.grid_size, 8 * FIDUCIAL_MODULE
+        beside, beyond = half + 0.5 * side + 0.005, half + 0.5 * side + 0.002
+        offsets = [(-0.55 * half, -beside), (-0.55 * half, beside), (beyond, 0.6 * half), (beyond, -0.6 * half)]
+        return [self.board_centre + np.array(o) for o in offsets]
+
+    def _fiducial_image(self, marker: int) -> np.ndarray:
+        import cv2
+
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, FIDUCIAL_DICTIONARY))
+        return cv2.aruco.generateImageMarker(dictionary, marker, 6)  # one pixel per module, 0 black
+
+    def _module_to_world(self, centre: np.ndarray, row: float, col: float) -> np.ndarray:
+        # A marker image's rows run along -x, its columns along -y: seen from above it reads as printed, not mirrored.
+        return np.array([centre[0] - (row - 2.5) * FIDUCIAL_MODULE, centre[1] - (col - 2.5) * FIDUCIAL_MODULE])
+
+    @property
+    def fiducial_corners(self) -> dict[int, np.ndarray]:
+        """Each marker's four outer corners in the world, (4, 3), in OpenCV's order (the marker image's top-left,
+        top-right, bottom-right, bottom-left), at the height of the printed modules."""
+        z = self.table_top_z + 0.0011
+        out = {}
+        for marker, centre in zip(FIDUCIALS, self._fiducial_centres(), strict=True):
+            corners = [(-0.5, -0.5), (-0.5, 5.5), (5.5, 5.5), (5.5, -0.5)]  # (row, col) of top-left, top-right, ...
+            out[marker] = np.array([[*self._module_to_world(centre, r, c), z] for r, c in corners])
+        return out
+
+    def _draw_fiducials(self, arena: TableArena) -> None:
+        top, m = self.table_top_z, FIDUCIAL_MODULE
+        for marker, centre in zip(FIDUCIALS, self._fiducial_centres(), strict=True):
+            arena.worldbody.append(
+                new_geom(name=f"fiducial{marker}", type="box", size=[4 * m, 4 * m, 0.0003],
+                         pos=[*centre, top + 0.0003], rgba=[1, 1, 1, 1], contype=0, conaffinity=0, group=1)
+            )  # fmt: skip
+            image = self._fiducial_image(marker)
+            for row, col in zip(*np.nonzero(image == 0), strict=True):
+                xy = self._module_to_world(centre, row, col)
+                arena.worldbody.append(
+                    new_geom(name=f"fiducial{marker}_{row}_{col}", type="box", size=[m / 2, m / 2, 0.0004],
+                             pos=[*xy, top + 0.0007], rgba=[0, 0, 0, 1], contype=0, conaffinity=0, group=1)
+                )  # fmt: skip
 
     def mark_key_cells(self, state: WorldState) -> None:
         """Move the drawn markers of the start cells and the TEMP cells to ``state``'s cells."""

@@ -11,6 +11,8 @@ from src.envs.base import EnvConfigError
 # Where the planner's cube cells come from: the simulator's state, or the perception camera's frames.
 OBSERVERS = ("state", "camera")
 DETECTORS = ("color", "learned")
+# Where the camera's pose comes from: the simulator's model (taken once), or the board's markers in every frame.
+BOARDS = ("model", "markers")
 
 
 def check_detector(name, checkpoint=None, min_confidence=0.9) -> None:
@@ -43,6 +45,13 @@ def check_observer(observer, perception: Mapping | None) -> None:
         value = perception.get(key, 192)
         if isinstance(value, bool) or not isinstance(value, int) or not 32 <= value <= 4096:
             raise EnvConfigError(f"env.perception.{key}={value!r} is not allowed; give pixels from 32 to 4096")
-    check_detector(
-        perception.get("detector", "color"), perception.get("checkpoint"), perception.get("min_confidence", 0.9)
-    )
+    detector = perception.get("detector", "color")
+    check_detector(detector, perception.get("checkpoint"), perception.get("min_confidence", 0.9))
+    board = perception.get("board", "model")
+    if board not in BOARDS:
+        raise EnvConfigError(f"env.perception.board={board!r} is not allowed; one of: {', '.join(BOARDS)}")
+    if board == "markers" and detector != "color":
+        raise EnvConfigError(
+            "env.perception.board=markers is read by the colour detector (env/perception=color); the learned "
+            "detector reads the frame as it is (board=model)"
+        )

@@ -1,0 +1,131 @@
+"""The board's ArUco markers: the camera's pose fitted from them in every frame, so that a knocked camera reads the
+same cells, and a frame whose markers cannot be fitted is unreadable, never a guess (env.perception.board=markers)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from src.envs.arm import primitives as P  # noqa: E402
+from src.envs.arm.env import ArmEnv, build_scene  # noqa: E402
+from src.envs.arm.observer import CameraObserver  # noqa: E402
+from src.envs.arm.perception import (  # noqa: E402
+    BoardCamera,
+    Calibration,
+    ColorDetector,
+    FrameRandomizer,
+    MarkerFit,
+)
+from src.envs.arm.scene import FIDUCIALS, PERCEPTION_CAMERA  # noqa: E402
+from src.envs.base import EnvConfigError  # noqa: E402
+from src.task.world import FailureModel  # noqa: E402
+
+pytestmark = [pytest.mark.slow, pytest.mark.renders]
+
+
+@pytest.fixture(scope="module")
+def marked():
+    """A Panda scene with the board's markers, its arm retracted out of view."""
+    scene = build_scene("Panda", 10, 0.04, offscreen=True, fiducials=True)
+    scene.reset()
+    scene.reset_to((2, 3), (7, 6), (0, 9))
+    assert P.retract(scene).success
+    yield scene, BoardCamera(scene)
+    scene.close()
+
+
+def _board_gap_px(scene, fitted: Calibration, truth: Calibration) -> float:
+    """How far apart (pixels, at most over the cells) two calibrations put the centres of the cubes' top faces."""
+    tops = np.array([scene.cell_to_world((x, y)) + [0, 0, scene.cube_half_size] for x in range(10) for y in range(10)])
+    return float(np.linalg.norm(fitted.project(tops) - truth.project(tops), axis=1).max())
+
+
+def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
+    """With the camera where the model puts it, the fit finds all four markers and that pose; knocked by the
+    randomiser (lights, colours and a few mm and degrees of pose), the fit follows the camera to where it now is (it
+    maps the board as the moved camera does, within a pixel; the model's calibration is further off), and the colour
+    detector reading through it gives the layout's cells."""
+    scene, camera = marked
+    fit = MarkerFit(scene, camera.calibration)
+    nominal = fit(camera.frame())
+    assert fit.last_markers == list(FIDUCIALS) and fit.last_error_px < 1.0
+    assert _board_gap_px(scene, nominal, camera.calibration) < 1.0
+
+    detect = ColorDetector(scene, camera.calibration)
+    randomizer = FrameRandomizer(scene)
+    rng = np.random.default_rng(3)
+    model_gaps = []
+    try:
+        for _ in range(8):
+            randomizer.apply(rng)
+            truth = Calibration.of_camera(scene.sim, PERCEPTION_CAMERA, camera.width, camera.height)
+            a, b = (tuple(int(v) for v in divmod(int(c), 10)) for c in rng.choice(100, 2, replace=False))
+            scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
+            frame = camera.frame()
+            fitted = fit(frame)
+            assert fitted is not None, (fit.last_markers, fit.last_error_px)
+            assert _board_gap_px(scene, fitted, truth) < 1.5
+            model_gaps.append(_board_gap_px(scene, camera.calibration, truth))
+            detect.calibrate(fitted)
+            found = detect(frame)
+            assert found.readable and found.cells == {"A": a, "B": b}, (a, b, found.why(), found.cells)
+    finally:
+        randomizer.restore()
+    assert max(model_gaps) > 5.0  # the model's calibration no longer fits the knocked camera
+
+
+def test_a_frame_without_its_markers_is_unreadable_board(marked):
+    """Markers hidden (drawn in the table's white): no pose, and the observer reads no cube from the frame."""
+    scene, camera = marked
+    model = scene.sim.model
+    dark = [
+        i
+        for i in range(model.ngeom)
+        if (model.geom_id2name(i) or "").startswith("fiducial") and "_" in (model.geom_id2name(i) or "")
+    ]
+    saved = model.geom_rgba[dark].copy()
+    try:
+        model.geom_rgba[dark] = [1.0, 1.0, 1.0, 1.0]
+        scene.sim.forward()
+        observer = CameraObserver(scene, board="markers")
+        observer.reset()
+        found = observer.read_frame(observer.camera.frame(), ["A", "B"])
+        assert not found.readable and found.why() == "unreadable:board" and found.cells == {}
+    finally:
+        model.geom_rgba[dark] = saved
+        scene.sim.forward()
+    truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in ("A", "B")}
+    assert observer.read_frame(observer.camera.frame(), ["A", "B"]).cells == truth
+
+
+def test_a_camera_episode_through_the_markers_swaps():
+    """env.perception.board=markers in the arm's loop: the expert's swap with a slip, every observation read
+    through the pose fitted from that frame."""
+    from src.evaluation.rollout import rollout_episode
+    from src.evaluation.run import build_baseline
+
+    env = ArmEnv(
+        robot="Panda", observer="camera", perception={"board": "markers"}, failures=FailureModel(0.5, 0.0, 0.0)
+    )
+    try:
+        obs = env.reset(seed=[0, 1])
+        assert (obs["cube_a"], obs["cube_b"]) == (env.state.a, env.state.b)
+        episode = rollout_episode(build_baseline("expert", 10), env, seed=[0, 1], max_steps=30)
+    finally:
+        env.close()
+    assert episode["success"] and episode["perception_errors"] == 0, episode
+
+
+def test_board_markers_are_a_setting_of_the_colour_detector():
+    with pytest.raises(EnvConfigError, match=r"env\.perception\.board='tags' is not allowed; one of: model, markers"):
+        ArmEnv(observer="camera", perception={"board": "tags"})
+    with pytest.raises(EnvConfigError, match=r"board=markers is read by the colour detector"):
+        ArmEnv(observer="camera", perception={"board": "markers", "detector": "learned", "checkpoint": "x.ckpt"})
+    with pytest.raises(ValueError, match="no fiducials"):
+        scene = build_scene("Panda", 10, 0.04, offscreen=True)
+        try:
+            MarkerFit(scene, BoardCamera(scene).calibration)
+        finally:
+            scene.close()
