@@ -4,8 +4,10 @@
 
 Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
 cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
-(``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours; ``randomised_camera_fixed``: the same but
-the camera's pose),
+(``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours;
+``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone), with
+``--distractors N`` boxes in the cubes' colours moved about the table off the board (``distractors``; they stand
+in every other condition's frames too, where the randomiser moves them),
 and with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
 wrong cell). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
@@ -32,6 +34,9 @@ def measure(
     checkpoint: str | None = None,
     min_confidence: float = 0.9,
     board: str = "model",
+    camera_pose: int = 500,
+    distractors: int = 0,
+    distractor_frames: int = 500,
 ) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
@@ -48,7 +53,7 @@ def measure(
         Randomization,
     )
 
-    scene = build_scene(robot, 10, 0.04, offscreen=True, fiducials=board == "markers")
+    scene = build_scene(robot, 10, 0.04, offscreen=True, fiducials=board == "markers", distractors=distractors)
     scene.reset()
     assert P.retract(scene).success
     camera = BoardCamera(scene)
@@ -67,6 +72,9 @@ def measure(
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
     recolour = FrameRandomizer(scene, Randomization(camera_shift=0.0, camera_turn_deg=0.0))
+    # The camera's pose alone: nothing else randomised.
+    still = dict(light_scale=0.0, light_shift=0.0, cube_hue=0.0, cube_saturation=0.0, cube_value=0.0, board_scale=0.0)
+    knock = FrameRandomizer(scene, Randomization(**still))
     rng = np.random.default_rng(seed)
     out = {}
 
@@ -122,6 +130,15 @@ def measure(
         recolour.apply(rng)
         return None
 
+    def knocked(_):
+        knock.apply(rng)
+        return None
+
+    def distracted(_):
+        randomizer.restore()
+        scene.place_distractors(rng)
+        return None
+
     def hand_over(a):
         randomizer.restore()
         cube, eye = scene.cell_to_world(a), camera.calibration.pos
@@ -135,6 +152,9 @@ def measure(
     tally("nominal", frames, retracted)
     tally("randomised", frames, randomised)
     tally("randomised_camera_fixed", appearance, recoloured)
+    tally("camera_pose", camera_pose, knocked)
+    if distractors:
+        tally("distractors", distractor_frames, distracted)
     randomizer.restore()
     tally("occluded", occluded, hand_over)
     scene.close()
@@ -153,6 +173,9 @@ def main(argv=None) -> int:
     p.add_argument("--checkpoint", help="the learned detector's: a train_perception.py best.ckpt or runs:/<id>")
     p.add_argument("--min-confidence", type=float, default=0.9, help="the learned detector's")
     p.add_argument("--board", default="model", choices=["model", "markers"], help="where the camera's pose comes from")
+    p.add_argument("--camera-pose", type=int, default=500, help="frames with only the camera's pose randomised")
+    p.add_argument("--distractors", type=int, default=0, help="boxes in the cubes' colours off the board (0: none)")
+    p.add_argument("--distractor-frames", type=int, default=500, help="frames with the distractors moved about")
     args = p.parse_args(argv)
     measure(
         args.robot,
@@ -165,6 +188,9 @@ def main(argv=None) -> int:
         args.checkpoint,
         args.min_confidence,
         args.board,
+        args.camera_pose,
+        args.distractors,
+        args.distractor_frames,
     )
     return 0
 

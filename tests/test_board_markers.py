@@ -129,3 +129,25 @@ def test_board_markers_are_a_setting_of_the_colour_detector():
             MarkerFit(scene, BoardCamera(scene).calibration)
         finally:
             scene.close()
+
+
+def test_boxes_in_the_cubes_colours_off_the_board_are_not_read_as_cubes():
+    """Six distractors (cube-sized boxes in the cubes' colours) moved about the table beside the board: the colour
+    detector, through the markers' pose, reads the two cubes' cells in every frame."""
+    scene = build_scene("Panda", 10, 0.04, offscreen=True, fiducials=True, distractors=6)
+    try:
+        scene.reset()
+        assert P.retract(scene).success
+        camera = BoardCamera(scene)
+        observer = CameraObserver(scene, board="markers")
+        rng = np.random.default_rng(5)
+        for _ in range(10):
+            scene.place_distractors(rng)
+            a, b = (tuple(int(v) for v in divmod(int(c), 10)) for c in rng.choice(100, 2, replace=False))
+            scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
+            found = observer.read_frame(camera.frame(), ["A", "B"])
+            assert found.readable and found.cells == {"A": a, "B": b}, (a, b, found.why(), found.cells)
+    finally:
+        scene.close()
+    with pytest.raises(EnvConfigError, match=r"env\.perception\.distractors=13 is not allowed; give 0 to 12"):
+        ArmEnv(observer="camera", perception={"distractors": 13})

@@ -42,6 +42,7 @@ def build_scene(
     render_device: int | None = None,
     task: TaskSpec | None = None,
     fiducials: bool = False,
+    distractors: int = 0,
 ) -> SwapCubes:
     """The robosuite ``SwapCubes`` scene; a robot robosuite does not know, or a grid off the table or out of
     the arm's reach, raises `EnvConfigError` before anything is simulated."""
@@ -63,6 +64,8 @@ def build_scene(
     )
     if fiducials:  # only then: the scene without them renders as it always has
         kwargs["fiducials"] = True
+    if distractors:
+        kwargs["distractors"] = distractors
     if task is not None and not task.is_swap:
         kwargs["task"] = task.settings()
     if render_device is not None:  # the GPU that renders offscreen frames (EGL); robosuite's own choice otherwise
@@ -142,6 +145,7 @@ class ArmEnv:
             render_device=render_device,
             task=self.task,
             fiducials=observer == "camera" and perception.get("board") == "markers",
+            distractors=perception.pop("distractors", 0) if observer == "camera" else 0,
         )
         self.observer = SceneObserver(self.scene)
         # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,
@@ -168,6 +172,11 @@ class ArmEnv:
             self.scene.rng = np.random.default_rng(np.random.SeedSequence(_entropy(seed)).spawn(1)[0])
         start = world.sample_initial_state(self.task, self.grid_size, self.rng)
         self.scene.reset_to_state(start)
+        if self.scene.distractors:  # from a stream of their own: the episode's other draws stay as they were
+            stream = (
+                np.random.SeedSequence(_entropy(seed)).spawn(2)[1] if seed is not None else self.rng.integers(2**63)
+            )
+            self.scene.place_distractors(np.random.default_rng(stream))
         self.observer.reset()
         self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
         self._seen = self.observer()

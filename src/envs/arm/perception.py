@@ -294,6 +294,8 @@ class FrameRandomizer:
         for g in self.board:
             shade = nom["geom_rgba"][g][:3] * rng.uniform(1 - s.board_scale, 1 + s.board_scale)
             m.geom_rgba[g][:3] = np.clip(shade, 0, 1)
+        if self.scene.distractors:  # boxes in the cubes' colours, off the board, somewhere new in each frame
+            self.scene.place_distractors(rng)
         self.scene.sim.forward()
 
     def restore(self) -> None:

@@ -173,6 +173,8 @@ class SwapCubes(ManipulationEnv):
         task: the `TaskSpec` (or its settings; None: the swap) whose cubes the scene holds; one cube count.
         fiducials: draw the board's four ArUco markers beside it (`FIDUCIALS`), from which the camera observer
             fits the camera's pose in every frame (``env.perception.board=markers``).
+        distractors: how many cube-sized boxes in the cubes' colours stand on the table off the board (visual
+            only), put in view by `place_distractors` (``env.perception.distractors``).
 
     Differences from robosuite's defaults, and why: ``use_camera_obs`` and ``has_offscreen_renderer`` default to
     False (the planner reads a symbolic observation); ``hard_reset`` defaults to False (the model never
@@ -223,9 +225,13 @@ class SwapCubes(ManipulationEnv):
         seed=None,
         task=None,
         fiducials: bool = False,
+        distractors: int = 0,
     ):
         self.task: TaskSpec = as_spec(task)
         self.fiducials = bool(fiducials)
+        if isinstance(distractors, bool) or not isinstance(distractors, int) or not 0 <= distractors <= 12:
+            raise EnvConfigError(f"env.perception.distractors={distractors!r} is not allowed; give 0 to 12 boxes")
+        self.distractors = distractors
         if len(self.task.n_cubes) > 1:
             raise EnvConfigError(
                 f"task.n_cubes={list(self.task.n_cubes)} is not allowed on the arm: its scene holds one cube count; "
@@ -484,6 +490,7 @@ class SwapCubes(ManipulationEnv):
             )
         if self.fiducials:
             self._draw_fiducials(arena)
+        self._draw_distractors(arena)
         lo, hi = self.cell_to_world((0, 0)), self.cell_to_world((self.grid_size - 1,) * 2)
         centre = 0.5 * (lo + hi)
         # From beyond the board's far side, looking back at it and the arm at ~50 degrees.
@@ -540,6 +547,41 @@ class SwapCubes(ManipulationEnv):
                     new_geom(name=f"fiducial{marker}_{row}_{col}", type="box", size=[m / 2, m / 2, 0.0004],
                              pos=[*xy, top + 0.0007], rgba=[0, 0, 0, 1], contype=0, conaffinity=0, group=1)
                 )  # fmt: skip
+
+    def _draw_distractors(self, arena: TableArena) -> None:
+        h = self.cube_half_size
+        for k in range(self.distractors):
+            label = CUBE_LABELS[k % len(CUBE_LABELS)]
+            arena.worldbody.append(
+                new_geom(name=f"distractor{k}", type="box", size=[h, h, h], pos=[0, 0, -1.0],
+                         rgba=CUBE_RGBA[label], contype=0, conaffinity=0, group=1)
+            )  # fmt: skip
+
+    def place_distractors(self, rng: np.random.Generator) -> None:
+        """Stand the distractors on the table where the perception camera sees them: off the board (their centre
+        three quarters of a cell beyond its edge or more), beside it or beyond its near edge, clear of the markers and
+        of each other, at a random yaw."""
+        half, cell = 0.5 * self.cell_size * self.grid_size, self.cell_size
+        keep_clear = [*self._fiducial_centres()] if self.fiducials else []
+        placed = []
+        for k in range(self.distractors):
+            for _ in range(1000):
+                # In the perception camera's view: a band beside the board and beyond its near edge.
+                xy = self.board_centre + rng.uniform(
+                    [-half, -half - 1.8 * cell], [half + 1.6 * cell, half + 1.8 * cell]
+                )
+                rel = np.abs(xy - self.board_centre)
+                if rel.max() < half + 0.75 * cell:  # on the board, or touching its edge
+                    continue
+                if any(np.linalg.norm(xy - c) < 0.05 for c in [*keep_clear, *placed]):
+                    continue
+                break
+            placed.append(xy)
+            gid = self.sim.model.geom_name2id(f"distractor{k}")
+            self.sim.model.geom_pos[gid] = [*xy, self.table_top_z + self.cube_half_size]
+            yaw = rng.uniform(0, np.pi / 2)
+            self.sim.model.geom_quat[gid] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        self.sim.forward()
 
     def mark_key_cells(self, state: WorldState) -> None:
         """Move the drawn markers of the start cells and the TEMP cells to ``state``'s cells."""

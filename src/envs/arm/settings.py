@@ -47,6 +47,9 @@ def check_observer(observer, perception: Mapping | None) -> None:
             raise EnvConfigError(f"env.perception.{key}={value!r} is not allowed; give pixels from 32 to 4096")
     detector = perception.get("detector", "color")
     check_detector(detector, perception.get("checkpoint"), perception.get("min_confidence", 0.9))
+    distractors = perception.get("distractors", 0)
+    if isinstance(distractors, bool) or not isinstance(distractors, int) or not 0 <= distractors <= 12:
+        raise EnvConfigError(f"env.perception.distractors={distractors!r} is not allowed; give 0 to 12 boxes")
     board = perception.get("board", "model")
     if board not in BOARDS:
         raise EnvConfigError(f"env.perception.board={board!r} is not allowed; one of: {', '.join(BOARDS)}")
