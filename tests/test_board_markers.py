@@ -56,16 +56,19 @@ def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
     detect = ColorDetector(scene, camera.calibration)
     randomizer = FrameRandomizer(scene)
     rng = np.random.default_rng(3)
-    model_gaps = []
+    model_gaps, fitted_frames = [], 0
     try:
-        for _ in range(8):
+        for _ in range(10):
             randomizer.apply(rng)
             truth = Calibration.of_camera(scene.sim, PERCEPTION_CAMERA, camera.width, camera.height)
             a, b = (tuple(int(v) for v in divmod(int(c), 10)) for c in rng.choice(100, 2, replace=False))
             scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
             frame = camera.frame()
             fitted = fit(frame)
-            assert fitted is not None, (fit.last_markers, fit.last_error_px)
+            if fitted is None:  # a marker out of view (the knock, or a dim light): the moved pose cannot be checked
+                assert len(fit.last_markers) < len(FIDUCIALS), (fit.last_markers, fit.last_error_px)
+                continue
+            fitted_frames += 1
             assert _board_gap_px(scene, fitted, truth) < 1.5
             model_gaps.append(_board_gap_px(scene, camera.calibration, truth))
             detect.calibrate(fitted)
@@ -73,7 +76,7 @@ def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
             assert found.readable and found.cells == {"A": a, "B": b}, (a, b, found.why(), found.cells)
     finally:
         randomizer.restore()
-    assert max(model_gaps) > 5.0  # the model's calibration no longer fits the knocked camera
+    assert fitted_frames >= 6 and max(model_gaps) > 5.0  # the model's calibration no longer fits the knocked camera
 
 
 def test_a_frame_without_its_markers_is_unreadable_board(marked):

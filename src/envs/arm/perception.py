@@ -60,24 +60,28 @@ class Calibration:
         return (self.pos + t * ray)[:2]
 
 
-# How far a frame's marker fit may stray and still be taken: the markers' corners reprojected within this (pixels,
-# mean), and the fitted camera within these of where the simulator's model puts it (a fit that far off is a wrong
-# fit, not a knocked camera).
+# How far a frame's marker fit may stray and still be taken: every marker corner reprojected within this (pixels;
+# a marker the arm half hides has a corner further off), and the fitted camera within these of where the
+# simulator's model puts it (a fit that far off is a wrong fit, not a knocked camera).
 FIT_MAX_ERROR_PX = 1.5
 FIT_MAX_SHIFT_M = 0.05
 FIT_MAX_TURN_DEG = 10.0
-# One marker's four corners, 4.2 cm apart, leave the pose of a camera half a metre away ill-determined: the fit takes
-# two markers or more .
-FIT_MIN_MARKERS = 2
+# The model's calibration is the check: where the fit maps the board within this of it (pixels, at most over the
+# cells), the camera has not moved and the model's pose, exact where the fit is good to a pixel, is read through.
+FIT_SAME_PX = 1.5
 
 
 class MarkerFit:
-    """The camera's pose fitted in every frame from the board's ArUco markers (`SwapCubes.fiducial_corners`).
+    """The camera's pose from the board's ArUco markers (`SwapCubes.fiducial_corners`), checked in every frame.
 
-    The intrinsics are the model's (the camera's field of view); the pose comes from the markers found (at least
-    `FIT_MIN_MARKERS` of the four, four corners each), by OpenCV's ``solvePnP``. A frame with fewer, a fit whose corners
-    reproject further than `FIT_MAX_ERROR_PX`, or a pose further from the model's than `FIT_MAX_SHIFT_M` /
-    `FIT_MAX_TURN_DEG` gives None: the board is unreadable, and no cube is read from that frame.
+    The intrinsics are the model's (the camera's field of view). A frame that shows all four markers is fitted
+    (OpenCV's ``solvePnP``, corners refined to sub-pixel): a fit whose corners reproject further than
+    `FIT_MAX_ERROR_PX`, or whose pose is further from the model's than `FIT_MAX_SHIFT_M` / `FIT_MAX_TURN_DEG`, is no
+    fit; one that maps the board as the model does (within `FIT_SAME_PX`) keeps the model's calibration; otherwise the
+    fitted pose is the camera's from then on. Fewer markers (the arm over one) cannot fit the pose well enough (three
+    of them leave a few pixels' error at the board's far side), so they check it: the markers in view must
+    reproject through the current pose within `FIT_MAX_ERROR_PX`. A frame that fails, or shows no marker, gives
+    None: the board is unreadable, and no cube is read from it.
     """
 
     def __init__(self, scene: SwapCubes, nominal: Calibration):
@@ -88,34 +92,43 @@ class MarkerFit:
         if not scene.fiducials:
             raise ValueError("the scene has no fiducials to fit: build it with fiducials=True")
         self.nominal, self.corners = nominal, scene.fiducial_corners
+        self.current = nominal  # the pose the last full fit gave (the model's until one differs)
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, FIDUCIAL_DICTIONARY))
-        self.detector = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters())
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        self.detector = cv2.aruco.ArucoDetector(dictionary, params)
         f, w, h = nominal.focal, nominal.width, nominal.height
         # OpenCV puts a pixel's centre at whole coordinates, `Calibration` at half ones: its centre is half a pixel up.
         self.K = np.array([[f, 0, w / 2 - 0.5], [0, f, h / 2 - 0.5], [0, 0, 1]], dtype=float)
         self.last_error_px: float | None = None
+        self.last_gap_px: float | None = None
         self.last_markers: list[int] = []
+        # The tops of cubes resting at the cells' centres: where the fit and the model are compared.
+        n = scene.grid_size
+        self.cells = np.array(
+            [scene.cell_to_world((x, y)) + [0, 0, scene.cube_half_size] for x in range(n) for y in range(n)]
+        )
 
     def __call__(self, frame: np.ndarray) -> Calibration | None:
         import cv2
 
         gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
         found, ids, _ = self.detector.detectMarkers(gray)
-        self.last_markers = [] if ids is None else sorted(int(i) for i in ids.ravel() if int(i) in self.corners)
-        self.last_error_px = None
-        if len(self.last_markers) < FIT_MIN_MARKERS:
+        seen = {} if ids is None else {int(i): c.reshape(4, 2) for c, i in zip(found, ids.ravel(), strict=True)}
+        seen = {m: c.astype(float) for m, c in seen.items() if m in self.corners}
+        self.last_markers, self.last_error_px, self.last_gap_px = sorted(seen), None, None
+        if not seen:
             return None
-        world, image = [], []
-        for corners, marker in zip(found, ids.ravel(), strict=True):
-            if int(marker) in self.corners:
-                world.append(self.corners[int(marker)])
-                image.append(corners.reshape(4, 2))
-        world, image = np.concatenate(world), np.concatenate(image).astype(float)
+        world = np.concatenate([self.corners[m] for m in sorted(seen)])
+        image = np.concatenate([seen[m] for m in sorted(seen)])
+        if len(seen) < len(self.corners):  # a check of the current pose, not a fit
+            self.last_error_px = float(np.linalg.norm(self.current.project(world) - 0.5 - image, axis=1).max())
+            return self.current if self.last_error_px <= FIT_MAX_ERROR_PX else None
         ok, rvec, tvec = cv2.solvePnP(world, image, self.K, None)
         if not ok:
             return None
         projected, _ = cv2.projectPoints(world, rvec, tvec, self.K, None)
-        self.last_error_px = float(np.linalg.norm(projected.reshape(-1, 2) - image, axis=1).mean())
+        self.last_error_px = float(np.linalg.norm(projected.reshape(-1, 2) - image, axis=1).max())
         r_cv, _ = cv2.Rodrigues(rvec)
         pos = (-r_cv.T @ tvec).ravel()
         rot = r_cv.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV's camera looks along +z with y down; MuJoCo's along -z
@@ -124,7 +137,10 @@ class MarkerFit:
         if self.last_error_px > FIT_MAX_ERROR_PX or shift > FIT_MAX_SHIFT_M or turn > FIT_MAX_TURN_DEG:
             return None
         n = self.nominal
-        return Calibration(pos, rot, n.focal, n.width, n.height)
+        fitted = Calibration(pos, rot, n.focal, n.width, n.height)
+        self.last_gap_px = float(np.linalg.norm(fitted.project(self.cells) - n.project(self.cells), axis=1).max())
+        self.current = n if self.last_gap_px < FIT_SAME_PX else fitted
+        return self.current
 
 
 class BoardCamera:
