@@ -63,12 +63,17 @@ class Calibration:
 # How far a frame's marker fit may stray and still be taken: every marker corner reprojected within this (pixels;
 # a marker the arm half hides has a corner further off), and the fitted camera within these of where the
 # simulator's model puts it (a fit that far off is a wrong fit, not a knocked camera).
-FIT_MAX_ERROR_PX = 1.5
+FIT_MAX_ERROR_PX = 2.0
 FIT_MAX_SHIFT_M = 0.05
 FIT_MAX_TURN_DEG = 10.0
+# A fit takes three markers or more, at least one of each pair (beside the board's far half; beyond its near edge):
+# fewer, or all on one side, leave the camera's tilt too loose (a cell's worth at the board's far side).
+FIT_MIN_MARKERS = 3
+FIT_MARKER_PAIRS = ((0, 1), (2, 3))
 # The model's calibration is the check: where the fit maps the board within this of it (pixels, at most over the
 # cells), the camera has not moved and the model's pose, exact where the fit is good to a pixel, is read through.
 FIT_SAME_PX = 1.5
+FIT_SAME_PX_FEW = 4.0
 
 
 class MarkerFit:
@@ -121,7 +126,8 @@ class MarkerFit:
             return None
         world = np.concatenate([self.corners[m] for m in sorted(seen)])
         image = np.concatenate([seen[m] for m in sorted(seen)])
-        if len(seen) < len(self.corners):  # a check of the current pose, not a fit
+        if not all(set(pair) & set(seen) for pair in FIT_MARKER_PAIRS) or len(seen) < FIT_MIN_MARKERS:
+            # a check of the current pose, not a fit
             self.last_error_px = float(np.linalg.norm(self.current.project(world) - 0.5 - image, axis=1).max())
             return self.current if self.last_error_px <= FIT_MAX_ERROR_PX else None
         ok, rvec, tvec = cv2.solvePnP(world, image, self.K, None)
@@ -138,9 +144,17 @@ class MarkerFit:
             return None
         n = self.nominal
         fitted = Calibration(pos, rot, n.focal, n.width, n.height)
-        self.last_gap_px = float(np.linalg.norm(fitted.project(self.cells) - n.project(self.cells), axis=1).max())
-        self.current = n if self.last_gap_px < FIT_SAME_PX else fitted
+        # Within the fit's own noise of the current pose the camera has not moved: keep the pose, exact where the
+        # fit is good to a pixel (with three markers, to a few pixels: `FIT_SAME_PX_FEW`).
+        same = FIT_SAME_PX if len(seen) == len(self.corners) else FIT_SAME_PX_FEW
+        self.last_gap_px = self._gap(fitted, self.current)
+        if self.last_gap_px >= same:
+            self.current = n if self._gap(fitted, n) < FIT_SAME_PX else fitted
         return self.current
+
+    def _gap(self, a: Calibration, b: Calibration) -> float:
+        """How far apart (pixels, at most over the cells) two poses put a cube's top."""
+        return float(np.linalg.norm(a.project(self.cells) - b.project(self.cells), axis=1).max())
 
 
 class BoardCamera:
