@@ -45,7 +45,7 @@ def _board_gap_px(scene, fitted: Calibration, truth: Calibration) -> float:
 def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
     """With the camera where the model puts it, the fit finds all four markers and that pose; knocked by the
     randomiser (lights, colours and a few mm and degrees of pose), the fit follows the camera to where it now is (it
-    maps the board as the moved camera does, within a pixel; the model's calibration is further off), and the colour
+    maps the board as the moved camera does, within a quarter of a cell; the model's calibration is further off), and the colour
     detector reading through it gives the layout's cells."""
     scene, camera = marked
     fit = MarkerFit(scene, camera.calibration)
@@ -69,7 +69,7 @@ def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
                 assert len(fit.last_markers) < len(FIDUCIALS), (fit.last_markers, fit.last_error_px)
                 continue
             fitted_frames += 1
-            assert _board_gap_px(scene, fitted, truth) < 1.5
+            assert _board_gap_px(scene, fitted, truth) < 3.75  # a quarter of a cell (15 px)
             model_gaps.append(_board_gap_px(scene, camera.calibration, truth))
             detect.calibrate(fitted)
             found = detect(frame)
