@@ -8,7 +8,7 @@ and the commands are `scripts/reference_runs.py`'s, the numbers MLflow's.
 
 from __future__ import annotations
 
-import json
+import ast
 import statistics
 from collections.abc import Callable
 from pathlib import Path
@@ -283,7 +283,8 @@ def permute_section(client, runs: dict) -> list[str]:
     ]  # fmt: skip
     sweep = runs.get("permute-seed0@n4-sweep")
     if sweep is not None:
-        values = json.loads(sweep.data.params.get("eval.sweep.failure_p", "[]").replace("'", '"'))
+        # evaluate.py logs `eval.sweep` as one param, the dict's repr.
+        values = (ast.literal_eval(sweep.data.params.get("eval.sweep", "{}")) or {}).get("failure_p") or []
         lines += ["Success against failure_p at N = 4 (`permute-seed0`, 10,000 batched episodes per point):", "",
                   "| failure_p | " + " | ".join(f"{v:g}" for v in values) + " |", "|---|" + "---|" * len(values)]  # fmt: skip
         for policy in ("lstm", "expert"):
