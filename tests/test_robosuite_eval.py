@@ -122,7 +122,7 @@ def test_evaluate_with_the_camera_observer_reports_what_the_camera_read(tiny_che
         "env.video.width=160",
         "env.video.height=120",
     )
-    assert summary["condition"]["observer"] == "camera"
+    assert summary["condition"]["observer"] == "camera" and summary["condition"]["board"] == "model"
     expert = summary["expert"]
     assert expert["success_rate"] == 1.0 and expert["perception_errors"] == 0, expert
     assert expert["observations"] >= 6 and expert["reobservations"] > 0

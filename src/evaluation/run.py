@@ -275,6 +275,8 @@ def _run_locked(cfg: DictConfig, planner: Planner, task: TaskSpec, extra: dict, 
             **({"robot": env.robot} if hasattr(env, "robot") else {}),
             **({"observer": env.observer_kind} if hasattr(env, "observer_kind") else {}),
             **({"detector": env.detector_kind} if getattr(env, "detector_kind", None) else {}),
+            **({"board": env.board_kind} if getattr(env, "board_kind", None) else {}),
+            **({"distractors": env.distractors} if getattr(env, "distractors", 0) else {}),
         },
     }
     try:

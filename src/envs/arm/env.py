@@ -129,6 +129,9 @@ class ArmEnv:
         self.video = dict(video or {})
         self.observer_kind = observer
         self.detector_kind = perception.get("detector", "color") if observer == "camera" else None
+        # Where the camera's pose comes from, and the distractors in view (the summary's condition).
+        self.board_kind = perception.get("board", "model") if observer == "camera" else None
+        self.distractors = perception.get("distractors", 0) if observer == "camera" else 0
         self.camera = camera
         self.robot = robot
         self.grid_size = int(grid_size)
