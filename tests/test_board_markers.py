@@ -134,7 +134,7 @@ def test_board_markers_are_a_setting_of_the_colour_detector():
             scene.close()
 
 
-def test_boxes_in_the_cubes_colours_off_the_board_are_not_read_as_cubes():
+def test_distractors_in_the_cubes_colours_are_not_read_as_cubes():
     """Six distractors (cube-sized boxes in the cubes' colours) moved about the table beside the board: the colour
     detector, through the markers' pose, reads the two cubes' cells in every frame."""
     scene = build_scene("Panda", 10, 0.04, offscreen=True, fiducials=True, distractors=6)
