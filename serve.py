@@ -133,7 +133,9 @@ def _is_mlflow_store(path: Path) -> bool:
             names = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
     except (OSError, sqlite3.Error):
         return False
-    return {"experiments", "runs", "registered_models"} <= names
+    from src.config.sweeps import MLFLOW_TABLES
+
+    return MLFLOW_TABLES <= names
 
 
 if __name__ == "__main__":
