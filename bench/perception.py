@@ -42,32 +42,18 @@ def measure(
     from src.envs.arm.env import build_scene
     from src.envs.arm.frames import random_layout
     from src.envs.arm.motion import Abort, Driver
-    from src.envs.arm.observer import build_detector
-    from src.envs.arm.perception import (
-        BOARD,
-        UNREADABLE,
-        BoardCamera,
-        Detection,
-        FrameRandomizer,
-        MarkerFit,
-        Randomization,
-    )
+    from src.envs.arm.observer import CameraObserver
+    from src.envs.arm.perception import FrameRandomizer, Randomization
 
     scene = build_scene(robot, 10, 0.04, offscreen=True, fiducials=board == "markers", distractors=distractors)
     scene.reset()
     assert P.retract(scene).success
-    camera = BoardCamera(scene)
-    detector_of_frame = build_detector(detector, scene, camera.calibration, checkpoint, min_confidence)
-    fit = MarkerFit(scene, camera.calibration) if board == "markers" else None
+    # The camera observer's own reading of a frame: through the markers' pose (board=markers) or the model's.
+    observer = CameraObserver(scene, detector, checkpoint=checkpoint, min_confidence=min_confidence, board=board)
+    camera = observer.camera
 
     def detect(frame):
-        if fit is None:
-            return detector_of_frame(frame)
-        calibration = fit(frame)
-        if calibration is None:
-            return Detection(problems={BOARD: UNREADABLE})
-        detector_of_frame.calibrate(calibration)
-        return detector_of_frame(frame)
+        return observer.read_frame(frame, ("A", "B"))
 
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
