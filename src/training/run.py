@@ -98,7 +98,7 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
     import hydra
     import lightning as L
 
-    from src.callbacks.lifecycle import EndWithParentProcess
+    from src.callbacks.lifecycle import EndQuietlyWhenAPeerIsGone, EndWithParentProcess
     from src.callbacks.timing import FitTimer
     from src.tracking.run_dirs import RunDirLock, mark_orphans_killed, write_run_file
     from src.tracking.runs import close_failed_run, log_config, open_training_logger
@@ -139,7 +139,9 @@ def _run(cfg: DictConfig, sigterm, kind: ModelKind, resume_ckpt: Path | None, re
             fit_timer = FitTimer()
             callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
             trainer: L.Trainer = hydra.utils.instantiate(
-                cfg.trainer, callbacks=[*callbacks, fit_timer, EndWithParentProcess()], logger=logger or False
+                cfg.trainer,
+                callbacks=[*callbacks, fit_timer, EndWithParentProcess(), EndQuietlyWhenAPeerIsGone()],
+                logger=logger or False,
             )
             if logger is not None and resume_run_id is None:  # a resumed run has its params; MLflow refuses changes
                 log_config(logger, cfg)
