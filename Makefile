@@ -28,9 +28,9 @@ TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup $(ARGS)
 
-# The quick loop: the unit-level tests, everything not marked slow (about a minute).
+# The quick loop: the unit-level tests, everything not marked slow (about a minute), on the same workers.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow" $(ARGS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not slow" $(ARGS)
 
 # Every run the README and docs/results.md name, into mlruns/ (hours); then `python figures.py --all`.
 reference-runs: $(STAMP)

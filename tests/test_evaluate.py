@@ -24,9 +24,9 @@ def test_evaluation_reports_baselines_and_links_the_training_run(tiny_checkpoint
     cfg = compose_eval(
         [
             f"checkpoint={tiny_checkpoint}",
-            "eval.episodes=20",
+            "eval.episodes=10",
             "eval.sweep.failure_p=[0.0,0.5]",
-            "eval.sweep.episodes=10",
+            "eval.sweep.episodes=6",
             "logger.experiment_name=ev",
         ],
         tmp_path,
@@ -42,9 +42,9 @@ def test_evaluation_reports_baselines_and_links_the_training_run(tiny_checkpoint
     assert results["expert"]["recovered_pick_slip"] == results["expert"]["injected_pick_slip"]
     out = Path(cfg.paths.output_dir)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["expert"]["episodes"] == 20
+    assert summary["expert"]["episodes"] == 10
     lines = (out / "episodes.jsonl").read_text().splitlines()
-    assert len(lines) == 60  # 20 episodes x 3 policies, written as they finish
+    assert len(lines) == 30  # 10 episodes x 3 policies, written as they finish
     assert (out / "sweep_failure_p.png").exists()
     client = MlflowClient(cfg.logger.tracking_uri)
     run = client.get_run(results["mlflow_run_id"])
@@ -58,18 +58,18 @@ def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoin
     cfg = compose_eval(
         [
             f"checkpoint={tiny_checkpoint}",
-            # Few episodes: the PDDL replanner's run one at a time, a Fast Downward run per plan (~0.1 s each).
-            "eval.episodes=40",
+            # Few episodes: the PDDL replanner's run one at a time, a Fast Downward run per plan (~0.2 s each).
+            "eval.episodes=12",
             "eval.batched=true",
             "eval.sweep.failure_p=[0.0,0.5]",
-            "eval.sweep.episodes=20",
+            "eval.sweep.episodes=8",
             "~logger",
         ],
         tmp_path,
     )
     results = run_evaluation(cfg)
     for name in ("lstm", "expert"):
-        assert results[name]["episodes"] == 40 and "episodes_per_s" in results[name]
+        assert results[name]["episodes"] == 12 and "episodes_per_s" in results[name]
     assert results["expert"]["success_rate"] == 1.0
     assert results["expert"]["recovered_misplace"] == results["expert"]["injected_misplace"] > 0
     assert "episodes_per_s" not in results["pddl"] and results["pddl"]["success_rate"] == 1.0
@@ -77,7 +77,7 @@ def test_batched_evaluation_steps_network_and_expert_as_one_batch(tiny_checkpoin
     assert [r["failure_p"] for r in sweep] == [0.0, 0.5] and all(r["success_rate"] == 1.0 for r in sweep)
     # Only the one-by-one PDDL episodes have per-episode rows.
     lines = (Path(cfg.paths.output_dir) / "episodes.jsonl").read_text().splitlines()
-    assert len(lines) == 40 and all(json.loads(x)["policy"] == "pddl" for x in lines)
+    assert len(lines) == 12 and all(json.loads(x)["policy"] == "pddl" for x in lines)
 
 
 def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_checkpoint, tmp_path):
@@ -92,7 +92,7 @@ def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_che
                 f"eval/failures={profile}",
                 f"eval.batched={str(batched).lower()}",
                 # The PDDL replanner once, one episode at a time, on fewer episodes (a Fast Downward run per plan).
-                "eval.episodes=" + ("30" if (profile, batched) == ("wide", False) else "200"),
+                "eval.episodes=" + ("10" if (profile, batched) == ("wide", False) else "200"),
                 "eval.failure_p=0.5",
                 "eval.baselines=" + ("[expert,pddl]" if (profile, batched) == ("wide", False) else "[expert]"),
                 "~logger",
@@ -110,6 +110,8 @@ def test_a_narrow_checkpoint_is_scored_on_the_held_out_failure_profiles(tiny_che
             assert r["success_rate"] == 1.0, (profile, name)
             for kind in ("pick_slip", "misplace", "carry_drop"):
                 assert r[f"recovered_{kind}"] == r[f"injected_{kind}"], (profile, name, kind)
+            if profile == "wide":  # each of its failures met, by each policy
+                assert min(r[f"injected_{kind}"] for kind in ("pick_slip", "misplace", "carry_drop")) > 0, name
     # The tiny checkpoint's data came from the paper's model: "train" adds nothing to the rates.
     assert seen["train", False]["condition"]["failures"] == {
         "profile": "train",

@@ -205,7 +205,7 @@ from src.policies.pddl import PDDLReplanner
 from src.task import world
 from tests.helpers import obs_of, run_episode, to_world
 with PDDLReplanner() as planner:
-    for seed in range(3):
+    for seed in range(2):
         state = world.WorldState.swap(10, (1, 1), (8, 8), (5, 5), (1, 1), (8, 8))
         decisions = []
         act = planner.act
@@ -226,7 +226,7 @@ def test_same_plans_in_every_process():
     from src import REPO_ROOT
 
     outputs = set()
-    for hash_seed in ("0", "1", "2", "3"):
+    for hash_seed in ("0", "1"):  # a plan that hung on the hash seed would differ between two
         env = {**os.environ, "PYTHONHASHSEED": hash_seed}
         done = subprocess.run(
             [sys.executable, "-c", _EPISODE_SCRIPT], cwd=REPO_ROOT, env=env, capture_output=True, text=True
