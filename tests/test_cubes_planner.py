@@ -92,12 +92,12 @@ def test_the_grid_world_gives_the_generators_episodes():
         assert actions == ep.action.tolist()
 
 
-@pytest.mark.parametrize("kind", ["set", "slots"])
+@pytest.mark.parametrize("kind", ["set", "set+goal_bits", "slots"])
 def test_one_step_at_a_time_equals_the_full_sequence(kind):
     """The planner, fed one N-cube observation dict at a time, decides as the network over the encoded sequence."""
     torch.manual_seed(0)
-    if kind == "set":
-        enc = SetEncoder(10, slots=4, failure_signal=True)
+    if kind.startswith("set"):
+        enc = SetEncoder(10, slots=4, failure_signal=True, goal_bits=kind.endswith("goal_bits"))
         net = SetRecurrentNet(enc.token_size, enc.global_size, 10, hidden_size=16, d_model=16, heads=2)
     else:
         enc = SlotsEncoder(10, slots=4, failure_signal=True)
@@ -124,6 +124,20 @@ def test_one_step_at_a_time_equals_the_full_sequence(kind):
         assert d.action_id == expected
         if expected == world.PLACE:
             assert (d.x, d.y) == (int(x[0, t].argmax()), int(y[0, t].argmax()))
+
+
+def test_goal_bits_say_which_cube_is_home_and_whose_goal_is_taken():
+    """Cube 0 home, cube 1 on cube 2's goal, cube 2 held over cube 1's goal (a held cube rests nowhere: that goal is
+    free), the fourth slot empty; the batch and the one-row encoders agree."""
+    layout, enc = ObsLayout(4, 1), SetEncoder(10, slots=4, goal_bits=True)
+    row = [1, 1, 5, 5, 3, 3, -1, -1, 2, 9, 9, 1, 1, 3, 3, 5, 5, -1, -1]  # cubes, held, temp, goals
+    assert len(row) == layout.width
+    one = enc.encode_one(tuple(row)).reshape(-1)[: 4 * enc.token_size].reshape(4, enc.token_size)
+    batch = enc.encode(torch.tensor([row])).numpy()[0, : 4 * enc.token_size].reshape(4, enc.token_size)
+    np.testing.assert_array_equal(one, batch)
+    # [home, goal_taken, held, present] per cube
+    assert one[:, -4:].tolist() == [[1, 0, 0, 1], [0, 0, 0, 1], [0, 1, 1, 1], [0, 0, 0, 0]]
+    assert enc.config()["goal_bits"] is True and "goal_bits" not in SetEncoder(10, slots=4).config()
 
 
 def test_the_set_network_ignores_the_cubes_order_and_runs_any_count():

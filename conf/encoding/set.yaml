@@ -6,3 +6,5 @@ grid_size: ${data.grid_size}
 # The executor's report of the last action (ok, pick_slip, misplace), one-hot.
 failure_signal: true
 start_cells: false
+# Per cube, whether it rests on its goal and whether another cube does (what the expert reads), before its held bit.
+goal_bits: false

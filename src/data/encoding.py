@@ -13,8 +13,9 @@ encodes the observation's cells: the network no longer has to remember them over
 A permute task's (`ObsLayout` with K cube slots and T TEMP cells, the report last when ``failure_signal``):
 ``slots``, the paper's layout widened to K slots (each slot's cell and goal one-hot and a present bit, the held
 cube one-hot, the TEMP cells one-hot, the report), for a network of a fixed K; and ``set``, one token per cube
-(its cell and goal one-hot, a held bit, a present bit) followed by the TEMP cells and the report, for a network
-that reads any number of tokens (`src.models.networks.SetRecurrentNet`).
+(its cell and goal one-hot, with ``goal_bits`` whether it is home and whether its goal is taken, a held bit, a
+present bit) followed by the TEMP cells and the report, for a network that reads any number of tokens
+(`src.models.networks.SetRecurrentNet`).
 """
 
 from __future__ import annotations
@@ -295,13 +296,23 @@ class SlotsEncoder(CubesEncoder):
 class SetEncoder(CubesEncoder):
     """One token per cube slot, [cell one-hot (2 grid_size), goal one-hot (2 grid_size), held, present], then the
     TEMP cells one-hot and the report: `token_size` x K + `global_size`, for any K (`SetRecurrentNet` reads the
-    count from the width)."""
+    count from the width).
+
+    With ``goal_bits`` each token also says, before its held bit, whether the cube rests on its goal (``home``) and
+    whether another cube rests there (``goal_taken``): what the expert's rules read, given rather than left for the
+    network to find by comparing cells. An End is then "no cube away from home" however the cubes' cycles go."""
 
     name = "set"
 
+    def __init__(
+        self, grid_size: int, slots: int, n_temps: int = 1, failure_signal: bool = False, goal_bits: bool = False
+    ):
+        super().__init__(grid_size, slots, n_temps, failure_signal)
+        self.goal_bits = bool(goal_bits)
+
     @property
     def token_size(self) -> int:
-        return 4 * self.grid_size + 2
+        return 4 * self.grid_size + 2 + (2 if self.goal_bits else 0)
 
     @property
     def global_size(self) -> int:
@@ -320,8 +331,9 @@ class SetEncoder(CubesEncoder):
         slot = torch.arange(k, device=base.device)
         held = (base[..., layout.held_column : layout.held_column + 1] == slot).float()
         present = (cubes[..., 0] >= 0).float()
+        bits = [_goal_bits(cubes, goals, present > 0, held > 0)] if self.goal_bits else []
         tokens = torch.cat(
-            [_one_hot_cells(cubes, g), _one_hot_cells(goals, g),
+            [_one_hot_cells(cubes, g), _one_hot_cells(goals, g), *bits,
              held.unsqueeze(-1), present.unsqueeze(-1)],
             dim=-1,
         ).flatten(-2)  # fmt: skip
@@ -342,20 +354,47 @@ class SetEncoder(CubesEncoder):
                 tokens[i, -1] = 1
         if held >= 0:
             tokens[held, -2] = 1
+        if self.goal_bits:
+            resting = [i for i in range(k) if base[2 * i] >= 0 and i != held]
+            at = {(base[2 * i], base[2 * i + 1]): i for i in resting}
+            for i in range(k):
+                if base[2 * i] >= 0:
+                    on_goal = at.get((base[goals + 2 * i], base[goals + 2 * i + 1]))
+                    tokens[i, -4] = on_goal == i
+                    tokens[i, -3] = on_goal is not None and on_goal != i
         temps = _one_hot_cells_np(base[layout.temp_column(0) : goals], g)
         return np.concatenate([tokens.ravel(), temps, report if len(report) else np.zeros(len(REPORTS), np.float32)])
+
+    def config(self) -> dict:
+        # goal_bits only when set: the checkpoints and cache keys from before it stay as they were.
+        return {**super().config(), **({"goal_bits": True} if self.goal_bits else {})}
+
+
+def _goal_bits(cubes: torch.Tensor, goals: torch.Tensor, present: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
+    """Per cube [..., K, 2]: whether it rests on its goal, and whether another resting cube does (a held cube rests
+    nowhere; its cell is the one it last rested on)."""
+    resting = present & ~held
+    on = (cubes.unsqueeze(-2) == goals.unsqueeze(-3)).all(-1) & resting.unsqueeze(-1)  # [..., j on i's goal, i]
+    mine = torch.eye(cubes.shape[-2], dtype=torch.bool, device=cubes.device)
+    home = (on & mine).any(-2)
+    taken = (on & ~mine).any(-2) & present
+    return torch.stack([home, taken], dim=-1).float()
 
 
 ENCODERS = {cls.name: cls for cls in (DiscreteEncoder, ContinuousEncoder, SlotsEncoder, SetEncoder)}
 
 
 def build_encoder(
-    name: str, grid_size: int, failure_signal: bool = False, start_cells: bool = False, task=None
+    name: str, grid_size: int, failure_signal: bool = False, start_cells: bool = False, task=None, goal_bits=False
 ) -> Encoder:
     """The encoder called ``name`` for ``task`` (a `TaskSpec` or its config; None: the swap); a one-line ValueError
     lists the known ones, or names the task the encoder cannot read, otherwise."""
     if name not in ENCODERS:
         raise ValueError(f"encoding must be one of {sorted(ENCODERS)}, got {name!r}")
+    if not isinstance(goal_bits, bool):
+        raise ValueError(f"encoding.goal_bits must be true or false, got {goal_bits!r}")
+    if goal_bits and name != "set":
+        raise ValueError(f"encoding.goal_bits=true is encoding=set's; encoding={name} has no cube tokens")
     spec = as_spec(task)
     cls = ENCODERS[name]
     readers = sorted(n for n, c in ENCODERS.items() if c.reads_swap == spec.is_swap)
@@ -365,6 +404,8 @@ def build_encoder(
         return cls(grid_size, failure_signal, start_cells)
     if start_cells:
         raise ValueError(f"encoding.start_cells=true is the swap's; task={spec.name} gives each cube's goal")
+    if goal_bits:
+        return cls(grid_size, spec.n_max, spec.n_temps, failure_signal, goal_bits=True)
     return cls(grid_size, spec.n_max, spec.n_temps, failure_signal)
 
 
@@ -372,7 +413,10 @@ def encoder_from_config(config: dict) -> Encoder:
     """The encoder an `Encoder.config()` dict (as a checkpoint stores it) describes."""
     cls = ENCODERS[config["name"]]
     if not cls.reads_swap:
-        return cls(config["grid_size"], config["slots"], config.get("n_temps", 1), config.get("failure_signal", False))
+        extra = {"goal_bits": True} if config.get("goal_bits") else {}
+        return cls(
+            config["grid_size"], config["slots"], config.get("n_temps", 1), config.get("failure_signal", False), **extra
+        )
     return build_encoder(
         config["name"], config["grid_size"], config.get("failure_signal", False), config.get("start_cells", False)
     )

@@ -118,6 +118,11 @@ def _check_encoding_for_task(cfg: DictConfig, task) -> None:
         raise ConfigError(
             f"encoding.start_cells=true is not allowed with task={task.name}: its observations give each cube's goal"
         )
+    goal_bits = OmegaConf.select(cfg, "encoding.goal_bits", default=False)
+    if goal_bits not in (False, True):
+        raise ConfigError(f"encoding.goal_bits={goal_bits!r} is not allowed; choose true or false")
+    if goal_bits and name != "set":
+        raise ConfigError(f"encoding.goal_bits=true is not allowed with encoding={name}: it is encoding=set's")
     set_net = OmegaConf.select(cfg, "model.net._target_") == SET_NET
     if set_net != (name == "set"):
         raise ConfigError(
