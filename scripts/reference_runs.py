@@ -97,10 +97,15 @@ def steps() -> list[Step]:
         task = ("task=permute", f"task.n_cubes={n}")
         out.append(Step(f"permute-slots-seed0@n{n}", "evaluate.py", (*GRID_10K, *task), "permute-slots-seed0"))
     cycles = ("experiment=permute", "task.n_cubes=[2,3,4,5]", "task.goals=[[2],[3]]")
-    out.append(Step("permute-cycles23-seed0", "train.py", cycles))
-    for label, goals in HELD_OUT_CYCLES.items():
-        task = ("task=permute", "task.n_cubes=5", f"task.goals={goals}")
-        out.append(Step(f"permute-cycles23-seed0@{label}", "evaluate.py", (*GRID_10K, *task), "permute-cycles23-seed0"))
+    # The same, each cube token also saying whether the cube is home and whether its goal is taken.
+    for name, extra in (
+        ("permute-cycles23-seed0", ()),
+        ("permute-goalbits-cycles23-seed0", ("encoding.goal_bits=true",)),
+    ):
+        out.append(Step(name, "train.py", (*cycles, *extra)))
+        for label, goals in HELD_OUT_CYCLES.items():
+            task = ("task=permute", "task.n_cubes=5", f"task.goals={goals}")
+            out.append(Step(f"{name}@{label}", "evaluate.py", (*GRID_10K, *task), name))
     for robot in ROBOTS:  # the swap on every arm, the robust checkpoint
         args = (*ARM, f"env.robot={robot}", "eval.episodes=20", "eval.baselines=[expert]", "env.video.episodes=1")
         out.append(Step(f"robust-seed0@arm-{robot}", "evaluate.py", args, "robust-seed0"))

@@ -2,7 +2,7 @@
 a process, fault injection, a real ``mlflow server`` on 127.0.0.1, and the PDDL replanner's closed loop.
 
 Fault injection is switched on by environment variables so that the runs being compared keep one config (and so one
-run key): ``+callbacks.fault._target_=tests.helpers.FaultInjection``. The server's backend store is PostgreSQL where
+run key): ``+callbacks.fault._target_=tests.fault_injection.FaultInjection``. The server's backend store is PostgreSQL where
 SWAP_TEST_POSTGRES names one (as CI's `.ci/postgres.sh` does), sqlite otherwise, with proxied artifacts.
 """
 
@@ -17,7 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-import lightning as L
 import pytest
 import requests
 from hydra import compose, initialize_config_dir
@@ -34,7 +33,7 @@ CONF_DIR = REPO / "conf"
 
 STALL_TEST = "SWAP_TEST_STALL_IN_TEST"  # a marker path: written when the test phase starts, then it sleeps
 EPOCH_SLEEP = "SWAP_TEST_EPOCH_SLEEP"  # seconds to sleep at the end of every training epoch
-FAULT = "+callbacks.fault._target_=tests.helpers.FaultInjection"  # the override that installs it
+FAULT = "+callbacks.fault._target_=tests.fault_injection.FaultInjection"  # the override that installs it
 
 
 # ---- configs composed in-process ------------------------------------------------------------------------------
@@ -175,17 +174,6 @@ def mlflow_runs(tmp: Path, experiment: str) -> list:
     client = MlflowClient(f"sqlite:///{tmp}/mlruns/mlflow.db")
     exp = client.get_experiment_by_name(experiment)
     return client.search_runs([exp.experiment_id]) if exp else []
-
-
-class FaultInjection(L.Callback):
-    def on_test_start(self, trainer, pl_module):
-        marker = os.environ.get(STALL_TEST)
-        if marker:
-            Path(marker).write_text("testing")
-            time.sleep(120)
-
-    def on_train_epoch_end(self, trainer, pl_module):
-        time.sleep(float(os.environ.get(EPOCH_SLEEP, "0")))
 
 
 # The tests of "every core this process may use": Linux keeps a CPU affinity mask, macOS and Windows none.

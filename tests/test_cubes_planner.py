@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from src.data.encoding import SetEncoder, SlotsEncoder, with_reports
+from src.data.encoding import SetEncoder, SlotsEncoder, encoder_from_config, with_reports
 from src.data.generator import run_expert_episode
 from src.envs.grid import GridWorld
 from src.models.networks import RecurrentNet, SetRecurrentNet
@@ -138,6 +138,7 @@ def test_goal_bits_say_which_cube_is_home_and_whose_goal_is_taken():
     # [home, goal_taken, held, present] per cube
     assert one[:, -4:].tolist() == [[1, 0, 0, 1], [0, 0, 0, 1], [0, 1, 1, 1], [0, 0, 0, 0]]
     assert enc.config()["goal_bits"] is True and "goal_bits" not in SetEncoder(10, slots=4).config()
+    assert encoder_from_config(enc.config()).token_size == enc.token_size == SetEncoder(10, slots=4).token_size + 2
 
 
 def test_the_set_network_ignores_the_cubes_order_and_runs_any_count():

@@ -291,18 +291,23 @@ def permute_section(client, runs: dict) -> list[str]:
             _, ys = history(client, sweep.info.run_id, f"{policy}/sweep_failure_p/success_rate")
             lines.append(f"| {'set network' if policy == 'lstm' else policy} | " + " | ".join(_f(y) for y in ys) + " |")
         lines += ["", f"`{command(sweep)}`", ""]
-    held = {label: runs.get(f"permute-cycles23-seed0@{label}") for label in ("4", "5", "2+2", "2+3")}
-    if any(held.values()):
-        train = runs.get("permute-cycles23-seed0")
+    types = ("4", "5", "2+2", "2+3")
+    variants = [name for name in CYCLES23_RUNS if any(runs.get(f"{name}@{k}") for k in types)]
+    if variants:
+        held = {k: runs.get(f"{variants[0]}@{k}") for k in types}
         lines += [
             "Held-out goal structure: trained on transpositions and 3-cycles (2 to 5 cubes; the other cubes stay "
             "home), evaluated at 5 cubes on cycle types it never saw (10,000 batched episodes each):", "",
             "| cycle type | 4 | 5 | 2+2 | 2+3 |", "|---|---|---|---|---|",
-            "| `permute-cycles23-seed0` | " + " | ".join(success(held[k]) for k in ("4", "5", "2+2", "2+3")) + " |",
-            "| expert | " + " | ".join(_f(_rate(held[k], "expert")) for k in ("4", "5", "2+2", "2+3")) + " |", "",
-            f"Trained by `{command(train)}`." if train else "", "",
+            *(f"| `{name}` | " + " | ".join(success(runs.get(f"{name}@{k}")) for k in types) + " |" for name in variants),
+            "| expert | " + " | ".join(_f(_rate(held[k], "expert")) for k in types) + " |", "",
+            *(f"- `{name}`: `{command(runs[name])}`" for name in variants if name in runs), "",
         ]  # fmt: skip
     return lines
+
+
+# Trained on transpositions and 3-cycles: the set network as `experiment=permute` has it, and with its goal bits.
+CYCLES23_RUNS = ("permute-cycles23-seed0", "permute-goalbits-cycles23-seed0")
 
 
 def arm_section(runs: dict) -> list[str]:
