@@ -12,7 +12,7 @@ import torch
 from bench.common import Recorder
 
 GROUPS = ("cubes",)
-COUNTS = (2, 4, 6)
+COUNTS = (2, 4, 5, 6)  # 5: the held-out count whose decision latency has a budget (docs/performance.md)
 
 
 def _spec(n: int):
