@@ -145,6 +145,7 @@ BAD_INPUTS = [
     ("data.misplace_onto_special=sometimes", "data.misplace_onto_special"),
     ("data.carry_drop_p=1.0", "data.carry_drop_p"),
     ("encoding.start_cells=maybe", "encoding.start_cells"),
+    ("encoding.failure_signal=1", "encoding.failure_signal"),  # 1 == True, but not a boolean
     ("+encoding.goal_bits=true", "encoding.goal_bits"),  # the set encoder's; the swap's has no cube tokens
     ("trainer.accumulate_grad_batches=0", "trainer.accumulate_grad_batches"),
     ("hydra.run.dir=/proc/self/run", "hydra.run.dir"),

@@ -56,7 +56,8 @@ def check_failure_shape(cfg, prefix: str) -> None:
 def check_choice(cfg, key: str, allowed: Iterable) -> None:
     v = get_key(cfg, key)
     allowed = list(allowed)
-    if v not in allowed:
+    # Of the same type too: 1 == True in Python, but encoding.failure_signal=1 is not one of [False, True].
+    if not any(v == a and type(v) is type(a) for a in allowed):
         raise ConfigError(f"{key}={v!r} is not allowed; choose one of {allowed}")
 
 

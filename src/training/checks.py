@@ -119,7 +119,7 @@ def _check_encoding_for_task(cfg: DictConfig, task) -> None:
             f"encoding.start_cells=true is not allowed with task={task.name}: its observations give each cube's goal"
         )
     goal_bits = OmegaConf.select(cfg, "encoding.goal_bits", default=False)
-    if goal_bits not in (False, True):
+    if not isinstance(goal_bits, bool):
         raise ConfigError(f"encoding.goal_bits={goal_bits!r} is not allowed; choose true or false")
     if goal_bits and name != "set":
         raise ConfigError(f"encoding.goal_bits=true is not allowed with encoding={name}: it is encoding=set's")
