@@ -2,8 +2,9 @@
 a process, fault injection, a real ``mlflow server`` on 127.0.0.1, and the PDDL replanner's closed loop.
 
 Fault injection is switched on by environment variables so that the runs being compared keep one config (and so one
-run key): ``+callbacks.fault._target_=tests.fault_injection.FaultInjection``. The server's backend store is PostgreSQL where
-SWAP_TEST_POSTGRES names one (as CI's `.ci/postgres.sh` does), sqlite otherwise, with proxied artifacts.
+run key): `FAULT`, ``+callbacks.fault._target_=tests.fault_injection.FaultInjection``. The server's backend store is
+PostgreSQL where SWAP_TEST_POSTGRES names one (as CI's `.ci/postgres.sh` does), sqlite otherwise, with proxied
+artifacts.
 """
 
 from __future__ import annotations

@@ -355,8 +355,7 @@ class SetEncoder(CubesEncoder):
         if held >= 0:
             tokens[held, -2] = 1
         if self.goal_bits:
-            resting = [i for i in range(k) if base[2 * i] >= 0 and i != held]
-            at = {(base[2 * i], base[2 * i + 1]): i for i in resting}
+            at = {(base[2 * i], base[2 * i + 1]): i for i in range(k) if base[2 * i] >= 0 and i != held}  # resting
             for i in range(k):
                 if base[2 * i] >= 0:
                     on_goal = at.get((base[goals + 2 * i], base[goals + 2 * i + 1]))
@@ -404,19 +403,22 @@ def build_encoder(
         return cls(grid_size, failure_signal, start_cells)
     if start_cells:
         raise ValueError(f"encoding.start_cells=true is the swap's; task={spec.name} gives each cube's goal")
-    if goal_bits:
-        return cls(grid_size, spec.n_max, spec.n_temps, failure_signal, goal_bits=True)
-    return cls(grid_size, spec.n_max, spec.n_temps, failure_signal)
+    return cls(grid_size, spec.n_max, spec.n_temps, failure_signal, **_goal_bits_kwarg(goal_bits))
+
+
+def _goal_bits_kwarg(goal_bits: bool) -> dict:
+    """``goal_bits`` for `SetEncoder` when set; the slots encoder takes none."""
+    return {"goal_bits": True} if goal_bits else {}
 
 
 def encoder_from_config(config: dict) -> Encoder:
     """The encoder an `Encoder.config()` dict (as a checkpoint stores it) describes."""
     cls = ENCODERS[config["name"]]
     if not cls.reads_swap:
-        extra = {"goal_bits": True} if config.get("goal_bits") else {}
         return cls(
-            config["grid_size"], config["slots"], config.get("n_temps", 1), config.get("failure_signal", False), **extra
-        )
+            config["grid_size"], config["slots"], config.get("n_temps", 1), config.get("failure_signal", False),
+            **_goal_bits_kwarg(config.get("goal_bits", False)),
+        )  # fmt: skip
     return build_encoder(
         config["name"], config["grid_size"], config.get("failure_signal", False), config.get("start_cells", False)
     )

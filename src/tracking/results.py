@@ -242,6 +242,10 @@ def robust_section(runs: dict, conditions: dict[str, str]) -> list[str]:
     return lines
 
 
+# Trained on transpositions and 3-cycles: the set network as `experiment=permute` has it, and with its goal bits.
+CYCLES23_RUNS = ("permute-cycles23-seed0", "permute-goalbits-cycles23-seed0")
+
+
 def permute_section(client, runs: dict) -> list[str]:
     seeds = [s for s in SEEDS if f"permute-seed{s}" in runs]
     lines = ["## N cubes (`task=permute`)", ""]
@@ -304,10 +308,6 @@ def permute_section(client, runs: dict) -> list[str]:
             *(f"- `{name}`: `{command(runs[name])}`" for name in variants if name in runs), "",
         ]  # fmt: skip
     return lines
-
-
-# Trained on transpositions and 3-cycles: the set network as `experiment=permute` has it, and with its goal bits.
-CYCLES23_RUNS = ("permute-cycles23-seed0", "permute-goalbits-cycles23-seed0")
 
 
 def arm_section(runs: dict) -> list[str]:
