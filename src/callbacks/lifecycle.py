@@ -3,7 +3,9 @@ one of its peers does."""
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 
 import lightning as L
 
@@ -23,9 +25,9 @@ class EndQuietlyWhenAPeerIsGone(L.Callback):
     and no traceback.
 
     When one ``ddp_spawn`` worker dies, torch terminates the others with SIGTERM; Lightning's handler then
-    broadcasts to the dead one and raises. Landing while the worker is already reporting its own error, that raise
-    escapes torch's reporting and prints a traceback on the user's terminal, though train.py has already named
-    the worker that died. A SIGTERM with every worker alive (a user's, a scheduler's) is Lightning's as before.
+    broadcasts to the dead one and raises. Landing while the worker is already reporting its own error, or while
+    it runs its exit finalizers, that raise prints a traceback on the user's terminal, though train.py has already
+    named the worker that died. A SIGTERM with every worker alive (a user's, a scheduler's) is Lightning's as before.
     Wrapped once the trainer has registered its handlers: from the sanity check or the first epoch on."""
 
     def _wrap_handler(self, trainer) -> None:
@@ -37,7 +39,11 @@ class EndQuietlyWhenAPeerIsGone(L.Callback):
             try:
                 previous(signum, frame)
             except RuntimeError:  # the broadcast found a peer gone: the parent reports which one
-                raise SystemExit(1) from None
+                # Ended here and now: a raise lands wherever the signal did, in torch's error report or in an exit
+                # finalizer, and prints a traceback from there. What SIGTERM's default would do, with exit 1.
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(1)
 
         handler.peer_aware = True
         signal.signal(signal.SIGTERM, handler)
