@@ -11,7 +11,7 @@ from src.data.generator import run_expert_episode
 from src.envs.grid import GridWorld
 from src.models.networks import RecurrentNet, SetRecurrentNet
 from src.policies.expert import ExpertPolicy
-from src.policies.lstm import Planner
+from src.policies.lstm import Planner, SetStep, SingleStep
 from src.task import world
 from src.task.decision import Decision
 from src.task.observation import REPORT_LABELS
@@ -99,6 +99,9 @@ def test_one_step_at_a_time_equals_the_full_sequence(kind):
     if kind.startswith("set"):
         enc = SetEncoder(10, slots=4, failure_signal=True, goal_bits=kind.endswith("goal_bits"))
         net = SetRecurrentNet(enc.token_size, enc.global_size, 10, hidden_size=16, d_model=16, heads=2)
+        for norm in (m for m in net.modules() if isinstance(m, torch.nn.LayerNorm)):  # as a trained one: not 1 and 0
+            torch.nn.init.uniform_(norm.weight, 0.5, 1.5)
+            torch.nn.init.uniform_(norm.bias, -0.3, 0.3)
     else:
         enc = SlotsEncoder(10, slots=4, failure_signal=True)
         net = RecurrentNet(enc.input_size, 10, hidden_size=16, num_actions=world.num_actions(4))
@@ -107,6 +110,13 @@ def test_one_step_at_a_time_equals_the_full_sequence(kind):
     seq = with_reports(ep.obs[None], ep.event[None], ep.action[None])
     with torch.no_grad():
         a, x, y, _ = net(enc.encode(torch.from_numpy(seq.astype(np.int64))))
+    # The NumPy step's scores are the network's, to float32 rounding (its folded LayerNorms included).
+    step = SetStep(net) if kind.startswith("set") else SingleStep(net)
+    state, rows = step.initial_state(), enc.encode(torch.from_numpy(seq.astype(np.int64)))[0].numpy()
+    for t, row in enumerate(rows):
+        (scores, px, py), state = step(row, state)
+        for got, want in ((scores, a), (px, x), (py, y)):
+            assert np.allclose(got, want[0, t].numpy(), atol=1e-5), t
     planner = Planner(net, enc, task=spec)
     planner.reset()
     layout = ObsLayout(4, 1)

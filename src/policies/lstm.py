@@ -135,11 +135,19 @@ class SingleStep:
         return np.split(logits, self.splits), new_state
 
 
-def _layer_norm(x: np.ndarray, w: np.ndarray, b: np.ndarray, eps: np.float32) -> np.ndarray:
+def _normalise(x: np.ndarray, eps: np.float32) -> np.ndarray:
+    """LayerNorm without its affine part (folded into the next linear layer: `_fold_norm`)."""
     inv = np.float32(1.0 / x.shape[-1])
     centred = x - np.add.reduce(x, axis=-1, keepdims=True) * inv
     var = np.add.reduce(centred * centred, axis=-1, keepdims=True) * inv
-    return centred / np.sqrt(var + eps) * w + b
+    return centred / np.sqrt(var + eps)
+
+
+def _fold_norm(norm, weight_t: np.ndarray, bias: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.float32]:
+    """A LayerNorm (weight w, bias b) and the linear layer after it (``x @ W + c``) as one affine map of the normalised
+    input: ``(n * w + b) @ W + c = n @ (w W) + (b W + c)``."""
+    w, b = (t.detach().float().numpy() for t in (norm.weight, norm.bias))
+    return np.ascontiguousarray(w[:, None] * weight_t), (b @ weight_t + bias).astype(np.float32), np.float32(norm.eps)
 
 
 def _log_softmax(x: np.ndarray) -> np.ndarray:
@@ -153,8 +161,9 @@ class SetStep:
     like the network, so that decisions match a full forward pass (tests/test_cubes_planner.py).
 
     A step over a few tokens is dozens of tiny array ops, so their count is its cost: the weights are kept
-    transposed and contiguous (``x @ w``), the attention's heads in one batched matmul, and the reductions as
-    ufunc reductions (``np.mean`` adds a Python layer per call)."""
+    transposed and contiguous (``x @ w``), each LayerNorm's affine part and the attention's scale folded into the
+    linear layer after it, the attention's heads in one batched matmul, the reductions as ufunc reductions
+    (``np.mean`` adds a Python layer per call), and the mask left out when every cube is present."""
 
     def __init__(self, net: SetRecurrentNet):
         self.sizes = (net.token_size, net.global_size, net.d_model, net.grid_size, net.n_temps)
@@ -163,15 +172,18 @@ class SetStep:
         self.layers = []
         for layer in net.encoder.layers:
             attn = layer.self_attn
-            w_in = np.ascontiguousarray(attn.in_proj_weight.detach().float().numpy().T)
+            d, heads = attn.embed_dim, attn.num_heads
+            w_in = attn.in_proj_weight.detach().float().numpy().T.copy()
+            b_in = attn.in_proj_bias.detach().float().numpy().copy()
+            scale = np.float32(1.0 / np.sqrt(d // heads))  # the attention's 1/sqrt(head size), folded into q
+            w_in[:, :d] *= scale
+            b_in[:d] *= scale
             self.layers.append(
                 {
-                    "heads": attn.num_heads,
-                    "norm1": (*_weights(layer.norm1), np.float32(layer.norm1.eps)),
-                    "norm2": (*_weights(layer.norm2), np.float32(layer.norm2.eps)),
-                    "in": (w_in, attn.in_proj_bias.detach().float().numpy()),
+                    "heads": heads,
+                    "in": _fold_norm(layer.norm1, w_in, b_in),
                     "out": _weights_t(attn.out_proj),
-                    "ff1": _weights_t(layer.linear1),
+                    "ff1": _fold_norm(layer.norm2, *_weights_t(layer.linear1)),
                     "ff2": _weights_t(layer.linear2),
                 }
             )
@@ -189,15 +201,16 @@ class SetStep:
         return self.core.initial_state()
 
     @staticmethod
-    def _attend(seq: np.ndarray, mask: np.ndarray, layer: dict) -> np.ndarray:
-        """Multi-head self-attention over ``seq`` [n, d]; ``mask`` [n] is 0 for a token that may be attended to,
-        -inf for one that may not."""
+    def _attend(seq: np.ndarray, mask: np.ndarray | None, layer: dict) -> np.ndarray:
+        """Multi-head self-attention over the pre-norm ``seq`` [n, d]; ``mask`` [n] is 0 for a token that may be
+        attended to, -inf for one that may not (None: every token may)."""
         n, d = seq.shape
         heads = layer["heads"]
-        hd = d // heads
-        w, b = layer["in"]
-        qkv = (seq @ w + b).reshape(n, 3, heads, hd).transpose(1, 2, 0, 3)  # [3, heads, n, hd]
-        scores = qkv[0] @ qkv[1].transpose(0, 2, 1) * np.float32(1.0 / np.sqrt(hd)) + mask
+        w, b, eps = layer["in"]
+        qkv = (_normalise(seq, eps) @ w + b).reshape(n, 3, heads, d // heads).transpose(1, 2, 0, 3)  # [3, heads, n, hd]
+        scores = qkv[0] @ qkv[1].transpose(0, 2, 1)
+        if mask is not None:
+            scores += mask
         scores = np.exp(scores - np.maximum.reduce(scores, axis=-1, keepdims=True))
         scores /= np.add.reduce(scores, axis=-1, keepdims=True)
         wo, bo = layer["out"]
@@ -209,24 +222,31 @@ class SetStep:
         k = (len(x) - global_size) // token_size
         tokens, glob = x[: k * token_size].reshape(k, token_size), x[k * token_size :]
         present, held = tokens[:, -1] > 0.5, tokens[:, -2]
+        every = bool(present.all())  # the usual case: no mask, no zeroed tokens
         seq = np.empty((k + 1, d), dtype=np.float32)
         seq[0] = glob @ self.glob[0] + self.glob[1]
         seq[1:] = tokens @ self.token[0] + self.token[1]
-        mask = np.zeros(k + 1, dtype=np.float32)
-        mask[1:][~present] = -np.inf
+        mask = None
+        if not every:
+            mask = np.zeros(k + 1, dtype=np.float32)
+            mask[1:][~present] = -np.inf
         for layer in self.layers:
-            seq = seq + self._attend(_layer_norm(seq, *layer["norm1"]), mask, layer)
-            hidden = np.maximum(_layer_norm(seq, *layer["norm2"]) @ layer["ff1"][0] + layer["ff1"][1], 0)
+            seq = seq + self._attend(seq, mask, layer)
+            w1, b1, eps = layer["ff1"]
+            hidden = np.maximum(_normalise(seq, eps) @ w1 + b1, 0)
             seq = seq + hidden @ layer["ff2"][0] + layer["ff2"][1]
-        cubes = seq[1:] * present[:, None]
+        cubes = seq[1:] if every else seq[1:] * present[:, None]
         count = np.float32(max(int(present.sum()), 1))
         h, new_state = self.core(np.concatenate([seq[0], held @ cubes, np.add.reduce(cubes, axis=0) / count]), state)
         out, (a, b) = self.heads[0] @ h + self.heads[1], self.head_splits
         kind, query, target = _log_softmax(out[:a]), out[a:b], out[b:]
         scores = (cubes @ self.key[0] + self.key[1]) @ query * self.scale
-        pointer = np.full(k, -np.inf, dtype=np.float32)
-        pointer[present] = _log_softmax(scores[present])
-        ids = np.full(k + 2, -np.inf, dtype=np.float32)
+        if every:
+            pointer = _log_softmax(scores)
+        else:
+            pointer = np.full(k, -np.inf, dtype=np.float32)
+            pointer[present] = _log_softmax(scores[present])
+        ids = np.empty(k + 2, dtype=np.float32)
         picks = kind[0] + pointer
         ids[:2], ids[4:] = picks[:2], picks[2:]
         ids[world.PLACE], ids[world.END] = kind[1], kind[2]
