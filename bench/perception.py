@@ -8,8 +8,10 @@ cells (a cube on its own marker half the time). They are rendered by the percept
 ``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone), with
 ``--distractors N`` boxes in the cubes' colours moved about the table off the board (``distractors``; they stand
 in every other condition's frames too, where the randomiser moves them),
-and with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
-wrong cell). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
+with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
+wrong cell), and with the arm standing over the board in the poses the learned detector's frames use
+(``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a hidden cube must be reported, a
+visible one read). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
 the camera's pose from them in every frame (a frame they do not fit is unread). docs/perception.md reports what this
 prints.
@@ -18,6 +20,7 @@ prints.
 from __future__ import annotations
 
 import argparse
+import collections
 import time
 
 import numpy as np
@@ -37,6 +40,7 @@ def measure(
     camera_pose: int = 500,
     distractors: int = 0,
     distractor_frames: int = 500,
+    arm_in_view: int = 0,
 ) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
@@ -45,15 +49,22 @@ def measure(
     from src.envs.arm.observer import CameraObserver
     from src.envs.arm.perception import FrameRandomizer, Randomization
 
-    scene = build_scene(robot, 10, 0.04, offscreen=True, fiducials=board == "markers", distractors=distractors)
+    scene = build_scene(
+        robot, 10, 0.04, offscreen=True, fiducials=board == "markers", distractors=distractors, seed=seed
+    )
     scene.reset()
     assert P.retract(scene).success
     # The camera observer's own reading of a frame: through the markers' pose (board=markers) or the model's.
     observer = CameraObserver(scene, detector, checkpoint=checkpoint, min_confidence=min_confidence, board=board)
     camera = observer.camera
 
-    def detect(frame):
-        return observer.read_frame(frame, ("A", "B"))
+    def render():
+        """The frame and, for a detector that reads by colour, the robot's own pixels: both renders."""
+        frame = camera.frame()
+        return frame, camera.robot_pixels() if observer.detector.uses_robot_pixels else None
+
+    def detect(frame, robot):
+        return observer.read_frame(frame, ("A", "B"), robot)
 
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
@@ -68,6 +79,7 @@ def measure(
         if count <= 0:
             return
         right = unread = wrong = 0
+        why = collections.Counter()  # what the unread frames said
         render_s = detect_s = 0.0
         for _ in range(count):
             start, a, b = random_layout(rng, scene.grid_size)
@@ -76,9 +88,9 @@ def measure(
             scene.move_cube("B", b)
             prepare(a)
             t0 = time.perf_counter()
-            frame = camera.frame()
+            frame, robot = render()
             t1 = time.perf_counter()
-            found = detect(frame)
+            found = detect(frame, robot)
             detect_s += time.perf_counter() - t1
             render_s += t1 - t0
             # Where the cubes rest now: the arm's moves in `hand_over` can push one.
@@ -90,6 +102,7 @@ def measure(
                     print(f"  {name}: {truth} read as {found.cells}", flush=True)
             else:  # a cube it did name must be right
                 unread += 1
+                why[found.why()] += 1
                 named_wrong = any(c is not None and c != truth[k] for k, c in found.cells.items())
                 wrong += named_wrong
                 if named_wrong and verbose:
@@ -101,6 +114,7 @@ def measure(
             wrong=wrong,
             render_ms=1e3 * render_s / count,
             detect_ms=1e3 * detect_s / count,
+            unread_why=dict(why.most_common(6)),
         )
         print(name, out[name], flush=True)
 
@@ -143,8 +157,74 @@ def measure(
         tally("distractors", distractor_frames, distracted)
     randomizer.restore()
     tally("occluded", occluded, hand_over)
+    if arm_in_view > 0:
+        out["arm_in_view"] = _arm_in_view(scene, render, detect, camera, rng, arm_in_view)
+        print("arm_in_view", out["arm_in_view"], flush=True)
     scene.close()
     return out
+
+
+def _arm_in_view(scene, render, detect, camera, rng, count: int) -> dict:
+    """Frames with the arm standing over the board in one of the poses the learned detector's frames use
+    (`src.envs.arm.frames`), its joints jittered. The truth is the simulator's: a cube is hidden when less than
+    `VISIBLE_MIN` of what the camera sees of it with the arm away is in view (segmentation render). A frame is right
+    when every visible cube is read at its cell and every hidden one is reported, never given a cell; a visible cube
+    reported is an ``unread`` frame (the observer looks again), a cell not the cube's own a ``wrong`` one."""
+    from src.envs.arm.frames import (
+        JOINT_JITTER,
+        arm_poses_over_board,
+        cube_pixels,
+        is_hidden,
+        joint_positions,
+        random_layout,
+        set_joint_positions,
+    )
+
+    labels = ("A", "B")
+    joints = list(scene.robots[0].robot_joints)
+    away = joint_positions(scene, joints)
+    poses = arm_poses_over_board(scene, joints)
+    geoms = {k: {scene.sim.model.geom_name2id(g) for g in scene.cube_object(k).visual_geoms} for k in labels}
+    right = unread = wrong = hidden_cubes = 0
+    why = collections.Counter()  # what the unread frames said
+    render_s = detect_s = 0.0
+    for _ in range(count):
+        set_joint_positions(scene, joints, away)
+        start, a, b = random_layout(rng, scene.grid_size)
+        scene.mark_key_cells(start)
+        scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
+        alone = cube_pixels(scene, camera.width, geoms)
+        pose = poses[int(rng.integers(len(poses)))]
+        set_joint_positions(scene, joints, pose + rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(joints)))
+        seen = cube_pixels(scene, camera.width, geoms)
+        hidden = {k: is_hidden(alone[k], seen[k]) for k in labels}
+        hidden_cubes += sum(hidden.values())
+        t0 = time.perf_counter()
+        frame, robot = render()
+        t1 = time.perf_counter()
+        found = detect(frame, robot)
+        detect_s += time.perf_counter() - t1
+        render_s += t1 - t0
+        truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in labels}
+        given = {k: found.cells.get(k) for k in labels}
+        if any(given[k] is not None and given[k] != truth[k] for k in labels):
+            wrong += 1
+        elif all((given[k] is None) if hidden[k] else (given[k] == truth[k]) for k in labels):
+            right += 1
+        else:
+            unread += 1
+            why[found.why()] += 1
+    set_joint_positions(scene, joints, away)
+    return dict(
+        frames=count,
+        right=right,
+        unread=unread,
+        wrong=wrong,
+        hidden_cubes=hidden_cubes,
+        render_ms=1e3 * render_s / count,
+        detect_ms=1e3 * detect_s / count,
+        unread_why=dict(why.most_common(6)),
+    )
 
 
 def main(argv=None) -> int:
@@ -162,6 +242,7 @@ def main(argv=None) -> int:
     p.add_argument("--camera-pose", type=int, default=500, help="frames with only the camera's pose randomised")
     p.add_argument("--distractors", type=int, default=0, help="boxes in the cubes' colours off the board (0: none)")
     p.add_argument("--distractor-frames", type=int, default=500, help="frames with the distractors moved about")
+    p.add_argument("--arm-in-view", type=int, default=200, help="frames with the arm over the board in a stored pose")
     args = p.parse_args(argv)
     measure(
         args.robot,
@@ -177,6 +258,7 @@ def main(argv=None) -> int:
         args.camera_pose,
         args.distractors,
         args.distractor_frames,
+        args.arm_in_view,
     )
     return 0
 

@@ -76,7 +76,8 @@ def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
             assert found.readable and found.cells == {"A": a, "B": b}, (a, b, found.why(), found.cells)
     finally:
         randomizer.restore()
-    assert fitted_frames >= 6 and max(model_gaps) > 5.0  # the model's calibration no longer fits the knocked camera
+    # Found in the frame upsampled (`MARKER_UPSAMPLE`), the markers fit all ten of these knocks (6 as first built).
+    assert fitted_frames >= 9 and max(model_gaps) > 5.0  # the model's calibration no longer fits the knocked camera
 
 
 def test_a_frame_without_its_markers_is_unreadable_board(marked):

@@ -42,10 +42,14 @@ def test_frame_generator_is_seeded_and_labels_each_cube_cell_or_hidden():
     assert (one["labels"][:, 0] != one["labels"][:, 1]).all()  # two distinct cells
 
     hidden = hidden_label(10)
-    over = render_frames([FrameSpec(arm_p=1.0, lifted_p=0.5, randomized_p=0.5)], 30, [3, 3], workers=1)
+    over = render_frames([FrameSpec(arm_p=1.0, lifted_p=0.5, randomized_p=0.5)], 20, [3, 3], workers=1, chunk=10)
+    # The arm's poses too: reached by its controller in each process, from the same seeded start.
+    pooled = render_frames([FrameSpec(arm_p=1.0, lifted_p=0.5, randomized_p=0.5)], 20, [3, 3], workers=2, chunk=10)
+    for key in ("images", "labels", "arm"):
+        np.testing.assert_array_equal(over[key], pooled[key])
     assert over["arm"].all() and 5 < over["randomized"].sum() < 25
     assert (over["labels"] == hidden).any() and (over["labels"] < hidden).any()
-    assert (over["labels"] == hidden).all(axis=1).sum() < 30
+    assert (over["labels"] == hidden).all(axis=1).sum() < len(over["labels"])
     lifted = np.flatnonzero(over["lifted"] >= 0)
     assert 5 < len(lifted) < 25 and (over["labels"][lifted, over["lifted"][lifted]] == hidden).all()
 
@@ -111,7 +115,7 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     assert run.info.status == "FINISHED"
     assert run.data.params["model/min_confidence"] == "0.9"
     for split in ("val", "nominal", "randomised", "arm"):
-        for key in ("frame_acc", "cube_acc", "wrong", "unread", "loss"):
+        for key in ("frame_acc", "cube_acc", "wrong", "unread", "loss", "ece"):
             assert 0.0 <= run.data.metrics[f"{split}/{key}"] <= (np.inf if key == "loss" else 1.0)
     assert [m.step for m in client.get_metric_history(run.info.run_id, "val/frame_acc")] == [0]
     inputs = {d.dataset.name: d for d in run.inputs.dataset_inputs}

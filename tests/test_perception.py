@@ -68,6 +68,41 @@ def test_an_occluded_cube_is_reported_not_guessed(board):
 
 
 @pytest.mark.renders
+def test_the_robots_own_coloured_parts_are_never_read_as_a_cube(board):
+    """The arm painted in cube A's red and standing over the board, A in full view elsewhere: leaving out the robot's
+    own pixels (its model drawn at its joints), the detector reads A on its cell; reading the frame whole, it does
+    not (the painted arm passes A's band and size)."""
+    from src.envs.arm.frames import arm_poses_over_board, cube_pixels, joint_positions, set_joint_positions
+    from src.envs.arm.scene import CUBE_RGBA
+
+    scene, camera, detect = board
+    model, joints = scene.sim.model, list(scene.robots[0].robot_joints)
+    away, saved = joint_positions(scene, joints), model.geom_rgba[camera.robot_geoms].copy()
+    geoms = {"A": {model.geom_name2id(g) for g in scene.cube_object("A").visual_geoms}}
+    over = arm_poses_over_board(scene, joints, count=1)[0]
+    try:
+        model.geom_rgba[camera.robot_geoms] = CUBE_RGBA["A"]
+        for a in ((1, 1), (1, 8), (8, 1), (8, 8)):  # one of the board's corners is clear of the pose's arm
+            set_joint_positions(scene, joints, away)
+            scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": ((5, 5), (0.0, 0.0), 0.0)})
+            alone = cube_pixels(scene, camera.width, geoms)["A"]
+            set_joint_positions(scene, joints, over)
+            if cube_pixels(scene, camera.width, geoms)["A"] == alone:  # nothing of A hidden
+                break
+        else:
+            pytest.fail("the arm's pose hides a part of A at every corner")
+        frame, robot = camera.frame(), camera.robot_pixels()
+        assert robot.sum() > 4 * detect.face_area  # the painted arm is in view, bigger than a cube
+        assert detect(frame, labels=["A"], robot=robot).cells == {"A": a}
+        whole = detect(frame, labels=["A"])
+        assert whole.cells.get("A") != a, whole.cells
+    finally:
+        model.geom_rgba[camera.robot_geoms] = saved
+        set_joint_positions(scene, joints, away)
+    assert detect(camera.frame()).cells["A"] == a
+
+
+@pytest.mark.renders
 def test_a_camera_observed_episode_retracts_to_read_the_board_and_swaps(tmp_path):
     """env.observer=camera: the expert's swap on the Panda with an injected slip. Every observation the planner
     gets is read from a frame and equals the state's; the arm, over the board after each primitive, retracts to

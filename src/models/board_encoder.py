@@ -14,6 +14,7 @@ import lightning as L
 import torch
 from torch import nn
 from torch.nn import functional as F
+from torchmetrics.classification import MulticlassCalibrationError
 
 CUBES = ("A", "B")
 # Why `read_cells` gives a cube no cell.
@@ -88,7 +89,8 @@ def frame_outcomes(cells: torch.Tensor, labels: torch.Tensor, hidden: int) -> di
 class BoardEncoderModule(L.LightningModule):
     """Cross-entropy over each cube's classes. Logs per epoch train/loss, and for val and each test split loss,
     cube_acc (classes right, per cube) and frame_acc (`frame_outcomes`' right), with wrong and unread rates at
-    ``min_confidence``. The checkpoint's hyper-parameters hold ``net_config``, what the detector rebuilds it from.
+    ``min_confidence``, and ece: the expected calibration error of each cube's best class (10 equal bins of
+    confidence), how far its probability is from how often it is right. The checkpoint's hyper-parameters hold ``net_config``, what the detector rebuilds it from.
     """
 
     def __init__(
@@ -105,6 +107,10 @@ class BoardEncoderModule(L.LightningModule):
         self.optimizer_factory = optimizer
         self.min_confidence = float(min_confidence)
         self.test_splits = tuple(test_splits)
+        classes = hidden_class(net.grid_size) + 1
+        self.calibration = nn.ModuleDict(
+            {split: MulticlassCalibrationError(classes, n_bins=10) for split in ("val", *self.test_splits)}
+        )
 
     def forward(self, images):
         return self.net(images)
@@ -134,6 +140,9 @@ class BoardEncoderModule(L.LightningModule):
         }
         for key, value in values.items():
             self.log(f"{prefix}/{key}", value, on_step=False, on_epoch=True, batch_size=n, **log_kwargs)
+        calibration = self.calibration[prefix]
+        calibration.update(logits.flatten(0, 1).softmax(-1), labels.flatten())
+        self.log(f"{prefix}/ece", calibration, on_step=False, on_epoch=True, **log_kwargs)
 
     def validation_step(self, batch, batch_idx):
         self._evaluate(batch, "val")

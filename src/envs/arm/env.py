@@ -43,9 +43,11 @@ def build_scene(
     task: TaskSpec | None = None,
     fiducials: bool = False,
     distractors: int = 0,
+    seed: int | None = None,
 ) -> SwapCubes:
     """The robosuite ``SwapCubes`` scene; a robot robosuite does not know, or a grid off the table or out of
-    the arm's reach, raises `EnvConfigError` before anything is simulated."""
+    the arm's reach, raises `EnvConfigError` before anything is simulated. ``seed`` fixes its resets (robosuite's
+    joint noise included), for a scene whose arm must start where it did in another process."""
     import robosuite  # SwapCubes is registered with robosuite.make by being defined (imported above)
 
     if robot not in robosuite.ALL_ROBOTS:
@@ -66,6 +68,8 @@ def build_scene(
         kwargs["fiducials"] = True
     if distractors:
         kwargs["distractors"] = distractors
+    if seed is not None:
+        kwargs["seed"] = seed
     if task is not None and not task.is_swap:
         kwargs["task"] = task.settings()
     if render_device is not None:  # the GPU that renders offscreen frames (EGL); robosuite's own choice otherwise

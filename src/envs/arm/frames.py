@@ -26,6 +26,10 @@ CHUNK = 100  # frames per seeded chunk
 ARM_POSES = 16  # arm poses over the board, reached once per process (the same in every process)
 ARM_POSE_SEED = 7
 JOINT_JITTER = 0.05  # rad, added to a stored pose's joints in each frame
+# Part of the frames' settings (and so of their cache key): raised whenever the same settings and seed come to
+# render other frames. 2: the arm starts from a seeded reset in every process (it started from robosuite's unseeded
+# joint noise, so the arm's poses differed between processes).
+FRAMES_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,52 @@ def random_layout(rng: np.random.Generator, n: int):
     return start, a, b
 
 
+def joint_positions(scene, joints) -> np.ndarray:
+    return np.array([scene.sim.data.get_joint_qpos(j) for j in joints], dtype=float)
+
+
+def set_joint_positions(scene, joints, q: np.ndarray) -> None:
+    """Put the arm's ``joints`` at ``q`` (no physics step: the cubes stay where they are)."""
+    for j, v in zip(joints, q, strict=True):
+        scene.sim.data.set_joint_qpos(j, v)
+    scene.sim.forward()
+
+
+def arm_poses_over_board(scene, joints, count: int = ARM_POSES, seed: int = ARM_POSE_SEED) -> list[np.ndarray]:
+    """Joint positions of the hand over random cells, between 3 and 20 cm above the cubes' tops, reached by the arm's
+    controller from where it stands (poses it could not reach are skipped). The arm is left at the last pose."""
+    from src.envs.arm.motion import Abort, Driver
+
+    rng = np.random.default_rng(seed)
+    n, top = scene.grid_size, scene.table_top_z + 2 * scene.cube_half_size
+    poses = []
+    for _ in range(count):
+        cell = (int(rng.integers(n)), int(rng.integers(n)))
+        target = np.r_[scene.cell_to_world(cell)[:2] + rng.uniform(-0.02, 0.02, 2), top + rng.uniform(0.03, 0.2)]
+        drv = Driver(scene, 300)
+        try:
+            drv.move(target, drv.sp_rot, tol="transit", name="pose")
+        except Abort:
+            pass
+        if scene.world_to_cell(drv.eef_pos) is not None:  # over the board
+            poses.append(joint_positions(scene, joints))
+    return poses
+
+
+def cube_pixels(scene, size: int, cube_geoms: dict[str, set[int]]) -> dict[str, int]:
+    """Pixels of each cube (its visual geoms' ids) in the perception camera's segmentation render."""
+    from src.envs.arm.scene import PERCEPTION_CAMERA
+
+    seg = scene.sim.render(width=size, height=size, camera_name=PERCEPTION_CAMERA, segmentation=True)
+    geoms = seg[..., 1][seg[..., 0] == 5]  # mjOBJ_GEOM
+    return {label: int(np.isin(geoms, list(ids)).sum()) for label, ids in cube_geoms.items()}
+
+
+def is_hidden(alone: int, seen: int) -> bool:
+    """A cube the camera cannot read: nothing of it in view with the arm away, or less than `VISIBLE_MIN` of that."""
+    return alone == 0 or seen < VISIBLE_MIN * alone
+
+
 def scene_key(spec: FrameSpec) -> tuple:
     """What a `FrameRenderer`'s scene depends on; the rest of a spec is how its frames vary."""
     return spec.robot, spec.grid_size, spec.cell_size, spec.render_size
@@ -83,7 +133,9 @@ class FrameRenderer:
         from src.envs.arm.env import build_scene
         from src.envs.arm.perception import BoardCamera, FrameRandomizer
 
-        self.scene = build_scene(spec.robot, spec.grid_size, spec.cell_size, offscreen=True)
+        # Seeded: the arm's start (robosuite's joint noise at reset), and so its poses over the board, are the same in
+        # every process.
+        self.scene = build_scene(spec.robot, spec.grid_size, spec.cell_size, offscreen=True, seed=ARM_POSE_SEED)
         self.scene.reset()
         P.retract(self.scene)
         self.camera = BoardCamera(self.scene, spec.render_size, spec.render_size)
@@ -113,44 +165,14 @@ class FrameRenderer:
     def close(self) -> None:
         self.scene.close()
 
-    def _joint_positions(self) -> np.ndarray:
-        return np.array([self.scene.sim.data.get_joint_qpos(j) for j in self.joints], dtype=float)
-
-    def _set_joints(self, q: np.ndarray) -> None:
-        for j, v in zip(self.joints, q, strict=True):
-            self.scene.sim.data.set_joint_qpos(j, v)
-        self.scene.sim.forward()
-
     def _arm_poses(self) -> list[np.ndarray]:
-        """Joint positions of the hand over random cells, between 3 and 20 cm above the cubes' tops, reached by
-        the arm's controller from the retracted pose (poses it could not reach are skipped); the scene is left as
-        each frame starts it."""
-        from src.envs.arm.motion import Abort, Driver
-
-        scene, rng = self.scene, np.random.default_rng(ARM_POSE_SEED)
-        n, top = scene.grid_size, scene.table_top_z + 2 * scene.cube_half_size
-        poses = []
-        for _ in range(ARM_POSES):
-            cell = (int(rng.integers(n)), int(rng.integers(n)))
-            target = np.r_[scene.cell_to_world(cell)[:2] + rng.uniform(-0.02, 0.02, 2), top + rng.uniform(0.03, 0.2)]
-            drv = Driver(scene, 300)
-            try:
-                drv.move(target, drv.sp_rot, tol="transit", name="pose")
-            except Abort:
-                pass
-            if scene.world_to_cell(drv.eef_pos) is not None:  # over the board
-                poses.append(self._joint_positions())
+        self._restore()  # from the state every frame starts from, whatever the last frame left
+        poses = arm_poses_over_board(self.scene, self.joints)
         self._restore()
         return poses
 
     def _seen(self) -> dict[str, int]:
-        """Pixels of each cube in the camera's segmentation render."""
-        from src.envs.arm.scene import PERCEPTION_CAMERA
-
-        size = self.camera.width
-        seg = self.scene.sim.render(width=size, height=size, camera_name=PERCEPTION_CAMERA, segmentation=True)
-        geoms = seg[..., 1][seg[..., 0] == 5]  # mjOBJ_GEOM
-        return {label: int(np.isin(geoms, list(ids)).sum()) for label, ids in self.cube_geoms.items()}
+        return cube_pixels(self.scene, self.camera.width, self.cube_geoms)
 
     @staticmethod
     def _placement(spec: FrameSpec, cell, rng: np.random.Generator) -> tuple:
@@ -191,13 +213,13 @@ class FrameRenderer:
             jitter = rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(self.joints))
             if arm[i]:  # the arm is away (`_restore`): what the camera sees of each cube without it
                 alone = self._seen()
-                self._set_joints(pose + jitter)
+                set_joint_positions(scene, self.joints, pose + jitter)
                 seen = self._seen()
             frame = self.camera.frame()
             images[i] = cv2.resize(frame, (s.size, s.size), interpolation=cv2.INTER_AREA)
             for k, label in enumerate(("A", "B")):
                 cell = scene.world_to_cell(scene.cube_pose(label).pos)
-                hidden = arm[i] and (alone[label] == 0 or seen[label] < VISIBLE_MIN * alone[label])
+                hidden = arm[i] and is_hidden(alone[label], seen[label])
                 labels[i, k] = hidden_label(s.grid_size) if hidden or cell is None else cell[0] * s.grid_size + cell[1]
         self.randomizer.restore()
         return {
@@ -276,7 +298,7 @@ class FrameSource:
     def settings(self) -> dict:
         settings = self.spec.settings()
         settings.pop("robot")
-        return {"robots": self.robots, **settings}
+        return {"robots": self.robots, **settings, "version": FRAMES_VERSION}
 
     def __call__(self, n: int, seed, **mix) -> dict[str, np.ndarray]:
         from dataclasses import replace

@@ -42,6 +42,8 @@ class LearnedDetector:
     `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`). It takes the camera's
     ``calibration`` as every detector does (`build_detector`), and does not use it: it learned the camera."""
 
+    uses_robot_pixels = False  # it reads the whole frame, and was trained with the arm in view
+
     def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str, min_confidence: float):
         from src.policies.checkpoint import CheckpointError, resolve_checkpoint
 
@@ -57,7 +59,7 @@ class LearnedDetector:
             )
         self.scene, self.min_confidence = scene, float(min_confidence)
 
-    def __call__(self, frame: np.ndarray, labels=LABELS) -> Detection:
+    def __call__(self, frame: np.ndarray, labels=LABELS, robot: np.ndarray | None = None) -> Detection:
         import cv2
         import torch
 

@@ -152,15 +152,19 @@ class CameraObserver:
             self._last.update(det.cells)
         return CameraReading(dict(self._last) if det.readable else {}, full, held, det)
 
-    def read_frame(self, frame: np.ndarray, labels) -> Detection:
-        """The cubes ``labels`` in ``frame``: through the pose its markers give (board=markers; a frame whose markers
-        cannot be fitted is ``unreadable:board``, no cube read) or through the model's calibration."""
+    def read_frame(self, frame: np.ndarray, labels, robot: np.ndarray | None = None) -> Detection:
+        """The cubes ``labels`` in ``frame``, the scene's current frame: through the pose its markers give
+        (board=markers; a frame whose markers cannot be fitted is ``unreadable:board``, no cube read) or through the
+        model's calibration, the robot's own body (``robot``: `BoardCamera.robot_pixels`, drawn here if not given)
+        left out for a detector that reads by colour."""
         if self.fit is not None:
             calibration = self.fit(frame)
             if calibration is None:
                 return Detection(problems={BOARD: UNREADABLE})
             self.detector.calibrate(calibration)
-        return self.detector(frame, labels=labels)
+        if robot is None and self.detector.uses_robot_pixels:
+            robot = self.camera.robot_pixels()
+        return self.detector(frame, labels=labels, robot=robot)
 
     def observation(self, reading: CameraReading) -> dict:
         """The planner's observation dict from a readable ``reading``."""

@@ -74,6 +74,10 @@ FIT_MARKER_PAIRS = ((0, 1), (2, 3))
 # cells), the camera has not moved and the model's pose, exact where the fit is good to a pixel, is read through.
 FIT_SAME_PX = 1.5
 FIT_SAME_PX_FEW = 4.0
+# A marker's modules are about 2 pixels wide in the camera's 192 x 192 frame: too few for the detector under a dim
+# light or a slant. Found in the frame upsampled this many times (cubic), where they are 4 or more, and mapped back.
+# (400 randomised frames: all four markers found in 311 as it stands, in 377 upsampled; docs/perception.md.)
+MARKER_UPSAMPLE = 2
 
 
 class MarkerFit:
@@ -101,6 +105,8 @@ class MarkerFit:
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, FIDUCIAL_DICTIONARY))
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.minDistanceToBorder = 1  # a marker near the frame's edge, where a knock of the camera takes it
+        params.polygonalApproxAccuracyRate = 0.05  # a small marker's outline is a rough quadrilateral
         self.detector = cv2.aruco.ArucoDetector(dictionary, params)
         f, w, h = nominal.focal, nominal.width, nominal.height
         # OpenCV puts a pixel's centre at whole coordinates, `Calibration` at half ones: its centre is half a pixel up.
@@ -118,9 +124,11 @@ class MarkerFit:
         import cv2
 
         gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
-        found, ids, _ = self.detector.detectMarkers(gray)
+        k = MARKER_UPSAMPLE
+        found, ids, _ = self.detector.detectMarkers(cv2.resize(gray, None, fx=k, fy=k, interpolation=cv2.INTER_CUBIC))
         seen = {} if ids is None else {int(i): c.reshape(4, 2) for c, i in zip(found, ids.ravel(), strict=True)}
-        seen = {m: c.astype(float) for m, c in seen.items() if m in self.corners}
+        # Back to the frame's pixels: the upsampled image's pixel u' samples the frame at (u' + 0.5) / k - 0.5.
+        seen = {m: (c.astype(float) + 0.5) / k - 0.5 for m, c in seen.items() if m in self.corners}
         self.last_markers, self.last_error_px, self.last_gap_px = sorted(seen), None, None
         if not seen:
             return None
@@ -157,6 +165,11 @@ class MarkerFit:
         return float(np.linalg.norm(a.project(self.cells) - b.project(self.cells), axis=1).max())
 
 
+# The robot's own body in a frame is widened by this many pixels before the colour detector leaves it out: the
+# blended edges of its coloured parts, and the calibration's error where the camera was knocked.
+ROBOT_MARGIN_PX = 1
+
+
 class BoardCamera:
     """The perception camera's frames (upright RGB, uint8) and the calibration taken when it was built.
 
@@ -168,10 +181,31 @@ class BoardCamera:
         self.scene, self.camera, self.width, self.height = scene, camera, int(width), int(height)
         scene.sim.forward()
         self.calibration = Calibration.of_camera(scene.sim, camera, self.width, self.height)
+        model = scene.sim.model
+        root = model.body_rootid[model.body_name2id(scene.robots[0].robot_model.root_body)]
+        # The robot's geoms (arm, gripper, mount) and sites (the gripper's drawn grip site): those of the bodies under
+        # its root body.
+        self.robot_geoms = np.flatnonzero(model.body_rootid[model.geom_bodyid] == root)
+        self.robot_sites = np.flatnonzero(model.body_rootid[model.site_bodyid] == root)
 
     def frame(self) -> np.ndarray:
         # MuJoCo's offscreen buffer is bottom-up.
         return self.scene.sim.render(width=self.width, height=self.height, camera_name=self.camera)[::-1].copy()
+
+    def robot_pixels(self) -> np.ndarray:
+        """Where the robot's own body is in the frame (bool, upright), widened by `ROBOT_MARGIN_PX`: its model drawn
+        at its current joints, as a real robot draws its URDF at its encoders' readings to filter itself out of what
+        its camera sees. It knows nothing of the cubes."""
+        import cv2
+        import mujoco
+
+        seg = self.scene.sim.render(width=self.width, height=self.height, camera_name=self.camera, segmentation=True)
+        seg = seg[::-1]
+        kind, index = seg[..., 0], seg[..., 1]
+        body = (kind == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(index, self.robot_geoms)
+        body |= (kind == mujoco.mjtObj.mjOBJ_SITE) & np.isin(index, self.robot_sites)
+        kernel = np.ones((2 * ROBOT_MARGIN_PX + 1,) * 2, np.uint8)
+        return cv2.dilate(body.astype(np.uint8), kernel) > 0
 
 
 @dataclass
@@ -207,8 +241,12 @@ class ColorDetector:
     calibration, at the height of the cube's middle (the camera sees its top and the face turned towards it).
 
     A cube needs one blob of at least ``min_area`` of the area its top face covers in the image: a smaller one is
-    partly hidden (`OCCLUDED`); two such blobs are `AMBIGUOUS`.
+    partly hidden (`OCCLUDED`); two such blobs are `AMBIGUOUS`. Pixels of the robot's own body (``robot``,
+    `BoardCamera.robot_pixels`) are never a cube's: a coloured part of the arm is not taken for one, and a cube the
+    arm half covers is partly hidden.
     """
+
+    uses_robot_pixels = True
 
     def __init__(self, scene: SwapCubes, calibration: Calibration, min_area: float = 0.6):
         self.scene, self.min_area_share = scene, min_area
@@ -236,21 +274,24 @@ class ColorDetector:
         self.face_area = float(cv2.contourArea(face.astype(np.float32)))
         self.min_area = self.min_area_share * self.face_area
 
-    def mask(self, frame: np.ndarray, label: str) -> np.ndarray:
+    def mask(self, frame: np.ndarray, label: str, robot: np.ndarray | None = None) -> np.ndarray:
         import cv2
 
         hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
         out = np.zeros(hsv.shape[:2], np.uint8)
         for lo, hi in HSV_BANDS[label]:
             out |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8))
-        return out & self.roi
+        out &= self.roi
+        if robot is not None:
+            out[robot] = 0
+        return out
 
-    def __call__(self, frame: np.ndarray, labels=LABELS) -> Detection:
+    def __call__(self, frame: np.ndarray, labels=LABELS, robot: np.ndarray | None = None) -> Detection:
         import cv2
 
         det = Detection()
         for label in labels:
-            n, _, stats, centroids = cv2.connectedComponentsWithStats(self.mask(frame, label), connectivity=8)
+            n, _, stats, centroids = cv2.connectedComponentsWithStats(self.mask(frame, label, robot), connectivity=8)
             areas = stats[1:, cv2.CC_STAT_AREA]
             big = [i + 1 for i in np.flatnonzero(areas >= self.min_area)]
             if len(big) > 1:
