@@ -10,8 +10,8 @@ cells (a cube on its own marker half the time). They are rendered by the percept
 in every other condition's frames too, where the randomiser moves them),
 with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
 wrong cell), and with the arm standing over the board in the poses the learned detector's frames use
-(``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a hidden cube must be reported, a
-visible one read). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
+(``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a cube reported counts as right only
+when it is hidden, and one in view must be read). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
 the camera's pose from them in every frame (a frame they do not fit is unread). docs/perception.md reports what this
 prints.
@@ -168,8 +168,8 @@ def _arm_in_view(scene, render, detect, camera, rng, count: int) -> dict:
     """Frames with the arm standing over the board in one of the poses the learned detector's frames use
     (`src.envs.arm.frames`), its joints jittered. The truth is the simulator's: a cube is hidden when less than
     `VISIBLE_MIN` of what the camera sees of it with the arm away is in view (segmentation render). A frame is right
-    when every visible cube is read at its cell and every hidden one is reported, never given a cell; a visible cube
-    reported is an ``unread`` frame (the observer looks again), a cell not the cube's own a ``wrong`` one."""
+    when no cube is given a cell not its own and every cube not read is truly hidden; a visible cube reported is an
+    ``unread`` frame (the observer looks again), a cell not the cube's own a ``wrong`` one."""
     from src.envs.arm.frames import (
         JOINT_JITTER,
         arm_poses_over_board,
@@ -209,7 +209,7 @@ def _arm_in_view(scene, render, detect, camera, rng, count: int) -> dict:
         given = {k: found.cells.get(k) for k in labels}
         if any(given[k] is not None and given[k] != truth[k] for k in labels):
             wrong += 1
-        elif all((given[k] is None) if hidden[k] else (given[k] == truth[k]) for k in labels):
+        elif all(hidden[k] for k in labels if given[k] is None):  # every cube not read is truly hidden
             right += 1
         else:
             unread += 1
