@@ -58,13 +58,15 @@ def measure(
     observer = CameraObserver(scene, detector, checkpoint=checkpoint, min_confidence=min_confidence, board=board)
     camera = observer.camera
 
-    def render():
-        """The frame and, for a detector that reads by colour, the robot's own pixels: both renders."""
+    def look():
+        """The scene as it is, read: (the detection, seconds rendering, seconds detecting). The renders are the
+        frame and, for a detector that reads by colour, the robot's own pixels."""
+        t0 = time.perf_counter()
         frame = camera.frame()
-        return frame, camera.robot_pixels() if observer.detector.uses_robot_pixels else None
-
-    def detect(frame, robot):
-        return observer.read_frame(frame, ("A", "B"), robot)
+        robot = camera.robot_pixels() if observer.detector.uses_robot_pixels else None
+        t1 = time.perf_counter()
+        found = observer.read_frame(frame, ("A", "B"), robot)
+        return found, t1 - t0, time.perf_counter() - t1
 
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
@@ -87,12 +89,8 @@ def measure(
             scene.move_cube("A", a)
             scene.move_cube("B", b)
             prepare(a)
-            t0 = time.perf_counter()
-            frame, robot = render()
-            t1 = time.perf_counter()
-            found = detect(frame, robot)
-            detect_s += time.perf_counter() - t1
-            render_s += t1 - t0
+            found, rendering, detecting = look()
+            render_s, detect_s = render_s + rendering, detect_s + detecting
             # Where the cubes rest now: the arm's moves in `hand_over` can push one.
             truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in ("A", "B")}
             if found.readable:
@@ -107,15 +105,7 @@ def measure(
                 wrong += named_wrong
                 if named_wrong and verbose:
                     print(f"  {name}: {truth} read as {found.cells}, {found.why()}", flush=True)
-        out[name] = dict(
-            frames=count,
-            right=right,
-            unread=unread,
-            wrong=wrong,
-            render_ms=1e3 * render_s / count,
-            detect_ms=1e3 * detect_s / count,
-            unread_why=dict(why.most_common(6)),
-        )
+        out[name] = _summary(count, right, unread, wrong, render_s, detect_s, why)
         print(name, out[name], flush=True)
 
     def retracted(_):
@@ -158,13 +148,13 @@ def measure(
     randomizer.restore()
     tally("occluded", occluded, hand_over)
     if arm_in_view > 0:
-        out["arm_in_view"] = _arm_in_view(scene, render, detect, camera, rng, arm_in_view)
+        out["arm_in_view"] = _arm_in_view(scene, look, camera, rng, arm_in_view)
         print("arm_in_view", out["arm_in_view"], flush=True)
     scene.close()
     return out
 
 
-def _arm_in_view(scene, render, detect, camera, rng, count: int) -> dict:
+def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
     """Frames with the arm standing over the board in one of the poses the learned detector's frames use
     (`src.envs.arm.frames`), its joints jittered. The truth is the simulator's: a cube is hidden when less than
     `VISIBLE_MIN` of what the camera sees of it with the arm away is in view (segmentation render). A frame is right
@@ -199,12 +189,8 @@ def _arm_in_view(scene, render, detect, camera, rng, count: int) -> dict:
         seen = cube_pixels(scene, camera.width, geoms)
         hidden = {k: is_hidden(alone[k], seen[k]) for k in labels}
         hidden_cubes += sum(hidden.values())
-        t0 = time.perf_counter()
-        frame, robot = render()
-        t1 = time.perf_counter()
-        found = detect(frame, robot)
-        detect_s += time.perf_counter() - t1
-        render_s += t1 - t0
+        found, rendering, detecting = look()
+        render_s, detect_s = render_s + rendering, detect_s + detecting
         truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in labels}
         given = {k: found.cells.get(k) for k in labels}
         if any(given[k] is not None and given[k] != truth[k] for k in labels):
@@ -215,12 +201,17 @@ def _arm_in_view(scene, render, detect, camera, rng, count: int) -> dict:
             unread += 1
             why[found.why()] += 1
     set_joint_positions(scene, joints, away)
+    return _summary(count, right, unread, wrong, render_s, detect_s, why, hidden_cubes=hidden_cubes)
+
+
+def _summary(count, right, unread, wrong, render_s, detect_s, why, **extra) -> dict:
+    """One condition's counts, its mean render and detection milliseconds, and what its unread frames said."""
     return dict(
         frames=count,
         right=right,
         unread=unread,
         wrong=wrong,
-        hidden_cubes=hidden_cubes,
+        **extra,
         render_ms=1e3 * render_s / count,
         detect_ms=1e3 * detect_s / count,
         unread_why=dict(why.most_common(6)),
