@@ -163,7 +163,6 @@ def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
     from src.envs.arm.frames import (
         JOINT_JITTER,
         arm_poses_over_board,
-        cube_pixels,
         is_hidden,
         joint_positions,
         random_layout,
@@ -174,7 +173,6 @@ def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
     joints = list(scene.robots[0].robot_joints)
     away = joint_positions(scene, joints)
     poses = arm_poses_over_board(scene, joints)
-    geoms = {k: {scene.sim.model.geom_name2id(g) for g in scene.cube_object(k).visual_geoms} for k in labels}
     right = unread = wrong = hidden_cubes = 0
     why = collections.Counter()  # what the unread frames said
     render_s = detect_s = 0.0
@@ -183,10 +181,10 @@ def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
         start, a, b = random_layout(rng, scene.grid_size)
         scene.mark_key_cells(start)
         scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
-        alone = cube_pixels(scene, camera.width, geoms)
+        alone = camera.cube_pixels(labels)
         pose = poses[int(rng.integers(len(poses)))]
         set_joint_positions(scene, joints, pose + rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(joints)))
-        seen = cube_pixels(scene, camera.width, geoms)
+        seen = camera.cube_pixels(labels)
         hidden = {k: is_hidden(alone[k], seen[k]) for k in labels}
         hidden_cubes += sum(hidden.values())
         found, rendering, detecting = look()

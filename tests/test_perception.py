@@ -72,22 +72,21 @@ def test_the_robots_own_coloured_parts_are_never_read_as_a_cube(board):
     """The arm painted in cube A's red and standing over the board, A in full view elsewhere: leaving out the robot's
     own pixels (its model drawn at its joints), the detector reads A on its cell; reading the frame whole, it does
     not (the painted arm passes A's band and size)."""
-    from src.envs.arm.frames import arm_poses_over_board, cube_pixels, joint_positions, set_joint_positions
+    from src.envs.arm.frames import arm_poses_over_board, joint_positions, set_joint_positions
     from src.envs.arm.scene import CUBE_RGBA
 
     scene, camera, detect = board
     model, joints = scene.sim.model, list(scene.robots[0].robot_joints)
     away, saved = joint_positions(scene, joints), model.geom_rgba[camera.robot_geoms].copy()
-    geoms = {"A": {model.geom_name2id(g) for g in scene.cube_object("A").visual_geoms}}
     over = arm_poses_over_board(scene, joints, count=1)[0]
     try:
         model.geom_rgba[camera.robot_geoms] = CUBE_RGBA["A"]
         for a in ((1, 1), (1, 8), (8, 1), (8, 8)):  # one of the board's corners is clear of the pose's arm
             set_joint_positions(scene, joints, away)
             scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": ((5, 5), (0.0, 0.0), 0.0)})
-            alone = cube_pixels(scene, camera.width, geoms)["A"]
+            alone = camera.cube_pixels(["A"])["A"]
             set_joint_positions(scene, joints, over)
-            if cube_pixels(scene, camera.width, geoms)["A"] == alone:  # nothing of A hidden
+            if camera.cube_pixels(["A"])["A"] == alone:  # nothing of A hidden
                 break
         else:
             pytest.fail("the arm's pose hides a part of A at every corner")

@@ -90,7 +90,8 @@ class BoardEncoderModule(L.LightningModule):
     """Cross-entropy over each cube's classes. Logs per epoch train/loss, and for val and each test split loss,
     cube_acc (classes right, per cube) and frame_acc (`frame_outcomes`' right), with wrong and unread rates at
     ``min_confidence``, and ece: the expected calibration error of each cube's best class (10 equal bins of
-    confidence), how far its probability is from how often it is right. The checkpoint's hyper-parameters hold ``net_config``, what the detector rebuilds it from.
+    confidence), how far its probability is from how often it is right. The checkpoint's hyper-parameters hold
+    ``net_config``, what the detector rebuilds it from.
     """
 
     def __init__(

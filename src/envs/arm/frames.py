@@ -101,15 +101,6 @@ def arm_poses_over_board(scene, joints, count: int = ARM_POSES, seed: int = ARM_
     return poses
 
 
-def cube_pixels(scene, size: int, cube_geoms: dict[str, set[int]]) -> dict[str, int]:
-    """Pixels of each cube (its visual geoms' ids) in the perception camera's segmentation render."""
-    from src.envs.arm.scene import PERCEPTION_CAMERA
-
-    seg = scene.sim.render(width=size, height=size, camera_name=PERCEPTION_CAMERA, segmentation=True)
-    geoms = seg[..., 1][seg[..., 0] == 5]  # mjOBJ_GEOM
-    return {label: int(np.isin(geoms, list(ids)).sum()) for label, ids in cube_geoms.items()}
-
-
 def is_hidden(alone: int, seen: int) -> bool:
     """A cube the camera cannot read: nothing of it in view with the arm away, or less than `VISIBLE_MIN` of that."""
     return alone == 0 or seen < VISIBLE_MIN * alone
@@ -143,10 +134,6 @@ class FrameRenderer:
         self.joints = list(self.scene.robots[0].robot_joints)
         # Every frame starts from this state, so that a frame does not depend on what the scene rendered before.
         self.rest = np.array(self.scene.sim.data.qpos), np.array(self.scene.sim.data.qvel)
-        self.cube_geoms = {
-            label: {self.scene.sim.model.geom_name2id(g) for g in obj.visual_geoms}
-            for label, obj in (("A", self.scene.cube_a), ("B", self.scene.cube_b))
-        }
         self.key = scene_key(spec)
         self._poses: list[np.ndarray] | None = None  # recorded when a spec first asks for the arm in view
 
@@ -172,7 +159,7 @@ class FrameRenderer:
         return poses
 
     def _seen(self) -> dict[str, int]:
-        return cube_pixels(self.scene, self.camera.width, self.cube_geoms)
+        return self.camera.cube_pixels(("A", "B"))
 
     @staticmethod
     def _placement(spec: FrameSpec, cell, rng: np.random.Generator) -> tuple:

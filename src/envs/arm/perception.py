@@ -187,10 +187,27 @@ class BoardCamera:
         # its root body.
         self.robot_geoms = np.flatnonzero(model.body_rootid[model.geom_bodyid] == root)
         self.robot_sites = np.flatnonzero(model.body_rootid[model.site_bodyid] == root)
+        self.cube_geoms = {
+            label: [model.geom_name2id(g) for g in scene.cube_object(label).visual_geoms] for label in scene.cube_labels
+        }
 
     def frame(self) -> np.ndarray:
         # MuJoCo's offscreen buffer is bottom-up.
         return self.scene.sim.render(width=self.width, height=self.height, camera_name=self.camera)[::-1].copy()
+
+    def segmentation(self) -> tuple[np.ndarray, np.ndarray]:
+        """What each pixel of the frame shows (upright): its MuJoCo object type, and that object's id."""
+        seg = self.scene.sim.render(width=self.width, height=self.height, camera_name=self.camera, segmentation=True)
+        return seg[::-1, :, 0], seg[::-1, :, 1]
+
+    def cube_pixels(self, labels) -> dict[str, int]:
+        """How many pixels of the frame show each of the cubes ``labels`` (their visual geoms): the simulator's truth of
+        what is in view, for labelling and scoring frames, never for reading them."""
+        import mujoco
+
+        kind, index = self.segmentation()
+        geoms = index[kind == mujoco.mjtObj.mjOBJ_GEOM]
+        return {label: int(np.isin(geoms, self.cube_geoms[label]).sum()) for label in labels}
 
     def robot_pixels(self) -> np.ndarray:
         """Where the robot's own body is in the frame (bool, upright), widened by `ROBOT_MARGIN_PX`: its model drawn
@@ -199,9 +216,7 @@ class BoardCamera:
         import cv2
         import mujoco
 
-        seg = self.scene.sim.render(width=self.width, height=self.height, camera_name=self.camera, segmentation=True)
-        seg = seg[::-1]
-        kind, index = seg[..., 0], seg[..., 1]
+        kind, index = self.segmentation()
         body = (kind == mujoco.mjtObj.mjOBJ_GEOM) & np.isin(index, self.robot_geoms)
         body |= (kind == mujoco.mjtObj.mjOBJ_SITE) & np.isin(index, self.robot_sites)
         kernel = np.ones((2 * ROBOT_MARGIN_PX + 1,) * 2, np.uint8)
@@ -279,7 +294,12 @@ class ColorDetector:
     def mask(self, frame: np.ndarray, label: str, robot: np.ndarray | None = None) -> np.ndarray:
         import cv2
 
-        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+        return self._band(cv2.cvtColor(frame, cv2.COLOR_RGB2HSV), label, robot)
+
+    def _band(self, hsv: np.ndarray, label: str, robot: np.ndarray | None) -> np.ndarray:
+        """The pixels of ``hsv`` in ``label``'s colour band, inside the board's outline and off the robot."""
+        import cv2
+
         out = np.zeros(hsv.shape[:2], np.uint8)
         for lo, hi in HSV_BANDS[label]:
             out |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8))
@@ -292,8 +312,9 @@ class ColorDetector:
         import cv2
 
         det = Detection()
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)  # once for every cube's band
         for label in labels:
-            n, _, stats, centroids = cv2.connectedComponentsWithStats(self.mask(frame, label, robot), connectivity=8)
+            n, _, stats, centroids = cv2.connectedComponentsWithStats(self._band(hsv, label, robot), connectivity=8)
             areas = stats[1:, cv2.CC_STAT_AREA]
             big = [i + 1 for i in np.flatnonzero(areas >= self.min_area)]
             if len(big) > 1:
