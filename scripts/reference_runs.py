@@ -97,10 +97,12 @@ def steps() -> list[Step]:
         task = ("task=permute", f"task.n_cubes={n}")
         out.append(Step(f"permute-slots-seed0@n{n}", "evaluate.py", (*GRID_10K, *task), "permute-slots-seed0"))
     cycles = ("experiment=permute", "task.n_cubes=[2,3,4,5]", "task.goals=[[2],[3]]")
-    # The same, each cube token also saying whether the cube is home and whether its goal is taken.
+    # The recipe; without its End gate; without it, each cube token also saying whether the cube is home and
+    # whether its goal is taken.
     for name, extra in (
         ("permute-cycles23-seed0", ()),
-        ("permute-goalbits-cycles23-seed0", ("encoding.goal_bits=true",)),
+        ("permute-nogate-cycles23-seed0", ("model.net.end_gate=false",)),
+        ("permute-goalbits-cycles23-seed0", ("model.net.end_gate=false", "encoding.goal_bits=true")),
     ):
         out.append(Step(name, "train.py", (*cycles, *extra)))
         for label, goals in HELD_OUT_CYCLES.items():

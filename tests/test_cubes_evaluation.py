@@ -94,6 +94,16 @@ def test_more_cubes_than_free_cells_is_refused_before_training(tmp_path):
     assert not (tmp_path / "cache").exists()
 
 
+def test_a_non_boolean_end_gate_is_refused_before_training(tmp_path):
+    from src.training.run import run_training
+    from tests.helpers import TINY_PERMUTE, compose_train
+
+    cfg = compose_train([*TINY_PERMUTE, "model.net.end_gate=1"], tmp_path)
+    with pytest.raises(ConfigError, match=r"model.net.end_gate=1 is not allowed; choose one of \[False, True\]"):
+        run_training(cfg)
+    assert not (tmp_path / "cache").exists()
+
+
 def _cubes_frame(seed: int) -> pd.DataFrame:
     """An expert episode of 4 cubes as the served model's request rows."""
     from src.data.generator import run_expert_episode

@@ -92,13 +92,14 @@ def test_the_grid_world_gives_the_generators_episodes():
         assert actions == ep.action.tolist()
 
 
-@pytest.mark.parametrize("kind", ["set", "set+goal_bits", "slots"])
+@pytest.mark.parametrize("kind", ["set", "set+goal_bits", "set+end_gate", "slots"])
 def test_one_step_at_a_time_equals_the_full_sequence(kind):
     """The planner, fed one N-cube observation dict at a time, decides as the network over the encoded sequence."""
     torch.manual_seed(0)
     if kind.startswith("set"):
         enc = SetEncoder(10, slots=4, failure_signal=True, goal_bits=kind.endswith("goal_bits"))
-        net = SetRecurrentNet(enc.token_size, enc.global_size, 10, hidden_size=16, d_model=16, heads=2)
+        gate = kind.endswith("end_gate")
+        net = SetRecurrentNet(enc.token_size, enc.global_size, 10, hidden_size=16, d_model=16, heads=2, end_gate=gate)
         for norm in (m for m in net.modules() if isinstance(m, torch.nn.LayerNorm)):  # as a trained one: not 1 and 0
             torch.nn.init.uniform_(norm.weight, 0.5, 1.5)
             torch.nn.init.uniform_(norm.bias, -0.3, 0.3)

@@ -10,3 +10,5 @@ net:
   d_model: 64
   heads: 4
   encoder_layers: 2
+  # End needs every cube's own token to score as done (SetRecurrentNet.heads).
+  end_gate: true

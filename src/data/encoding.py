@@ -346,12 +346,14 @@ class SetEncoder(CubesEncoder):
         g, k = self.grid_size, layout.slots
         tokens = np.zeros((k, self.token_size), dtype=np.float32)
         goals, held = layout.goal_column(0), base[layout.held_column]
-        for i in range(k):
-            if base[2 * i] >= 0:
-                tokens[
-                    i, [base[2 * i], g + base[2 * i + 1], 2 * g + base[goals + 2 * i], 3 * g + base[goals + 2 * i + 1]]
-                ] = 1
-                tokens[i, -1] = 1
+        present = [i for i in range(k) if base[2 * i] >= 0]
+        cols = [
+            c
+            for i in present
+            for c in (base[2 * i], g + base[2 * i + 1], 2 * g + base[goals + 2 * i], 3 * g + base[goals + 2 * i + 1])
+        ]
+        tokens[[i for i in present for _ in range(4)], cols] = 1  # one fancy index for every cube's four one-hots
+        tokens[present, -1] = 1
         if held >= 0:
             tokens[held, -2] = 1
         if self.goal_bits:

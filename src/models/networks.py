@@ -129,7 +129,8 @@ class SetRecurrentNet(nn.Module):
     The tokens and a global token go through ``encoder_layers`` self-attention layers (``d_model`` wide, no
     positions: the cubes' order does not matter); the global token, the held cube's token and the mean of the cube
     tokens feed the recurrent core (``num_layers`` x ``hidden_size``, the paper's 3 x 50). Its output gives the
-    kind of action (pick, place, end), a pointer over the present cubes for a pick, and the place cell. The action
+    kind of action (pick, place, end), a pointer over the present cubes for a pick, and the place cell. With
+    ``end_gate``, End's score also needs every present cube's own token to score as done (see `heads`). The action
     scores come as log-probabilities in the action-id order (`src.task.world.pick_action`): log p(pick) + log p(cube
     | pick) per cube, log p(place), log p(end).
     """
@@ -150,10 +151,13 @@ class SetRecurrentNet(nn.Module):
         dropout: float = 0.0,
         arg_head: str = "classification",
         init: str = "torch",
+        end_gate: bool = False,
     ):
         super().__init__()
         if cell not in CELLS:
             raise ValueError(f"model.net.cell must be one of {sorted(CELLS)}, got {cell!r}")
+        if not isinstance(end_gate, bool):
+            raise ValueError(f"model.net.end_gate must be true or false, got {end_gate!r}")
         if arg_head != "classification":
             raise ValueError(f"model.arg_head must be classification for the set network, got {arg_head!r}")
         if init not in INITS:
@@ -173,6 +177,10 @@ class SetRecurrentNet(nn.Module):
         # Where a place goes: the held cube's goal, or one of the TEMP cells (the global values start with them).
         self.n_temps = (global_size - 3) // (2 * grid_size)
         self.target_head = nn.Linear(hidden_size, 1 + self.n_temps)
+        # End's logit plus the sum over the present cubes of log sigmoid(done score of the cube's token): End can
+        # win only where every cube's own token looks done, whatever the core remembers of the episode so far.
+        self.end_gate = end_gate
+        self.done = nn.Linear(d_model, 1) if end_gate else None
 
     def slots_of(self, width: int) -> int:
         k, rest = divmod(width - self.global_size, self.token_size)
@@ -229,7 +237,11 @@ class SetRecurrentNet(nn.Module):
     def heads(self, h: torch.Tensor, cubes: torch.Tensor, present: torch.Tensor, targets: torch.Tensor):
         """The core's output [..., H], the cube tokens [..., K, d] and the place targets [..., 1 + T, 2G] ->
         (action log-probs [..., K + 2], px, py log-probs [..., G])."""
-        kind = torch.log_softmax(self.kind_head(h), dim=-1)
+        kind = self.kind_head(h)
+        if self.done is not None:
+            gate = (nn.functional.logsigmoid(self.done(cubes).squeeze(-1)) * present).sum(-1, keepdim=True)
+            kind = torch.cat([kind[..., :2], kind[..., 2:] + gate], dim=-1)
+        kind = torch.log_softmax(kind, dim=-1)
         scores = (self.key(cubes) * self.query(h).unsqueeze(-2)).sum(-1) / self.d_model**0.5
         # A large finite score for an absent cube, not -inf: a step with none stays finite (and unscored).
         pointer = torch.log_softmax(scores.masked_fill(~present, -1e9), dim=-1)

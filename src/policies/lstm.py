@@ -151,8 +151,8 @@ def _fold_norm(norm, weight_t: np.ndarray, bias: np.ndarray) -> tuple[np.ndarray
 
 
 def _log_softmax(x: np.ndarray) -> np.ndarray:
-    top = x.max()
-    return x - top - np.log(np.exp(x - top).sum())
+    shifted = x - np.maximum.reduce(x)  # ufunc reductions: ndarray.max and .sum add a Python layer per call
+    return shifted - np.log(np.add.reduce(np.exp(shifted)))
 
 
 class SetStep:
@@ -192,6 +192,7 @@ class SetStep:
         self.heads = np.vstack([_weights(m)[0] for m in heads]), np.concatenate([_weights(m)[1] for m in heads])
         self.head_splits = tuple(int(v) for v in np.cumsum([m.out_features for m in heads[:2]]))
         self.key = _weights_t(net.key)
+        self.done = _weights_t(net.done) if net.done is not None else None
         self.scale = np.float32(1.0 / np.sqrt(net.d_model))
 
     def place_cell(self, x_out: np.ndarray, y_out: np.ndarray) -> tuple[int, int]:
@@ -239,7 +240,11 @@ class SetStep:
         count = np.float32(max(int(present.sum()), 1))
         h, new_state = self.core(np.concatenate([seq[0], held @ cubes, np.add.reduce(cubes, axis=0) / count]), state)
         out, (a, b) = self.heads[0] @ h + self.heads[1], self.head_splits
-        kind, query, target = _log_softmax(out[:a]), out[a:b], out[b:]
+        kind, query, target = out[:a], out[a:b], out[b:]
+        if self.done is not None:
+            done = cubes @ self.done[0][:, 0] + self.done[1][0]
+            kind[2] -= np.add.reduce(np.logaddexp(np.float32(0), -done)[present])  # + sum of log sigmoid(done)
+        kind = _log_softmax(kind)
         scores = (cubes @ self.key[0] + self.key[1]) @ query * self.scale
         if every:
             pointer = _log_softmax(scores)
@@ -250,7 +255,8 @@ class SetStep:
         picks = kind[0] + pointer
         ids[:2], ids[4:] = picks[:2], picks[2:]
         ids[world.PLACE], ids[world.END] = kind[1], kind[2]
-        choice = np.exp(_log_softmax(target))
+        choice = np.exp(target - np.maximum.reduce(target))
+        choice /= np.add.reduce(choice)
         cells = choice[0] * (held @ tokens[:, 2 * g : 4 * g]) + choice[1:] @ glob[: 2 * g * n_temps].reshape(
             n_temps, 2 * g
         )
@@ -341,11 +347,11 @@ class Planner:
         elif goals != self._goals:
             raise ValueError(f"observation's goals {goals} changed within the episode (they were {self._goals})")
         n = len(goals)
-        row = np.asarray(values, dtype=np.int64)
         if not isinstance(self.encoder, SetEncoder) and n < self.encoder.slots:  # a slots network: pad its slots
+            row = np.asarray(values, dtype=np.int64)
             base = ObsLayout(n, self.task.n_temps).widen(row[: len(row) - with_report], self.encoder.slots)
-            row = np.concatenate([base, row[len(row) - with_report :]])
-        x = self.encoder.encode_one(tuple(int(v) for v in row))
+            values = tuple(np.concatenate([base, row[len(row) - with_report :]]).tolist())
+        x = self.encoder.encode_one(values)
         self._goals = goals
         return x
 

@@ -70,12 +70,18 @@ def _report(obs: dict, with_report: bool) -> tuple[int, ...]:
     return (REPORT_LABELS.index(obs[REPORT_KEY]),)
 
 
+# isinstance with tuples of types: the planner checks a dozen cells per decision.
+_PAIR_TYPES = (tuple, list, np.ndarray)
+_INT_TYPES = (int, np.integer)
+_BOOL_TYPES = (bool, np.bool_)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, _INT_TYPES) and not isinstance(v, _BOOL_TYPES)
+
+
 def _cell(value, where: str, grid_size: int) -> tuple[int, int]:
-    if (
-        not isinstance(value, tuple | list | np.ndarray)
-        or len(value) != 2
-        or not all(isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_) for v in value)
-    ):
+    if not isinstance(value, _PAIR_TYPES) or len(value) != 2 or not (_is_int(value[0]) and _is_int(value[1])):
         raise ValueError(f"observation[{where}] must be a pair of ints (x, y), got {value!r}")
     x, y = int(value[0]), int(value[1])
     if not (0 <= x < grid_size and 0 <= y < grid_size):

@@ -242,8 +242,9 @@ def robust_section(runs: dict, conditions: dict[str, str]) -> list[str]:
     return lines
 
 
-# Trained on transpositions and 3-cycles: the set network as `experiment=permute` has it, and with its goal bits.
-CYCLES23_RUNS = ("permute-cycles23-seed0", "permute-goalbits-cycles23-seed0")
+# Trained on transpositions and 3-cycles: the set network as `experiment=permute` has it, without its End gate, and
+# without it but with the goal bits.
+CYCLES23_RUNS = ("permute-cycles23-seed0", "permute-nogate-cycles23-seed0", "permute-goalbits-cycles23-seed0")
 
 
 def permute_section(client, runs: dict) -> list[str]:

@@ -129,6 +129,8 @@ def _check_encoding_for_task(cfg: DictConfig, task) -> None:
             f"encoding={name} with model={'set_lstm3' if set_net else 'a flat network'} is not allowed; the set "
             "network (model=set_lstm3) reads encoding=set, and encoding=set needs it"
         )
+    if set_net:
+        check_choice(cfg, "model.net.end_gate", [False, True])
 
 
 def _check_run(cfg: DictConfig) -> None:
