@@ -22,7 +22,8 @@ def _spec(n: int):
 
 
 def _set_planner():
-    """An untrained planner of `experiment=permute`'s shape (its set encoder, 3 x 50 LSTM, heads) for 6 cubes."""
+    """An untrained planner of `experiment=permute`'s shape (its set encoder, 3 x 50 LSTM, heads, End gate) for 6
+    cubes."""
     from src.data.encoding import SetEncoder
     from src.models.networks import SetRecurrentNet
     from src.policies.lstm import Planner
@@ -30,7 +31,9 @@ def _set_planner():
 
     torch.manual_seed(0)
     enc = SetEncoder(10, slots=6, failure_signal=True)
-    net = SetRecurrentNet(enc.token_size, enc.global_size, 10, hidden_size=50, d_model=64, heads=4, encoder_layers=2)
+    net = SetRecurrentNet(
+        enc.token_size, enc.global_size, 10, hidden_size=50, d_model=64, heads=4, encoder_layers=2, end_gate=True
+    )
     return Planner(net, enc, task=TaskSpec("permute", (2, 3, 4, 5, 6), "derangement", 1))
 
 
