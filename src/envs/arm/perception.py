@@ -241,10 +241,10 @@ class Detection:
 # HSV bands (OpenCV: hue 0-179, saturation and value 0-255) of the cubes' colours (`CUBE_RGBA`) under the scene's
 # lights: saturation about 215-230, where the faint key-cell markers of the same hues reach about 115. The hues
 # are about 20 (OpenCV units) or more apart, so that each keeps its band under the randomiser's hue shift. Red's
-# floor is lower: the randomiser's palest red renders at a median saturation of about 158 (its lit top face washes
-# out), where its start marker, under the same randomisation, reached 137 at most in 200 frames.
+# floor stays at 160 although the randomiser's palest red renders at a median of about 158: at 145 a second red
+# blob passed in the 3-cube arm scene, and 16 of 50 closed-loop episodes ended ambiguous about cube A.
 HSV_BANDS = {
-    "A": [((0, 145, 50), (10, 255, 255)), ((170, 145, 50), (179, 255, 255))],  # red wraps around hue 0
+    "A": [((0, 160, 50), (10, 255, 255)), ((170, 160, 50), (179, 255, 255))],  # red wraps around hue 0
     "B": [((45, 160, 40), (78, 255, 255))],  # green
     "C": [((104, 160, 40), (126, 255, 255))],  # blue
     "D": [((20, 160, 50), (38, 255, 255))],  # yellow
