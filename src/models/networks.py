@@ -179,7 +179,6 @@ class SetRecurrentNet(nn.Module):
         self.target_head = nn.Linear(hidden_size, 1 + self.n_temps)
         # End's logit plus the sum over the present cubes of log sigmoid(done score of the cube's token): End can
         # win only where every cube's own token looks done, whatever the core remembers of the episode so far.
-        self.end_gate = end_gate
         self.done = nn.Linear(d_model, 1) if end_gate else None
 
     def slots_of(self, width: int) -> int:

@@ -84,6 +84,8 @@ def check_train_config(cfg: DictConfig) -> None:
     check_choice(cfg, "model.net.init", list(INITS))
     check_int(cfg, "model.net.hidden_size", 1)
     check_int(cfg, "model.net.num_layers", 1)
+    if OmegaConf.select(cfg, "model.net._target_") == SET_NET:
+        check_choice(cfg, "model.net.end_gate", [False, True])
     _check_run(cfg)
     scheduler = get_key(cfg, "scheduler") if "scheduler" in cfg else None
     if scheduler is not None and not isinstance(scheduler, DictConfig):
@@ -129,8 +131,6 @@ def _check_encoding_for_task(cfg: DictConfig, task) -> None:
             f"encoding={name} with model={'set_lstm3' if set_net else 'a flat network'} is not allowed; the set "
             "network (model=set_lstm3) reads encoding=set, and encoding=set needs it"
         )
-    if set_net:
-        check_choice(cfg, "model.net.end_gate", [False, True])
 
 
 def _check_run(cfg: DictConfig) -> None:
