@@ -1,6 +1,6 @@
 """Per-frame accuracy of the camera observer's detector, and its time per observation:
 ``python -m bench.perception [--robot Panda] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
-[--detector color|learned --checkpoint <train_perception.py best.ckpt>] [--board model|markers]``.
+[--detector color [learned --checkpoint <train_perception.py best.ckpt>]] [--board model|markers]``.
 
 Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
 cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
@@ -13,8 +13,8 @@ wrong cell), and with the arm standing over the board in the poses the learned d
 (``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a cube reported counts as right only
 when it is hidden, and one in view must be read). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
-the camera's pose from them in every frame (a frame they do not fit is unread). docs/perception.md reports what this
-prints.
+the camera's pose from them in every frame (a frame they do not fit is unread). Several ``--detector``\ s read the same
+frames, each through its own observer. docs/perception.md reports what this prints.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import collections
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,7 +34,7 @@ def measure(
     seed: int,
     verbose: bool = False,
     appearance: int = 500,
-    detector: str = "color",
+    detectors: tuple[str, ...] = ("color",),
     checkpoint: str | None = None,
     min_confidence: float = 0.9,
     board: str = "model",
@@ -54,19 +55,28 @@ def measure(
     )
     scene.reset()
     assert P.retract(scene).success
-    # The camera observer's own reading of a frame: through the markers' pose (board=markers) or the model's.
-    observer = CameraObserver(scene, detector, checkpoint=checkpoint, min_confidence=min_confidence, board=board)
-    camera = observer.camera
+    # The camera observer's own reading of a frame: through the markers' pose (board=markers) or the model's. One
+    # observer per detector, each with its own fit, on the same frames.
+    observers = {
+        name: CameraObserver(scene, name, checkpoint=checkpoint, min_confidence=min_confidence, board=board)
+        for name in detectors
+    }
+    camera = next(iter(observers.values())).camera
+    robot_pixels = any(o.detector.uses_robot_pixels for o in observers.values())
 
     def look():
-        """The scene as it is, read: (the detection, seconds rendering, seconds detecting). The renders are the
-        frame and, for a detector that reads by colour, the robot's own pixels."""
+        """The scene as it is, read by each detector: ({detector: (the detection, seconds detecting)}, seconds
+        rendering). The renders are the frame and, for a detector that reads by colour, the robot's own pixels."""
         t0 = time.perf_counter()
         frame = camera.frame()
-        robot = camera.robot_pixels() if observer.detector.uses_robot_pixels else None
-        t1 = time.perf_counter()
-        found = observer.read_frame(frame, ("A", "B"), robot)
-        return found, t1 - t0, time.perf_counter() - t1
+        robot = camera.robot_pixels() if robot_pixels else None
+        rendering = time.perf_counter() - t0
+        found = {}
+        for name, observer in observers.items():
+            t1 = time.perf_counter()
+            detection = observer.read_frame(frame, ("A", "B"), robot if observer.detector.uses_robot_pixels else None)
+            found[name] = detection, time.perf_counter() - t1
+        return found, rendering
 
     randomizer = FrameRandomizer(scene)
     # The same, the camera left where it was calibrated: what lights and colours alone do.
@@ -75,38 +85,41 @@ def measure(
     still = dict(light_scale=0.0, light_shift=0.0, cube_hue=0.0, cube_saturation=0.0, cube_value=0.0, board_scale=0.0)
     knock = FrameRandomizer(scene, Randomization(**still))
     rng = np.random.default_rng(seed)
-    out = {}
+    out: dict[str, dict] = {name: {} for name in detectors}
 
     def tally(name, count, prepare):
         if count <= 0:
             return
-        right = unread = wrong = 0
-        why = collections.Counter()  # what the unread frames said
-        render_s = detect_s = 0.0
+        counts = {d: Counts() for d in detectors}
+        render_s = 0.0
         for _ in range(count):
-            start, a, b = random_layout(rng, scene.grid_size)
+            start, (a, b) = random_layout(rng, scene.grid_size)
             scene.mark_key_cells(start)
             scene.move_cube("A", a)
             scene.move_cube("B", b)
             prepare(a)
-            found, rendering, detecting = look()
-            render_s, detect_s = render_s + rendering, detect_s + detecting
+            found, rendering = look()
+            render_s += rendering
             # Where the cubes rest now: the arm's moves in `hand_over` can push one.
             truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in ("A", "B")}
-            if found.readable:
-                right += found.cells == truth
-                wrong += found.cells != truth
-                if found.cells != truth and verbose:
-                    print(f"  {name}: {truth} read as {found.cells}", flush=True)
-            else:  # a cube it did name must be right
-                unread += 1
-                why[found.why()] += 1
-                named_wrong = any(c is not None and c != truth[k] for k, c in found.cells.items())
-                wrong += named_wrong
-                if named_wrong and verbose:
-                    print(f"  {name}: {truth} read as {found.cells}, {found.why()}", flush=True)
-        out[name] = _summary(count, right, unread, wrong, render_s, detect_s, why)
-        print(name, out[name], flush=True)
+            for detector, (detection, detecting) in found.items():
+                c = counts[detector]
+                c.detect_s += detecting
+                if detection.readable:
+                    c.right += detection.cells == truth
+                    c.wrong += detection.cells != truth
+                    if detection.cells != truth and verbose:
+                        print(f"  {detector} {name}: {truth} read as {detection.cells}", flush=True)
+                else:  # a cube it did name must be right
+                    c.unread += 1
+                    c.why[detection.why()] += 1
+                    named_wrong = any(v is not None and v != truth[k] for k, v in detection.cells.items())
+                    c.wrong += named_wrong
+                    if named_wrong and verbose:
+                        print(f"  {detector} {name}: {truth} read as {detection.cells}, {detection.why()}", flush=True)
+        for detector, c in counts.items():
+            out[detector][name] = c.summary(count, render_s)
+            print(detector, name, out[detector][name], flush=True)
 
     def retracted(_):
         randomizer.restore()
@@ -148,13 +161,38 @@ def measure(
     randomizer.restore()
     tally("occluded", occluded, hand_over)
     if arm_in_view > 0:
-        out["arm_in_view"] = _arm_in_view(scene, look, camera, rng, arm_in_view)
-        print("arm_in_view", out["arm_in_view"], flush=True)
+        for detector, summary in _arm_in_view(scene, look, camera, rng, arm_in_view, detectors).items():
+            out[detector]["arm_in_view"] = summary
+            print(detector, "arm_in_view", summary, flush=True)
     scene.close()
     return out
 
 
-def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
+@dataclass
+class Counts:
+    """One detector's tally over one condition's frames."""
+
+    right: int = 0
+    unread: int = 0
+    wrong: int = 0
+    detect_s: float = 0.0
+    why: collections.Counter = field(default_factory=collections.Counter)  # what the unread frames said
+
+    def summary(self, count: int, render_s: float, **extra) -> dict:
+        """The counts, the mean render and detection milliseconds, and what the unread frames said."""
+        return dict(
+            frames=count,
+            right=self.right,
+            unread=self.unread,
+            wrong=self.wrong,
+            **extra,
+            render_ms=1e3 * render_s / count,
+            detect_ms=1e3 * self.detect_s / count,
+            unread_why=dict(self.why.most_common(6)),
+        )
+
+
+def _arm_in_view(scene, look, camera, rng, count: int, detectors) -> dict[str, dict]:
     """Frames with the arm standing over the board in one of the poses the learned detector's frames use
     (`src.envs.arm.frames`), its joints jittered. The truth is the simulator's: a cube is hidden when less than
     `VISIBLE_MIN` of what the camera sees of it with the arm away is in view (segmentation render). A frame is right
@@ -173,12 +211,11 @@ def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
     joints = list(scene.robots[0].robot_joints)
     away = joint_positions(scene, joints)
     poses = arm_poses_over_board(scene, joints)
-    right = unread = wrong = hidden_cubes = 0
-    why = collections.Counter()  # what the unread frames said
-    render_s = detect_s = 0.0
+    counts = {d: Counts() for d in detectors}
+    hidden_cubes, render_s = 0, 0.0
     for _ in range(count):
         set_joint_positions(scene, joints, away)
-        start, a, b = random_layout(rng, scene.grid_size)
+        start, (a, b) = random_layout(rng, scene.grid_size)
         scene.mark_key_cells(start)
         scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
         alone = camera.cube_pixels(labels)
@@ -187,33 +224,22 @@ def _arm_in_view(scene, look, camera, rng, count: int) -> dict:
         seen = camera.cube_pixels(labels)
         hidden = {k: is_hidden(alone[k], seen[k]) for k in labels}
         hidden_cubes += sum(hidden.values())
-        found, rendering, detecting = look()
-        render_s, detect_s = render_s + rendering, detect_s + detecting
+        found, rendering = look()
+        render_s += rendering
         truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in labels}
-        given = {k: found.cells.get(k) for k in labels}
-        if any(given[k] is not None and given[k] != truth[k] for k in labels):
-            wrong += 1
-        elif all(hidden[k] for k in labels if given[k] is None):  # every cube not read is truly hidden
-            right += 1
-        else:
-            unread += 1
-            why[found.why()] += 1
+        for detector, (detection, detecting) in found.items():
+            c = counts[detector]
+            c.detect_s += detecting
+            given = {k: detection.cells.get(k) for k in labels}
+            if any(given[k] is not None and given[k] != truth[k] for k in labels):
+                c.wrong += 1
+            elif all(hidden[k] for k in labels if given[k] is None):  # every cube not read is truly hidden
+                c.right += 1
+            else:
+                c.unread += 1
+                c.why[detection.why()] += 1
     set_joint_positions(scene, joints, away)
-    return _summary(count, right, unread, wrong, render_s, detect_s, why, hidden_cubes=hidden_cubes)
-
-
-def _summary(count, right, unread, wrong, render_s, detect_s, why, **extra) -> dict:
-    """One condition's counts, its mean render and detection milliseconds, and what its unread frames said."""
-    return dict(
-        frames=count,
-        right=right,
-        unread=unread,
-        wrong=wrong,
-        **extra,
-        render_ms=1e3 * render_s / count,
-        detect_ms=1e3 * detect_s / count,
-        unread_why=dict(why.most_common(6)),
-    )
+    return {d: c.summary(count, render_s, hidden_cubes=hidden_cubes) for d, c in counts.items()}
 
 
 def main(argv=None) -> int:
@@ -224,7 +250,7 @@ def main(argv=None) -> int:
     p.add_argument("--appearance", type=int, default=500, help="frames randomised in all but the camera's pose")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--verbose", action="store_true", help="print each wrong frame")
-    p.add_argument("--detector", default="color", choices=["color", "learned"])
+    p.add_argument("--detector", nargs="+", default=["color"], choices=["color", "learned"], help="one or both")
     p.add_argument("--checkpoint", help="the learned detector's: a train_perception.py best.ckpt or runs:/<id>")
     p.add_argument("--min-confidence", type=float, default=0.9, help="the learned detector's")
     p.add_argument("--board", default="model", choices=["model", "markers"], help="where the camera's pose comes from")
@@ -240,7 +266,7 @@ def main(argv=None) -> int:
         args.seed,
         args.verbose,
         args.appearance,
-        args.detector,
+        tuple(dict.fromkeys(args.detector)),
         args.checkpoint,
         args.min_confidence,
         args.board,

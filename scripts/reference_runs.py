@@ -1,6 +1,6 @@
 """Train and evaluate every run the README and docs/results.md name: ``make reference-runs``.
 
-Each step is one ``train.py`` or ``evaluate.py`` command whose MLflow run gets the step's name
+Each step is one ``train.py``, ``train_perception.py`` or ``evaluate.py`` command whose MLflow run gets the step's name
 (``logger.run_name``); ``python figures.py --all`` finds the runs by those names and writes docs/results.md and the
 figures from them. A step whose run is already FINISHED in the store is skipped, so the same command after an
 interruption goes on where it stopped (a killed training run goes on with ``resume=true``). An evaluation takes its
@@ -14,6 +14,7 @@ checkpoint from the named training run (``runs:/<its name>``).
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import subprocess
 import sys
@@ -42,14 +43,18 @@ HELD_OUT_CYCLES = {"4": "[[4]]", "5": "[[5]]", "2+2": "[[2,2]]", "2+3": "[[2,3]]
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 ROBOTS = ("Panda", "Baxter", "UR5e", "Kinova3", "Sawyer")
 ARM = ["env=robosuite", "eval.workers=2"]
+ENCODER = "board-encoder-seed0"  # the learned detector's encoder (train_perception.py)
+# The experiments the steps' runs go to: train.py's and evaluate.py's, and train_perception.py's.
+EXPERIMENTS = ("swap-cubes", "swap-cubes-perception")
 
 
 @dataclass(frozen=True)
 class Step:
     name: str
-    script: str  # train.py or evaluate.py
+    script: str  # train.py, train_perception.py or evaluate.py
     args: tuple[str, ...]
     checkpoint: str | None = None  # an evaluation's training run, by name
+    needs: tuple[str, ...] = ()  # other runs its arguments name (the learned detector's encoder)
     # One thread (the paper's recipe): it runs beside the next such step, one per core of the 2-core machine.
     pairs: bool = False
 
@@ -114,6 +119,17 @@ def steps() -> list[Step]:
     for robot in ("Panda", "Baxter"):
         args = (*ARM, f"env.robot={robot}", "env.observer=camera", "eval.episodes=20", "eval.baselines=[expert]")
         out.append(Step(f"robust-seed0@arm-{robot}-camera", "evaluate.py", args, "robust-seed0"))
+    out.append(Step(ENCODER, "train_perception.py", ()))
+    # The camera's closed loop: both detectors through the board's markers, nominal and randomised, 50 episodes.
+    for robot in ("Panda", "Baxter"):
+        for detector, view in itertools.product(("color", "learned"), ("nominal", "randomised")):
+            args = (*ARM, f"env.robot={robot}", "env.observer=camera", f"env/perception={detector}",
+                    "env.perception.board=markers", f"env/view={view}", "eval.episodes=50", "eval.baselines=[expert]")  # fmt: skip
+            needs = ()
+            if detector == "learned":
+                args, needs = (*args, f"env.perception.checkpoint=runs:/{ENCODER}"), (ENCODER,)
+            name = f"robust-seed0@arm-{robot}-{detector}-{view}"
+            out.append(Step(name, "evaluate.py", args, "robust-seed0", needs=needs))
     for robot, observer in (("Panda", "state"), ("Baxter", "state"), ("Panda", "camera")):
         args = (*ARM, "task=permute", "task.n_cubes=3", f"env.robot={robot}", f"env.observer={observer}",
                 "eval.episodes=50", "eval.baselines=[expert]")  # fmt: skip
@@ -121,17 +137,22 @@ def steps() -> list[Step]:
     return out
 
 
+def _experiments(client) -> list[str]:
+    """The ids of the `EXPERIMENTS` the store has."""
+    return [e.experiment_id for e in map(client.get_experiment_by_name, EXPERIMENTS) if e is not None]
+
+
 def finished_runs(tracking_uri: str) -> dict[str, str]:
-    """The newest FINISHED run id of every run name in the store's ``swap-cubes`` experiment."""
+    """The newest FINISHED run id of every run name in the store's `EXPERIMENTS`."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri)
-    exp = client.get_experiment_by_name("swap-cubes")
-    if exp is None:
+    experiments = _experiments(client)
+    if not experiments:
         return {}
     found = {}
     for run in client.search_runs(
-        [exp.experiment_id], "attributes.status = 'FINISHED'", order_by=["attributes.start_time DESC"], max_results=5000
+        experiments, "attributes.status = 'FINISHED'", order_by=["attributes.start_time DESC"], max_results=5000
     ):
         found.setdefault(run.data.tags.get("mlflow.runName"), run.info.run_id)
     return found
@@ -163,11 +184,12 @@ def main(argv=None) -> int:
             if step.name in done:
                 print(f"{step.name}: done ({done[step.name][:8]})", flush=True)
                 continue
-            if step.checkpoint is not None and step.checkpoint not in done:
-                print(f"error: {step.name} needs the FINISHED training run {step.checkpoint}", file=sys.stderr)
+            missing = [n for n in (step.checkpoint, *step.needs) if n is not None and n not in done]
+            if missing:
+                print(f"error: {step.name} needs the FINISHED training run {missing[0]}", file=sys.stderr)
                 return 1
             cmd = step.command()
-            if step.script == "train.py" and _interrupted(step.name):
+            if step.script != "evaluate.py" and _interrupted(step.name):
                 cmd.append("resume=true")
             print(f"{step.name}: {' '.join(cmd[1:])}", flush=True)
             procs.append((step, time.monotonic(), subprocess.Popen(cmd, cwd=REPO, env=ENV)))
@@ -187,10 +209,10 @@ def _interrupted(name: str) -> bool:
     from src.tracking.store import DEFAULT_TRACKING_URI
 
     client = MlflowClient(DEFAULT_TRACKING_URI)
-    exp = client.get_experiment_by_name("swap-cubes")
-    if exp is None:
+    experiments = _experiments(client)
+    if not experiments:
         return False
-    runs = client.search_runs([exp.experiment_id], f"tags.`mlflow.runName` = '{name}'")
+    runs = client.search_runs(experiments, f"tags.`mlflow.runName` = '{name}'")
     return any(r.info.status in ("RUNNING", "KILLED") for r in runs)
 
 

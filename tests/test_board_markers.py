@@ -17,6 +17,8 @@ from src.envs.arm.perception import (  # noqa: E402
     ColorDetector,
     FrameRandomizer,
     MarkerFit,
+    Randomization,
+    board_view,
 )
 from src.envs.arm.scene import FIDUCIALS, PERCEPTION_CAMERA  # noqa: E402
 from src.envs.base import EnvConfigError  # noqa: E402
@@ -27,7 +29,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.renders]
 
 @pytest.fixture(scope="module")
 def marked():
-    """A Panda scene with the board's markers, its arm retracted out of view."""
+    """A Panda scene with the board's markers, its arm retracted out of view. The tests that read it come first in
+    this file: robosuite makes a scene's GL context current only when it builds it, so a scene built after this one
+    would draw its frames."""
     scene = build_scene("Panda", 10, 0.04, offscreen=True, fiducials=True)
     scene.reset()
     scene.reset_to((2, 3), (7, 6), (0, 9))
@@ -104,6 +108,40 @@ def test_a_frame_without_its_markers_is_unreadable_board(marked):
     assert observer.read_frame(observer.camera.frame(), ["A", "B"]).cells == truth
 
 
+def test_a_knocked_camera_seen_through_the_markers_gives_the_board_view_it_gave_before(marked):
+    """The board seen from above (what the learned detector reads), warped through the markers' fit of a knocked
+    camera's frame, is the view the camera gave where the model puts it, to a few grey levels on average; warped
+    through the model's calibration, the board is shifted (the checkerboard's squares misaligned) in most frames."""
+    scene, camera = marked
+    fit = MarkerFit(scene, camera.calibration)
+    still = board_view(camera.frame(), camera.calibration, scene, 8, 1).astype(float)
+    pose_only = dict(light_scale=0, light_shift=0, cube_hue=0, cube_saturation=0, cube_value=0, board_scale=0)
+    knock = FrameRandomizer(scene, Randomization(**pose_only))
+    rng = np.random.default_rng(5)
+
+    def gap(view):  # mean absolute difference over the board, the margin left out
+        return float(np.abs(view.astype(float) - still)[8:-8, 8:-8].mean())
+
+    fitted, shifted = 0, 0
+    try:
+        for _ in range(8):
+            knock.apply(rng)
+            frame = camera.frame()
+            pose = fit(frame)
+            if pose is None:  # unreadable: no view is read from it
+                continue
+            fitted += 1
+            through_fit, through_model = (
+                gap(board_view(frame, pose, scene, 8, 1)),
+                gap(board_view(frame, camera.calibration, scene, 8, 1)),
+            )
+            assert through_fit < 6.0 and through_fit <= through_model + 0.01, (through_fit, through_model)
+            shifted += through_model > 3 * through_fit
+    finally:
+        knock.restore()
+    assert fitted >= 6 and shifted >= fitted // 2, (fitted, shifted)
+
+
 def test_a_camera_episode_through_the_markers_swaps():
     """env.perception.board=markers in the arm's loop: the expert's swap with a slip, every observation read
     through the pose fitted from that frame."""
@@ -122,11 +160,9 @@ def test_a_camera_episode_through_the_markers_swaps():
     assert episode["success"] and episode["perception_errors"] == 0, episode
 
 
-def test_board_markers_are_a_setting_of_the_colour_detector():
+def test_an_unknown_board_and_a_scene_without_markers_are_refused():
     with pytest.raises(EnvConfigError, match=r"env\.perception\.board='tags' is not allowed; one of: model, markers"):
         ArmEnv(observer="camera", perception={"board": "tags"})
-    with pytest.raises(EnvConfigError, match=r"board=markers is read by the colour detector"):
-        ArmEnv(observer="camera", perception={"board": "markers", "detector": "learned", "checkpoint": "x.ckpt"})
     with pytest.raises(ValueError, match="no fiducials"):
         scene = build_scene("Panda", 10, 0.04, offscreen=True)
         try:
@@ -155,3 +191,34 @@ def test_distractors_in_the_cubes_colours_are_not_read_as_cubes():
         scene.close()
     with pytest.raises(EnvConfigError, match=r"env\.perception\.distractors=13 is not allowed; give 0 to 12"):
         ArmEnv(observer="camera", perception={"distractors": 13})
+
+
+def test_a_randomised_view_draws_each_episodes_own_scene_and_leaves_the_episode_as_it_was():
+    """env/view=cluttered (randomise, six distractors): a seed's reset draws the same lights, camera pose and
+    distractor places every time, another seed others; the episode's start cells are the nominal view's, and the
+    camera reads them through the markers. A randomise that is not a boolean is one line."""
+
+    def drawn(env):
+        m = env.scene.sim.model
+        return np.concatenate([m.light_diffuse.ravel(), m.cam_pos.ravel(), m.geom_pos[m.geom_name2id("distractor0")]])
+
+    env = ArmEnv(robot="Panda", observer="camera", perception={"board": "markers", "randomise": True, "distractors": 6})
+    try:
+        first = env.reset(seed=[0, 1])
+        one = drawn(env)
+        assert (first["cube_a"], first["cube_b"]) == (env.state.a, env.state.b)
+        env.reset(seed=[0, 2])
+        assert not np.allclose(drawn(env), one)
+        again = env.reset(seed=[0, 1])
+        np.testing.assert_array_equal(drawn(env), one)
+        assert again == first
+    finally:
+        env.close()
+    env = ArmEnv(robot="Panda", observer="camera", perception={"board": "markers"})
+    try:
+        nominal = env.reset(seed=[0, 1])
+    finally:
+        env.close()
+    assert (nominal["cube_a"], nominal["cube_b"], nominal["temp"]) == (first["cube_a"], first["cube_b"], first["temp"])
+    with pytest.raises(EnvConfigError, match=r"env\.perception\.randomise='yes' is not allowed; true or false"):
+        ArmEnv(observer="camera", perception={"randomise": "yes"})

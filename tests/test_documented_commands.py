@@ -15,7 +15,7 @@ from omegaconf import open_dict
 
 from scripts.reference_runs import steps
 from src.evaluation.checks import check_eval_config
-from src.training.checks import check_train_config
+from src.training.checks import check_perception_config, check_train_config
 from tests.helpers import CONF_DIR, REPO
 
 SCRIPTS = {"train.py": "train", "evaluate.py": "eval", "train_perception.py": "train_perception"}
@@ -105,4 +105,5 @@ def test_every_reference_step_composes_and_passes_its_checks(step, tmp_path):
     with open_dict(cfg):
         del cfg["hydra"]
         cfg.paths.mlruns_dir = str(tmp_path)
-    (check_train_config if step.script == "train.py" else check_eval_config)(cfg)
+    checks = {"train.py": check_train_config, "train_perception.py": check_perception_config}
+    checks.get(step.script, check_eval_config)(cfg)

@@ -22,13 +22,9 @@ pytestmark = pytest.mark.slow
 def test_frame_generator_is_seeded_and_labels_each_cube_cell_or_hidden():
     """Chunks of Panda and Baxter frames: the same seed gives the same frames and labels in one process or with a
     pool of two for the robot with two chunks (Panda; Baxter's one chunk is rendered in the calling process, as
-    `render_frames` does); another seed other frames. With the arm away every cube's label is the cell the colour
-    detector reads in the stored frame (each robot's scene in its own process: two scenes in one process once gave
-    frames of the floor). With the arm over the board some cube is labelled hidden, and a lifted cube always is."""
-    from src.envs.arm.env import build_scene
-    from src.envs.arm.frames import close_renderers
-    from src.envs.arm.perception import PERCEPTION_CAMERA, Calibration, ColorDetector
-
+    `render_frames` does); another seed other frames. A frame is stored as the board seen from above, and with the
+    arm away each cube's label is the cell where its colour is in that view, for two cubes or three. With the arm
+    over the board some cube is labelled hidden, and a lifted cube always is."""
     specs = [FrameSpec(robot=r, arm_p=0.0, lifted_p=0.0, randomized_p=0.0) for r in ("Panda", "Baxter")]
     # Three chunks: Panda's two go to a pool of two, so the pool is exercised once, without a second one for Baxter.
     one = render_frames(specs, 30, [3, 1], workers=1, chunk=10)
@@ -53,21 +49,23 @@ def test_frame_generator_is_seeded_and_labels_each_cube_cell_or_hidden():
     lifted = np.flatnonzero(over["lifted"] >= 0)
     assert 5 < len(lifted) < 25 and (over["labels"][lifted, over["lifted"][lifted]] == hidden).all()
 
-    # robosuite makes a scene's GL context current only when it creates it: the renderer kept here would draw
-    # through the scenes built below (measured: arm frames far darker, every cube hidden). One scene at a time.
-    close_renderers()
-    for robot in ("Panda", "Baxter"):
-        scene = build_scene(robot, 10, 0.04, offscreen=True)
-        try:
-            scene.reset()
-            scene.sim.forward()
-            detect = ColorDetector(scene, Calibration.of_camera(scene.sim, PERCEPTION_CAMERA, 96, 96))
-            mine = one["robot"] == robot
-            for image, label in zip(one["images"][mine], one["labels"][mine], strict=True):
-                found = detect(image)
-                assert found.readable and [found.cells["A"], found.cells["B"]] == [divmod(int(x), 10) for x in label]
-        finally:
-            scene.close()
+    three = render_frames([FrameSpec(cubes=3, arm_p=0.0, lifted_p=0.0, randomized_p=0.0)], 10, [3, 4], chunk=10)
+    assert three["labels"].shape == (10, 3) and all(len(set(row)) == 3 for row in three["labels"].tolist())
+    for frames in (one, three):
+        for image, label in zip(frames["images"], frames["labels"], strict=True):
+            assert [_colour_at(image, int(cell)) for cell in label] == ["red", "green", "blue"][: len(label)]
+
+
+def _colour_at(view: np.ndarray, cell: int, cell_px: int = 8, margin: int = 1) -> str:
+    """The cube colour (red, green, blue; or none) at the centre of ``cell``'s block of a board view: the middle
+    four pixels, where the top of a cube resting there is, however it is turned."""
+    x, y = divmod(cell, 10)
+    r0, c0 = (x + margin) * cell_px + cell_px // 2, (y + margin) * cell_px + cell_px // 2
+    r, g, b = view[r0 - 1 : r0 + 1, c0 - 1 : c0 + 1].reshape(-1, 3).astype(float).mean(0)
+    for name, (hi, lo1, lo2) in {"red": (r, g, b), "green": (g, r, b), "blue": (b, r, g)}.items():
+        if hi > 1.5 * max(lo1, lo2) and hi > 60:
+            return name
+    return "none"
 
 
 def _tiny_command(tmp_path, *extra) -> list[str]:
@@ -126,7 +124,7 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
     assert artifacts == ["checkpoints/best.ckpt"]
     mlflow.set_tracking_uri(f"sqlite:///{tmp / 'mlruns' / 'mlflow.db'}")
     model = mlflow.pytorch.load_model(run.data.tags["encoder_model"])
-    logits = model(torch.zeros((3, 96, 96, 3), dtype=torch.uint8))
+    logits = model(torch.zeros((3, 96, 96, 3), dtype=torch.uint8))  # board views: 12 cells of 8 pixels a side
     assert tuple(logits.shape) == (3, 2, 101)
     # Its requirements are named, pinned to this environment, not inferred from whatever `src` imports.
     from importlib.metadata import version
@@ -206,14 +204,15 @@ def test_a_killed_train_perception_run_resumes_into_the_same_run(tiny_encoder, t
 
 
 def test_a_bad_train_perception_value_is_one_line_and_exit_2(tmp_path):
-    """A robot that is not one, frames larger than their render and a confidence of 0: each is refused before
+    """A robot that is not one, six cubes, a colour gain of 2 and a confidence of 0: each is refused before
     any frame is rendered or run is opened (in-process), and through the command in one line with exit 2."""
     from src.config.errors import ConfigError
     from src.training.checks import check_perception_config
 
     for bad, named in (
         ("data.source.robots=[Robbie]", "data.source.robots=['Robbie'] is not allowed; give a list of robots from"),
-        ("data.source.size=256", "data.source.size=256 with data.source.render_size=192 is not allowed"),
+        ("data.source.cubes=6", "data.source.cubes=6 is not allowed; give 2 to 5 cubes"),
+        ("model.augmentation.gain=2", "model.augmentation.gain=2 is not allowed; give a number from 0 to 0.5"),
         ("model.min_confidence=0", "model.min_confidence=0 is not allowed; it must be a number in (0, 1]"),
     ):
         with pytest.raises(ConfigError, match=named.replace("[", r"\[").replace("(", r"\(")):

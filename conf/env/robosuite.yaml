@@ -2,6 +2,7 @@
 # Geometry choices and their measurements: docs/arm.md.
 defaults:
   - perception: color   # env.observer=camera's detector (env/perception/)
+  - view: nominal       # what the perception camera sees: nominal, randomised, cluttered (env/view/)
   - _self_
 
 _target_: src.envs.arm.env.ArmEnv

@@ -1,4 +1,5 @@
-# Labelled frames of the perception camera (src/envs/arm/frames.py), cached under paths.cache_dir keyed by these
+# Labelled frames of the perception camera (src/envs/arm/frames.py), stored as the board seen from above through the
+# camera's true pose, cached under paths.cache_dir keyed by these
 # settings. train and val mix nominal, randomised and arm-in-view frames as `source` says; the test splits are
 # nominal (n_test), randomised (n_test) and arm over the board (n_arm).
 _target_: src.data.frames.FrameDataModule
@@ -7,8 +8,11 @@ source:
   robots: [Panda, Baxter]   # chunks of frames alternate between the robots' scenes
   grid_size: 10
   cell_size: 0.04
+  cubes: 2                  # on the table, A, B, ... each its own colour (2 to 5; the swap's 2)
+  distractors: 6            # boxes in the cubes' colours off the board, moved about in randomised frames (0 to 12)
   render_size: 192          # the camera observer's frame (env.perception.width and height)
-  size: 96                  # stored and read at this size (area-averaged)
+  cell_px: 8                # stored and read as the board seen from above (board_view): pixels per cell
+  margin: 1                 # cells of table around the board in that view
   randomized_p: 0.5         # lights, the camera's pose, cube and board colours (FrameRandomizer)
   arm_p: 0.3                # the arm over the board, in one of the poses its controller reached
   lifted_p: 0.1             # one cube out of view, as when the gripper holds it (labelled hidden)

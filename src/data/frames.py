@@ -46,15 +46,20 @@ class Frames(Dataset):
         return {"images": self.images[i], "labels": self.labels[i]}
 
 
-def frames_problem(arrays: dict[str, np.ndarray], n: int, size: int, classes: int) -> str | None:
+def view_side(settings: dict) -> int:
+    """Pixels a side of the stored board views of a frame source's ``settings``."""
+    return (settings["grid_size"] + 2 * settings["margin"]) * settings["cell_px"]
+
+
+def frames_problem(arrays: dict[str, np.ndarray], n: int, side: int, cubes: int, classes: int) -> str | None:
     """What is wrong with a split's arrays (from a cache file), or None."""
     images, labels = arrays.get("images"), arrays.get("labels")
     if images is None or labels is None:
         return "it lacks images or labels"
-    if images.dtype != np.uint8 or images.shape != (n, size, size, 3):
-        return f"images are {images.dtype} {images.shape}, not uint8 {(n, size, size, 3)}"
-    if labels.shape != (n, 2) or labels.min(initial=0) < 0 or labels.max(initial=0) >= classes:
-        return f"labels must be (n, 2) in [0, {classes})"
+    if images.dtype != np.uint8 or images.shape != (n, side, side, 3):
+        return f"images are {images.dtype} {images.shape}, not uint8 {(n, side, side, 3)}"
+    if labels.shape != (n, cubes) or labels.min(initial=0) < 0 or labels.max(initial=0) >= classes:
+        return f"labels must be (n, {cubes}) in [0, {classes})"
     return None
 
 
@@ -98,7 +103,7 @@ class FrameDataModule(L.LightningDataModule):
         arrays, status = load_or_build(self.cache_dir, config, build)
         settings = config["frames"]
         classes = settings["grid_size"] ** 2 + 1
-        problem = frames_problem(arrays, config["n"], settings["size"], classes)
+        problem = frames_problem(arrays, config["n"], view_side(settings), settings["cubes"], classes)
         if problem and status == "hit":
             path = f"{self.cache_dir}/{config_key(config)}.npz"
             raise ConfigError(f"frame cache {path} ({split} split) is not allowed: {problem}; delete it to rebuild")

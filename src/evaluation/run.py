@@ -277,6 +277,7 @@ def _run_locked(cfg: DictConfig, planner: Planner, task: TaskSpec, extra: dict, 
             **({"detector": env.detector_kind} if getattr(env, "detector_kind", None) else {}),
             **({"board": env.board_kind} if getattr(env, "board_kind", None) else {}),
             **({"distractors": env.distractors} if getattr(env, "distractors", 0) else {}),
+            **({"randomised": True} if getattr(env, "randomised", False) else {}),
         },
     }
     try:

@@ -62,7 +62,7 @@ def build_board_encoder(cfg: DictConfig) -> tuple[FrameDataModule, BoardEncoderM
     datamodule = hydra.utils.instantiate(cfg.data)
     settings = datamodule.source.settings()
     net_config = OmegaConf.to_container(cfg.model.net, resolve=True)
-    net_config.update(grid_size=settings["grid_size"], size=settings["size"])
+    net_config.update({key: settings[key] for key in ("grid_size", "cubes", "cell_px", "margin")})
     net = hydra.utils.instantiate(net_config)
     net_config["target"] = net_config.pop("_target_")
     module = hydra.utils.instantiate(

@@ -26,6 +26,10 @@ SET_NET = "src.models.networks.SetRecurrentNet"
 # Cells are stored as int16 in the dataset cache, and one-hot inputs grow as 6 x grid_size: 256 is far
 # beyond the paper's 10 and far inside both limits.
 MAX_GRID_SIZE = 256
+# The learned detector's frames: at most this many cubes, each its own colour (A to E).
+MAX_FRAME_CUBES = 5
+# How far the board encoder's training views may be varied: pixels moved, degrees turned, a colour channel's gain.
+AUGMENTATION_MAX = {"shift_px": 4.0, "turn_deg": 10.0, "gain": 0.5}
 MAX_SEED = 2**32 - 1  # numpy's and Lightning's seed range
 
 
@@ -172,15 +176,36 @@ def check_perception_config(cfg: DictConfig) -> None:
     if grid > MAX_GRID_SIZE:
         raise ConfigError(f"data.source.grid_size={grid} is not allowed; it must be an integer in [3, {MAX_GRID_SIZE}]")
     render = check_int(cfg, "data.source.render_size", 32)
-    size = check_int(cfg, "data.source.size", 32)
-    if size > render or render > 4096:
+    if render > 4096:
+        raise ConfigError(f"data.source.render_size={render} is not allowed; give pixels from 32 to 4096")
+    cubes = check_int(cfg, "data.source.cubes", 2)
+    if cubes > MAX_FRAME_CUBES:
         raise ConfigError(
-            f"data.source.size={size} with data.source.render_size={render} is not allowed; frames are rendered at "
-            "render_size (32 to 4096 pixels) and stored at size, from 32 to render_size"
+            f"data.source.cubes={cubes} is not allowed; give 2 to {MAX_FRAME_CUBES} cubes (colours the colour "
+            "detector also separates)"
         )
+    distractors = check_int(cfg, "data.source.distractors", 0)
+    if distractors > 12:
+        raise ConfigError(f"data.source.distractors={distractors} is not allowed; give 0 to 12 boxes")
+    cell_px = check_int(cfg, "data.source.cell_px", 1)
+    if cell_px != 8:
+        raise ConfigError(
+            f"data.source.cell_px={cell_px} is not allowed; the encoder's three stride-2 convolutions take a cell of 8 "
+            "pixels to one feature vector"
+        )
+    check_int(cfg, "data.source.margin", 0)
     check_int(cfg, "data.source.workers", 1)
-    for key in ("model.net.channels", "model.net.maps"):
-        check_int(cfg, key, 1)
+    check_int(cfg, "model.net.channels", 1)
+    augmentation = get_key(cfg, "model.augmentation")
+    if augmentation is not None:
+        if not OmegaConf.is_dict(augmentation) or set(augmentation) != {"shift_px", "turn_deg", "gain"}:
+            raise ConfigError(
+                f"model.augmentation={augmentation!r} is not allowed; give null or shift_px, turn_deg and gain"
+            )
+        for key, top in AUGMENTATION_MAX.items():
+            value = augmentation[key]
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= top:
+                raise ConfigError(f"model.augmentation.{key}={value!r} is not allowed; give a number from 0 to {top}")
     conf = get_key(cfg, "model.min_confidence")
     if isinstance(conf, bool) or not isinstance(conf, int | float) or not 0 < conf <= 1:
         raise ConfigError(f"model.min_confidence={conf!r} is not allowed; it must be a number in (0, 1]")

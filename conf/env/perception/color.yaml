@@ -5,8 +5,6 @@ detector: color
 # Where the camera's pose comes from: model (the simulator's, taken once when the camera is built) or markers (fitted
 # in every frame from the board's four ArUco markers, drawn beside it; a frame they do not fit is unreadable).
 board: model
-# Boxes in the cubes' colours standing on the table off the board, in view (0 to 12): a scene that can fool a detector.
-distractors: 0
 width: 192              # the frame, pixels
 height: 192
 looks: 3                # reads per observation, the arm retracted out of view between them; then the episode ends

@@ -15,6 +15,7 @@ import numpy as np
 from src.envs.arm import SUPPORTED_ROBOTS
 from src.envs.arm.motion import NAN_STATE, OFF_TABLE
 from src.envs.arm.observer import CameraObserver, SceneObservation, SceneObserver
+from src.envs.arm.perception import FrameRandomizer
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action, retract
 from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
 from src.envs.arm.settings import check_observer
@@ -123,13 +124,10 @@ class ArmEnv:
     ):
         check_observer(observer, perception)
         self.task = as_spec(task)
-        if observer == "camera" and (perception or {}).get("detector") == "learned" and not self.task.is_swap:
-            raise EnvConfigError(
-                "env/perception=learned reads the swap's two cubes; a permute task's camera uses the colour detector "
-                "(env/perception=color)"
-            )
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
+        # env/view=randomised: each episode under its own draw of the randomiser (the summary's condition).
+        self.randomised = bool(perception.pop("randomise", False)) and observer == "camera"
         self.video = dict(video or {})
         self.observer_kind = observer
         self.detector_kind = perception.get("detector", "color") if observer == "camera" else None
@@ -158,6 +156,7 @@ class ArmEnv:
         # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,
         # the primitives and the perception error count read.
         self.camera_observer = CameraObserver(self.scene, **perception) if observer == "camera" else None
+        self.randomizer = FrameRandomizer(self.scene) if self.randomised else None
         self._seen_by_camera: dict | None = None
         self.detection = None  # the camera's last detection, for the video's overlay
         self._video_calibration: dict = {}
@@ -179,11 +178,15 @@ class ArmEnv:
             self.scene.rng = np.random.default_rng(np.random.SeedSequence(_entropy(seed)).spawn(1)[0])
         start = world.sample_initial_state(self.task, self.grid_size, self.rng)
         self.scene.reset_to_state(start)
-        if self.scene.distractors:  # from a stream of their own: the episode's other draws stay as they were
+        if self.scene.distractors or self.randomizer is not None:
+            # From a stream of their own: the episode's other draws stay as they were.
             stream = (
                 np.random.SeedSequence(_entropy(seed)).spawn(2)[1] if seed is not None else self.rng.integers(2**63)
             )
-            self.scene.place_distractors(np.random.default_rng(stream))
+            if self.randomizer is not None:  # the distractors moved too
+                self.randomizer.apply(np.random.default_rng(stream))
+            else:
+                self.scene.place_distractors(np.random.default_rng(stream))
         self.observer.reset()
         self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
         self._seen = self.observer()

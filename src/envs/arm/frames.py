@@ -1,11 +1,13 @@
 """Rendered frames of the board labelled by the simulator: the learned detector's data (docs/perception.md, "The
 learned detector"). `random_layout` is also how `bench.perception` lays out the frames it measures detectors on.
 
-A frame is a random layout (two distinct cells, the key-cell markers at a random episode's start cells, a cube on
-its own marker half the time; each cube turned and nudged within its cell as a placed cube rests) rendered by the
-perception camera. Some frames are randomised (`FrameRandomizer`: lights, the camera's pose, the cubes' and board's
-colours); in some the arm stands over the board in one of a set of poses its own controller reached; in some one
-cube is out of view, as when the gripper holds it. A cube's label is its cell's index (``x * grid_size + y``), or
+A frame is a random layout (distinct cells for the ``cubes`` cubes, the key-cell markers at a random episode's start
+cells, a cube on its own marker half the time; each cube turned and nudged within its cell as a placed cube rests)
+rendered by the perception camera, the board's markers and the distractors in view. Some frames are randomised
+(`FrameRandomizer`: lights, the camera's pose, the cubes' and board's colours, the distractors' places); in some the
+arm stands over the board in one of a set of poses its own controller reached; in some one cube is out of view, as
+when the gripper holds it. What is stored is the board seen from above (`board_view`) through the camera's true
+pose, which the detector gets from the markers. A cube's label is its cell's index (``x * grid_size + y``), or
 `hidden_label` when it is on no cell or less than `VISIBLE_MIN` of what the camera sees of it with the arm away is
 still in view (from MuJoCo's segmentation render): a cube the camera cannot read.
 
@@ -28,8 +30,9 @@ ARM_POSE_SEED = 7
 JOINT_JITTER = 0.05  # rad, added to a stored pose's joints in each frame
 # Part of the frames' settings (and so of their cache key): raised whenever the same settings and seed come to
 # render other frames. 2: the arm starts from a seeded reset in every process (it started from robosuite's unseeded
-# joint noise, so the arm's poses differed between processes).
-FRAMES_VERSION = 2
+# joint noise, so the arm's poses differed between processes). 3: the board seen from above, markers and distractors
+# in view, any number of cubes.
+FRAMES_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -39,8 +42,11 @@ class FrameSpec:
     robot: str = "Panda"
     grid_size: int = 10
     cell_size: float = 0.04
+    cubes: int = 2  # on the table: A, B, ... (`CUBE_LABELS`), each its own colour
+    distractors: int = 6  # boxes in the cubes' colours off the board (`SwapCubes.place_distractors`)
     render_size: int = 192  # the camera observer's frame (env.perception.width / height)
-    size: int = 96  # stored frames are this many pixels a side (area-averaged from the render)
+    cell_px: int = 8  # the stored board view (`board_view`): pixels per cell
+    margin: int = 1  # cells of table around the board in the view
     randomized_p: float = 0.5  # share of frames under `FrameRandomizer`
     arm_p: float = 0.3  # share of frames with the arm over the board
     lifted_p: float = 0.1  # share of frames with one cube out of view (as when the gripper holds it), labelled hidden
@@ -50,23 +56,37 @@ class FrameSpec:
     def settings(self) -> dict:
         return asdict(self)
 
+    @property
+    def labels(self) -> tuple[str, ...]:
+        from src.envs.arm.scene import CUBE_LABELS
+
+        return CUBE_LABELS[: self.cubes]
+
 
 def hidden_label(grid_size: int) -> int:
     """The label of a cube the camera cannot read."""
     return grid_size * grid_size
 
 
-def random_layout(rng: np.random.Generator, n: int):
-    """(start state, A's cell, B's cell): the key cells of a random episode, and two distinct cells for the cubes,
-    each its own start cell half the time."""
+def layout_task(cubes: int):
+    """The task whose episodes a layout of ``cubes`` cubes draws its key cells from: the swap for two."""
     from src.task.spec import TaskSpec
+
+    return TaskSpec() if cubes == 2 else TaskSpec("permute", (cubes,), "derangement")
+
+
+def random_layout(rng: np.random.Generator, n: int, cubes: int = 2):
+    """(start state, the cubes' cells): the key cells of a random episode of ``cubes`` cubes, and distinct cells for
+    the cubes, each its own start cell half the time."""
     from src.task.world import sample_initial_state
 
-    start = sample_initial_state(TaskSpec(), n, rng)
-    cells = [(int(c) // n, int(c) % n) for c in rng.choice(n * n, 2, replace=False)]
-    a = start.a if rng.random() < 0.5 else cells[0]
-    b = start.b if rng.random() < 0.5 and start.b != a else (cells[1] if cells[1] != a else cells[0])
-    return start, a, b
+    start = sample_initial_state(layout_task(cubes), n, rng)
+    drawn = [(int(c) // n, int(c) % n) for c in rng.choice(n * n, cubes, replace=False)]
+    cells: list = []
+    for k in range(cubes):
+        own = rng.random() < 0.5 and start.starts[k] not in cells
+        cells.append(start.starts[k] if own else next(c for c in drawn[k:] + drawn if c not in cells))
+    return start, tuple(cells)
 
 
 def joint_positions(scene, joints) -> np.ndarray:
@@ -108,7 +128,7 @@ def is_hidden(alone: int, seen: int) -> bool:
 
 def scene_key(spec: FrameSpec) -> tuple:
     """What a `FrameRenderer`'s scene depends on; the rest of a spec is how its frames vary."""
-    return spec.robot, spec.grid_size, spec.cell_size, spec.render_size
+    return spec.robot, spec.grid_size, spec.cell_size, spec.cubes, spec.distractors, spec.render_size
 
 
 class FrameRenderer:
@@ -126,11 +146,21 @@ class FrameRenderer:
 
         # Seeded: the arm's start (robosuite's joint noise at reset), and so its poses over the board, are the same in
         # every process.
-        self.scene = build_scene(spec.robot, spec.grid_size, spec.cell_size, offscreen=True, seed=ARM_POSE_SEED)
+        self.scene = build_scene(
+            spec.robot,
+            spec.grid_size,
+            spec.cell_size,
+            offscreen=True,
+            task=layout_task(spec.cubes),
+            fiducials=True,
+            distractors=spec.distractors,
+            seed=ARM_POSE_SEED,
+        )
         self.scene.reset()
         P.retract(self.scene)
         self.camera = BoardCamera(self.scene, spec.render_size, spec.render_size)
         self.randomizer = FrameRandomizer(self.scene)
+        self.labels = spec.labels
         self.joints = list(self.scene.robots[0].robot_joints)
         # Every frame starts from this state, so that a frame does not depend on what the scene rendered before.
         self.rest = np.array(self.scene.sim.data.qpos), np.array(self.scene.sim.data.qvel)
@@ -159,7 +189,7 @@ class FrameRenderer:
         return poses
 
     def _seen(self) -> dict[str, int]:
-        return self.camera.cube_pixels(("A", "B"))
+        return self.camera.cube_pixels(self.labels)
 
     @staticmethod
     def _placement(spec: FrameSpec, cell, rng: np.random.Generator) -> tuple:
@@ -167,44 +197,52 @@ class FrameRenderer:
         return cell, offset, rng.uniform(-spec.turn_deg, spec.turn_deg)
 
     def render(self, spec: FrameSpec, n: int, seed) -> dict[str, np.ndarray]:
-        """``n`` frames of ``spec`` (of this renderer's `scene_key`) from ``seed``: images (n, size, size, 3) uint8,
-        labels (n, 2) int16 (A, B), randomized and arm (n,) bool, lifted (n,) int8 (the cube out of view, 0 or 1; -1: none)."""
-        import cv2
+        """``n`` frames of ``spec`` (of this renderer's `scene_key`) from ``seed``: board views (n, side, side, 3)
+        uint8 (`board_view`), labels (n, cubes) int16 (A, B, ...), randomized and arm (n,) bool, lifted (n,) int8 (the
+        cube out of view, its index; -1: none)."""
+        from src.envs.arm.perception import Calibration, board_view
+        from src.envs.arm.scene import PERCEPTION_CAMERA
 
         if scene_key(spec) != self.key:
             raise ValueError(f"this renderer's scene is {self.key}, not {scene_key(spec)}")
         s, scene = spec, self.scene
         rng = np.random.default_rng(seed)
-        images = np.zeros((n, s.size, s.size, 3), np.uint8)
-        labels = np.zeros((n, 2), np.int16)
+        side = (s.grid_size + 2 * s.margin) * s.cell_px
+        images = np.zeros((n, side, side, 3), np.uint8)
+        labels = np.zeros((n, s.cubes), np.int16)
         randomized = rng.random(n) < s.randomized_p
         arm = rng.random(n) < s.arm_p
-        lifted = np.where(rng.random(n) < s.lifted_p, rng.integers(0, 2, n), -1)  # the cube out of view, or -1
+        lifted = np.where(rng.random(n) < s.lifted_p, rng.integers(0, s.cubes, n), -1)  # the cube out of view, or -1
         poses = self.poses if arm.any() else []
         arm &= bool(poses)
         for i in range(n):
             self._restore()
-            start, a, b = random_layout(rng, s.grid_size)
+            start, cells = random_layout(rng, s.grid_size, s.cubes)
             scene.mark_key_cells(start)
-            # Both at once: A's cell may be where B rests in the state every frame starts from (`move_cubes`).
-            scene.move_cubes({label: self._placement(s, cell, rng) for label, cell in (("A", a), ("B", b))})
+            # All at once: A's cell may be where B rests in the state every frame starts from (`move_cubes`).
+            scene.move_cubes(
+                {label: self._placement(s, cell, rng) for label, cell in zip(self.labels, cells, strict=True)}
+            )
             if lifted[i] >= 0:  # far off the table, under the floor: nothing of it in view, and on no cell
-                obj = scene.cube_object(("A", "B")[lifted[i]])
+                obj = scene.cube_object(self.labels[lifted[i]])
                 scene.sim.data.set_joint_qpos(obj.joints[0], np.array([5.0, 5.0, -1.0, 1.0, 0.0, 0.0, 0.0]))
                 scene.sim.forward()
             if randomized[i]:
-                self.randomizer.apply(rng)
+                self.randomizer.apply(rng)  # the distractors moved too
             else:
                 self.randomizer.restore()
+                if s.distractors:  # `restore` leaves them where the last frame put them: somewhere of this frame's own
+                    scene.place_distractors(rng)
             pose = poses[int(rng.integers(len(poses)))] if poses else None
             jitter = rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(self.joints))
             if arm[i]:  # the arm is away (`_restore`): what the camera sees of each cube without it
                 alone = self._seen()
                 set_joint_positions(scene, self.joints, pose + jitter)
                 seen = self._seen()
-            frame = self.camera.frame()
-            images[i] = cv2.resize(frame, (s.size, s.size), interpolation=cv2.INTER_AREA)
-            for k, label in enumerate(("A", "B")):
+            # The camera's true pose (the randomiser may have moved it): the markers' fit is the detector's estimate.
+            truth = Calibration.of_camera(scene.sim, PERCEPTION_CAMERA, s.render_size, s.render_size)
+            images[i] = board_view(self.camera.frame(), truth, scene, s.cell_px, s.margin)
+            for k, label in enumerate(self.labels):
                 cell = scene.world_to_cell(scene.cube_pose(label).pos)
                 hidden = arm[i] and is_hidden(alone[label], seen[label])
                 labels[i, k] = hidden_label(s.grid_size) if hidden or cell is None else cell[0] * s.grid_size + cell[1]

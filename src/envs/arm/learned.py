@@ -1,5 +1,7 @@
 """The learned detector (``env/perception=learned``): the board encoder that ``train_perception.py`` trains
-(`src.models.board_encoder`), read from its checkpoint, behind the same `Detection` as the colour detector."""
+(`src.models.board_encoder`), read from its checkpoint, behind the same `Detection` as the colour detector. It reads
+the board seen from above (`board_view`) through the camera's current pose: the board's markers' fit
+(``env.perception.board=markers``, its default) or the model's calibration."""
 
 from __future__ import annotations
 
@@ -7,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from src.envs.arm.perception import AMBIGUOUS, LABELS, OCCLUDED, Calibration, Detection
-from src.envs.arm.scene import SwapCubes
+from src.envs.arm.perception import AMBIGUOUS, LABELS, OCCLUDED, Calibration, Detection, board_view
+from src.envs.arm.scene import CUBE_LABELS, SwapCubes
 from src.envs.base import EnvConfigError
 from src.models.board_encoder import HIDDEN, UNREAD, UNSURE, BoardEncoderNet, read_cells
 
@@ -39,10 +41,11 @@ def load_encoder(path: str | Path) -> BoardEncoderNet:
 
 class LearnedDetector:
     """Each cube's cell from the board encoder's classes: its own cell, or a refusal (the hidden class won:
-    `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`). It takes the camera's
-    ``calibration`` as every detector does (`build_detector`), and does not use it: it learned the camera."""
+    `OCCLUDED`; the best cell is less likely than ``min_confidence``: `AMBIGUOUS`). The frame is warped to the board
+    seen from above through ``calibration``, the camera's pose (`calibrate`), as the encoder's training views were
+    through the camera's true one."""
 
-    uses_robot_pixels = False  # it reads the whole frame, and was trained with the arm in view
+    uses_robot_pixels = False  # it was trained with the arm in view, and tells a hidden cube itself
 
     def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str, min_confidence: float):
         from src.policies.checkpoint import CheckpointError, resolve_checkpoint
@@ -57,19 +60,29 @@ class LearnedDetector:
                 f"env.perception.checkpoint={str(checkpoint)!r} reads a {self.net.grid_size}x{self.net.grid_size} board,"
                 f" not this {scene.grid_size}x{scene.grid_size} one; train one with data.source.grid_size"
             )
-        self.scene, self.min_confidence = scene, float(min_confidence)
+        labels = CUBE_LABELS[: self.net.cubes]
+        if not set(scene.cube_labels) <= set(labels):
+            raise EnvConfigError(
+                f"env.perception.checkpoint={str(checkpoint)!r} reads {self.net.cubes} cubes ({', '.join(labels)}), "
+                f"not this scene's {len(scene.cube_labels)}; train one with data.source.cubes={len(scene.cube_labels)}"
+            )
+        self.scene, self.labels, self.min_confidence = scene, labels, float(min_confidence)
+        self.calibrate(calibration)
+
+    def calibrate(self, calibration: Calibration) -> None:
+        """Read the next frames through ``calibration``, the camera's pose."""
+        self.calibration = calibration
 
     def __call__(self, frame: np.ndarray, labels=LABELS, robot: np.ndarray | None = None) -> Detection:
-        import cv2
         import torch
 
-        size = self.net.size
-        small = cv2.resize(frame, (size, size), interpolation=cv2.INTER_AREA)
+        net = self.net
+        view = board_view(frame, self.calibration, self.scene, net.cell_px, net.margin)
         with torch.no_grad():
-            logits = self.net(torch.from_numpy(small[None]))
+            logits = net(torch.from_numpy(view[None]))
         cells, why = read_cells(logits, self.min_confidence)
         n, det = self.scene.grid_size, Detection()
-        for k, label in enumerate(LABELS):
+        for k, label in enumerate(self.labels):
             if label not in labels:
                 continue
             index = int(cells[0, k])

@@ -60,6 +60,28 @@ class Calibration:
         return (self.pos + t * ray)[:2]
 
 
+def board_view(frame: np.ndarray, calibration: Calibration, scene: SwapCubes, cell_px: int, margin: int) -> np.ndarray:
+    """The board seen from above: ``frame`` warped through ``calibration`` so that the plane of the cubes' tops
+    becomes a square image of ``grid_size + 2 * margin`` cells of ``cell_px`` pixels, row x and column y of the
+    board's cell (x, y) at block (x + margin, y + margin). Through the camera's current pose (the markers' fit), a
+    moved camera gives the same view; what the learned detector reads."""
+    import cv2
+
+    n = scene.grid_size
+    side = (n + 2 * margin) * cell_px
+    origin = scene.cell_to_world((0, 0))
+    ex, ey = scene.cell_to_world((1, 0)) - origin, scene.cell_to_world((0, 1)) - origin
+    top = scene.table_top_z + 2 * scene.cube_half_size
+    lo, hi = -margin - 0.5, n + margin - 0.5  # the view's edges, in cells (a cell's centre at its index)
+    corners = [(lo, lo), (lo, hi), (hi, hi), (hi, lo)]
+    world = [[*(origin + x * ex + y * ey)[:2], top] for x, y in corners]
+    image = calibration.project(world) - 0.5  # OpenCV puts a pixel's centre at whole coordinates
+    # (column, row) of the view's corners: column is y, row is x.
+    view = np.array([[(y - lo) * cell_px - 0.5, (x - lo) * cell_px - 0.5] for x, y in corners])
+    warp = cv2.getPerspectiveTransform(image.astype(np.float32), view.astype(np.float32))
+    return cv2.warpPerspective(frame, warp, (side, side), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+
 # How far a frame's marker fit may stray and still be taken: every marker corner reprojected within this (pixels;
 # a marker the arm half hides has a corner further off), and the fitted camera within these of where the
 # simulator's model puts it (a fit that far off is a wrong fit, not a knocked camera).

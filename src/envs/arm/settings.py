@@ -50,11 +50,11 @@ def check_observer(observer, perception: Mapping | None) -> None:
     distractors = perception.get("distractors", 0)
     if isinstance(distractors, bool) or not isinstance(distractors, int) or not 0 <= distractors <= 12:
         raise EnvConfigError(f"env.perception.distractors={distractors!r} is not allowed; give 0 to 12 boxes")
+    randomise = perception.get("randomise", False)
+    if not isinstance(randomise, bool):
+        raise EnvConfigError(
+            f"env.perception.randomise={randomise!r} is not allowed; true or false (env/view=nominal, randomised, cluttered)"
+        )
     board = perception.get("board", "model")
     if board not in BOARDS:
         raise EnvConfigError(f"env.perception.board={board!r} is not allowed; one of: {', '.join(BOARDS)}")
-    if board == "markers" and detector != "color":
-        raise EnvConfigError(
-            "env.perception.board=markers is read by the colour detector (env/perception=color); the learned "
-            "detector reads the frame as it is (board=model)"
-        )
