@@ -102,6 +102,28 @@ def test_the_robots_own_coloured_parts_are_never_read_as_a_cube(board):
 
 
 @pytest.mark.renders
+@pytest.mark.renders
+def test_a_pale_cube_is_read_whole_from_its_pixels_at_the_colours_floor(board):
+    """Cube A painted paler, as the randomiser and a dim light make it: with no pixel grown from the band's floor it
+    is not read at all; grown from the pixels at the floor (hysteresis), it is read on its cell. Paler still, a blob
+    in the grown band with no pixel at the floor (as a key-cell marker under a bright light) is never a candidate."""
+    scene, camera, detect = board
+    geoms = camera.cube_geoms["A"]
+    saved = scene.sim.model.geom_rgba[geoms].copy()
+    a = (2, 3)  # where the paint was measured to pass the floor nowhere (0.33) under the scene's lights
+    scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": ((7, 6), (0.0, 0.0), 0.0)})
+    try:
+        for green_blue, floor_only, grown in ((0.33, None, a), (0.4, None, None)):
+            scene.sim.model.geom_rgba[geoms, :3] = [0.85, green_blue, green_blue]
+            scene.sim.forward()
+            frame = camera.frame()
+            assert ColorDetector(scene, camera.calibration, grow=0)(frame).cells.get("A") == floor_only
+            assert detect(frame).cells.get("A") == grown, green_blue
+    finally:
+        scene.sim.model.geom_rgba[geoms] = saved
+        scene.sim.forward()
+
+
 def test_a_camera_observed_episode_retracts_to_read_the_board_and_swaps(tmp_path):
     """env.observer=camera: the expert's swap on the Panda with an injected slip. Every observation the planner
     gets is read from a frame and equals the state's; the arm, over the board after each primitive, retracts to

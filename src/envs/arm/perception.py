@@ -262,9 +262,10 @@ class Detection:
 
 # HSV bands (OpenCV: hue 0-179, saturation and value 0-255) of the cubes' colours (`CUBE_RGBA`) under the scene's
 # lights: saturation about 215-230, where the faint key-cell markers of the same hues reach about 115. The hues
-# are about 20 (OpenCV units) or more apart, so that each keeps its band under the randomiser's hue shift. Red's
-# floor stays at 160 although the randomiser's palest red renders at a median of about 158: at 145 a second red
-# blob passed in the 3-cube arm scene, and 16 of 50 closed-loop episodes ended ambiguous about cube A.
+# are about 20 (OpenCV units) or more apart, so that each keeps its band under the randomiser's hue shift. A floor
+# is where a cube's blob must start, not where it ends (`SATURATION_GROW`): the randomiser's palest red renders at a
+# median saturation of about 158, and a floor of 145 for all of a blob let a second red blob pass in the 3-cube arm
+# scene (16 of 50 closed-loop episodes ended ambiguous about cube A).
 HSV_BANDS = {
     "A": [((0, 160, 50), (10, 255, 255)), ((170, 160, 50), (179, 255, 255))],  # red wraps around hue 0
     "B": [((45, 160, 40), (78, 255, 255))],  # green
@@ -273,6 +274,10 @@ HSV_BANDS = {
     "E": [((140, 130, 40), (162, 255, 255))],  # magenta
     "F": [((82, 160, 40), (98, 255, 255))],  # cyan
 }
+# A cube's blob is the pixels of its band down to this much under the band's saturation floor that are connected to
+# one at the floor or over it (hysteresis, as Canny's edges): a pale cube is read whole, and a faint blob of its hue
+# with no pixel at the floor (a key-cell marker under a bright light) is no candidate.
+SATURATION_GROW = 30
 
 
 class ColorDetector:
@@ -287,8 +292,8 @@ class ColorDetector:
 
     uses_robot_pixels = True
 
-    def __init__(self, scene: SwapCubes, calibration: Calibration, min_area: float = 0.6):
-        self.scene, self.min_area_share = scene, min_area
+    def __init__(self, scene: SwapCubes, calibration: Calibration, min_area: float = 0.6, grow: int = SATURATION_GROW):
+        self.scene, self.min_area_share, self.grow = scene, min_area, int(grow)
         self.z = scene.table_top_z + scene.cube_half_size  # where a blob's centre is mapped
         self.calibrate(calibration)
 
@@ -318,12 +323,14 @@ class ColorDetector:
 
         return self._band(cv2.cvtColor(frame, cv2.COLOR_RGB2HSV), label, robot)
 
-    def _band(self, hsv: np.ndarray, label: str, robot: np.ndarray | None) -> np.ndarray:
-        """The pixels of ``hsv`` in ``label``'s colour band, inside the board's outline and off the robot."""
+    def _band(self, hsv: np.ndarray, label: str, robot: np.ndarray | None, grow: int = 0) -> np.ndarray:
+        """The pixels of ``hsv`` in ``label``'s colour band (its saturation floor lowered by ``grow``), inside the
+        board's outline and off the robot."""
         import cv2
 
         out = np.zeros(hsv.shape[:2], np.uint8)
-        for lo, hi in HSV_BANDS[label]:
+        for (h, sat, v), hi in HSV_BANDS[label]:
+            lo = (h, max(0, sat - grow), v)
             out |= cv2.inRange(hsv, np.array(lo, np.uint8), np.array(hi, np.uint8))
         out &= self.roi
         if robot is not None:
@@ -336,8 +343,11 @@ class ColorDetector:
         det = Detection()
         hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)  # once for every cube's band
         for label in labels:
-            n, _, stats, centroids = cv2.connectedComponentsWithStats(self._band(hsv, label, robot), connectivity=8)
-            areas = stats[1:, cv2.CC_STAT_AREA]
+            weak = self._band(hsv, label, robot, self.grow)
+            n, blobs, stats, centroids = cv2.connectedComponentsWithStats(weak, connectivity=8)
+            seeded = np.zeros(n, bool)
+            seeded[blobs[self._band(hsv, label, robot) > 0]] = True  # blobs with a pixel at the floor
+            areas = np.where(seeded[1:], stats[1:, cv2.CC_STAT_AREA], 0)
             big = [i + 1 for i in np.flatnonzero(areas >= self.min_area)]
             if len(big) > 1:
                 det.problems[label] = AMBIGUOUS
