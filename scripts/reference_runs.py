@@ -128,7 +128,7 @@ def steps() -> list[Step]:
             needs = ()
             if detector == "learned":
                 args, needs = (*args, f"env.perception.checkpoint=runs:/{ENCODER}"), (ENCODER,)
-            name = f"robust-seed0@arm-{robot}-{detector}-{view}"
+            name = f"robust-seed0@camera-{robot}-{detector}-{view}"
             out.append(Step(name, "evaluate.py", args, "robust-seed0", needs=needs))
     for robot, observer in (("Panda", "state"), ("Baxter", "state"), ("Panda", "camera")):
         args = (*ARM, "task=permute", "task.n_cubes=3", f"env.robot={robot}", f"env.observer={observer}",
