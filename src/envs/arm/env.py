@@ -126,8 +126,7 @@ class ArmEnv:
         self.task = as_spec(task)
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
-        # env/view=randomised: each episode under its own draw of the randomiser (the summary's condition).
-        self.randomised = bool(perception.pop("randomise", False)) and observer == "camera"
+        randomise = bool(perception.pop("randomise", False)) and observer == "camera"
         self.video = dict(video or {})
         self.observer_kind = observer
         self.detector_kind = perception.get("detector", "color") if observer == "camera" else None
@@ -156,7 +155,8 @@ class ArmEnv:
         # With the camera the planner's cells come from frames; the scene observer stays the truth that the expert,
         # the primitives and the perception error count read.
         self.camera_observer = CameraObserver(self.scene, **perception) if observer == "camera" else None
-        self.randomizer = FrameRandomizer(self.scene) if self.randomised else None
+        # env/view=randomised: each episode under its own draw of the randomiser.
+        self.randomizer = FrameRandomizer(self.scene) if randomise else None
         self._seen_by_camera: dict | None = None
         self.detection = None  # the camera's last detection, for the video's overlay
         self._video_calibration: dict = {}
@@ -164,6 +164,11 @@ class ArmEnv:
         self.rng = np.random.default_rng()
         self._seen: SceneObservation | None = None
         self._steps, self._decision, self._last, self._unrecovered = 0, "-", "start", []
+
+    @property
+    def randomised(self) -> bool:
+        """Whether each episode draws its own view (the summary's condition)."""
+        return self.randomizer is not None
 
     @property
     def state(self) -> WorldState:
