@@ -249,6 +249,7 @@ BAD_INPUTS_WITH_A_CHECKPOINT = [
     ("eval.sweep.failure_p=0.1", "eval.sweep.failure_p", "run_evaluation"),
     ("eval.baselines=expert", "eval.baselines", "run_evaluation"),
     ("eval.sweep.episodes=0 eval.sweep.failure_p=[0.1]", "eval.sweep.episodes", "run_evaluation"),
+    ("env.video.episodes=[-1]", "env.video.episodes", "run_evaluation"),
 ]
 
 

@@ -60,7 +60,7 @@ def test_arm_and_grid_write_one_summary_and_workers_keep_the_episodes(tiny_check
         "eval.sweep.episodes=1",
         "env=robosuite",
         "eval.episodes=2",
-        "env.video.episodes=1",
+        "env.video.episodes=[1]",  # the second episode alone, by its index
         "env.video.policy=expert",
         "env.video.every=5",
         "env.video.width=160",
@@ -90,13 +90,14 @@ def test_arm_and_grid_write_one_summary_and_workers_keep_the_episodes(tiny_check
     assert set(json.loads((out / "episodes.jsonl").read_text().splitlines()[0])) == set(
         json.loads((tmp_path / "grid" / "episodes.jsonl").read_text().splitlines()[0])
     ) | {"primitive_wall_s", "sim_s"}
-    frames = imageio.mimread(out / "episode_000.mp4", memtest=False)
+    frames = imageio.mimread(out / "episode_001.mp4", memtest=False)
     assert len(frames) > 20 and frames[0].shape == (120, 160, 3)
+    assert not (out / "episode_000.mp4").exists()
     client = MlflowClient(f"sqlite:///{tmp_path}/mlruns/mlflow.db")
     runs = client.search_runs([client.get_experiment_by_name("swap-cubes").experiment_id], "tags.env = 'robosuite'")
     with_video = [r for r in runs if r.data.params.get("eval.workers") == "2"]
     arts = {a.path for a in client.list_artifacts(with_video[0].info.run_id)}
-    assert {"episode_000.mp4", "episode_000_final.png", "summary.json", "sweep_failure_p.png"} <= arts
+    assert {"episode_001.mp4", "episode_001_final.png", "summary.json", "sweep_failure_p.png"} <= arts
 
 
 @pytest.mark.renders

@@ -19,7 +19,8 @@ camera: boardview       # frames the drawn board and the gripper (frontview: rob
 # read by env.perception's detector; the robot's gripper from its joints). docs/perception.md.
 observer: state
 render_device: null     # the GPU index that renders offscreen frames (robosuite's render_gpu_device_id); null: its default
-# Offscreen mp4 + final PNG of the first `episodes` episodes of `policy` (MUJOCO_GL=egl or osmesa); 0: none.
+# Offscreen mp4 + final PNG of episodes of `policy` (MUJOCO_GL=egl or osmesa): `episodes` N films the first N (0:
+# none), a list [21] the episodes of those indices.
 video:
   episodes: 0
   policy: lstm

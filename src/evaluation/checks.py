@@ -8,7 +8,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from src.config.checks import check_failure_shape, check_int, check_logger, check_prob
 from src.config.errors import ConfigError
-from src.envs.arm.settings import check_observer
+from src.envs.arm.settings import check_observer, filmed_episodes
 from src.envs.base import EnvConfigError
 from src.policies.baselines import BASELINES
 from src.policies.checkpoint_path import CheckpointError, local_checkpoint
@@ -101,5 +101,6 @@ def check_eval_config(cfg: DictConfig) -> None:
         perception = env.get("perception")
         try:
             check_observer(env.observer, OmegaConf.to_container(perception, resolve=True) if perception else None)
+            filmed_episodes(OmegaConf.to_container(env.video, resolve=True) if env.get("video") else None)
         except EnvConfigError as exc:
             raise ConfigError(str(exc)) from exc

@@ -92,14 +92,16 @@ class FrameRecorder:
 
 
 def video_watch(env, out_dir: Path):
-    """``watch(i)`` for `evaluate_policy`: records episodes ``i < env.video.episodes`` on the arm, else None."""
-    video = getattr(env, "video", None) or {}
-    if video.get("episodes", 0) <= 0:
+    """``watch(i)`` for `evaluate_policy`: records the episodes ``env.filmed`` names (``env.video.episodes``) on the
+    arm, else None."""
+    filmed = getattr(env, "filmed", ())
+    if not filmed:
         return None
+    video = env.video
 
     @contextlib.contextmanager
     def watch(i: int):
-        if i >= video["episodes"]:
+        if i not in filmed:
             yield
             return
         recorder = FrameRecorder(

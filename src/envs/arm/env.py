@@ -18,7 +18,7 @@ from src.envs.arm.observer import CameraObserver, SceneObservation, SceneObserve
 from src.envs.arm.perception import FrameRandomizer
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action, retract
 from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
-from src.envs.arm.settings import check_observer
+from src.envs.arm.settings import check_observer, filmed_episodes
 from src.envs.base import EnvConfigError, StepInfo
 from src.task import world
 from src.task.decision import Decision
@@ -123,6 +123,7 @@ class ArmEnv:
         task=None,
     ):
         check_observer(observer, perception)
+        self.filmed = filmed_episodes(video)
         self.task = as_spec(task)
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
@@ -145,7 +146,7 @@ class ArmEnv:
             controller,
             control_freq,
             horizon,
-            offscreen=self.video.get("episodes", 0) > 0 or observer == "camera",
+            offscreen=bool(self.filmed) or observer == "camera",
             render_device=render_device,
             task=self.task,
             fiducials=observer == "camera" and perception.get("board") == "markers",

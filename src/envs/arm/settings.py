@@ -1,10 +1,10 @@
-"""The arm env's observer settings (``env.observer``, ``env.perception``), checked without loading robosuite or
+"""The arm env's observer and video settings (``env.observer``, ``env.perception``, ``env.video``), checked without loading robosuite or
 torch: by `ArmEnv` and `build_detector` as they build, and by evaluate.py before anything loads, so that a
 mistyped setting is one line in about a second rather than after the imports and the scene."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping, Sequence
 
 from src.envs.base import EnvConfigError
 
@@ -58,3 +58,18 @@ def check_observer(observer, perception: Mapping | None) -> None:
     board = perception.get("board", "model")
     if board not in BOARDS:
         raise EnvConfigError(f"env.perception.board={board!r} is not allowed; one of: {', '.join(BOARDS)}")
+
+
+def filmed_episodes(video: Mapping | None) -> Collection[int]:
+    """The episode indices ``env.video.episodes`` films: a count N films the first N (0: none), a list those
+    episodes (``[21]``: the 22nd alone, as `evaluate.py` seeds it)."""
+    episodes = (video or {}).get("episodes", 0)
+    whole = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0  # noqa: E731
+    if whole(episodes):
+        return range(episodes)
+    if isinstance(episodes, Sequence) and not isinstance(episodes, str) and all(whole(i) for i in episodes):
+        return frozenset(episodes)
+    raise EnvConfigError(
+        f"env.video.episodes={episodes!r} is not allowed; give how many episodes to film from the first (0: none), "
+        "or a list of episode indices such as [21]"
+    )
