@@ -11,7 +11,8 @@ in every other condition's frames too, where the randomiser moves them),
 with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
 wrong cell), and with the arm standing over the board in the poses the learned detector's frames use
 (``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a cube reported counts as right only
-when it is hidden, and one in view must be read). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
+when it is hidden, and one in view must be read), and the same with ``--painted-arm N`` frames of the robot's parts
+painted in the cubes' colours (``painted_arm``, ``--robot-paint`` of them). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
 the camera's pose from them in every frame (a frame they do not fit is unread). Several ``--detector``\ s read the same
 frames, each through its own observer. docs/perception.md reports what this prints.
@@ -42,6 +43,8 @@ def measure(
     distractors: int = 0,
     distractor_frames: int = 500,
     arm_in_view: int = 0,
+    painted_arm: int = 0,
+    robot_paint: float = 0.3,
 ) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
@@ -160,10 +163,14 @@ def measure(
         tally("distractors", distractor_frames, distracted)
     randomizer.restore()
     tally("occluded", occluded, hand_over)
-    if arm_in_view > 0:
-        for detector, summary in _arm_in_view(scene, look, camera, rng, arm_in_view, detectors).items():
-            out[detector]["arm_in_view"] = summary
-            print(detector, "arm_in_view", summary, flush=True)
+    painter = FrameRandomizer(scene, Randomization(robot_paint=robot_paint))
+    for name, count, paint in (("arm_in_view", arm_in_view, None), ("painted_arm", painted_arm, painter)):
+        if count <= 0:
+            continue
+        for detector, summary in _arm_in_view(scene, look, camera, rng, count, detectors, paint).items():
+            out[detector][name] = summary
+            print(detector, name, summary, flush=True)
+    painter.restore()
     scene.close()
     return out
 
@@ -192,9 +199,10 @@ class Counts:
         )
 
 
-def _arm_in_view(scene, look, camera, rng, count: int, detectors) -> dict[str, dict]:
+def _arm_in_view(scene, look, camera, rng, count: int, detectors, paint=None) -> dict[str, dict]:
     """Frames with the arm standing over the board in one of the poses the learned detector's frames use
-    (`src.envs.arm.frames`), its joints jittered. The truth is the simulator's: a cube is hidden when less than
+    (`src.envs.arm.frames`), its joints jittered; with ``paint`` (a `FrameRandomizer`), its parts painted in the
+    cubes' colours, a new draw in each frame, nothing else randomised. The truth is the simulator's: a cube is hidden when less than
     `VISIBLE_MIN` of what the camera sees of it with the arm away is in view (segmentation render). A frame is right
     when no cube is given a cell not its own and every cube not read is truly hidden; a visible cube reported is an
     ``unread`` frame (the observer looks again), a cell not the cube's own a ``wrong`` one."""
@@ -223,6 +231,10 @@ def _arm_in_view(scene, look, camera, rng, count: int, detectors) -> dict[str, d
         set_joint_positions(scene, joints, pose + rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(joints)))
         seen = camera.cube_pixels(labels)
         hidden = {k: is_hidden(alone[k], seen[k]) for k in labels}
+        if paint is not None:
+            paint.restore()
+            paint.paint_robot(rng, paint.spread.robot_paint)
+            scene.sim.forward()
         hidden_cubes += sum(hidden.values())
         found, rendering = look()
         render_s += rendering
@@ -258,6 +270,12 @@ def main(argv=None) -> int:
     p.add_argument("--distractors", type=int, default=0, help="boxes in the cubes' colours off the board (0: none)")
     p.add_argument("--distractor-frames", type=int, default=500, help="frames with the distractors moved about")
     p.add_argument("--arm-in-view", type=int, default=200, help="frames with the arm over the board in a stored pose")
+    p.add_argument(
+        "--painted-arm", type=int, default=0, help="the same, the robot's parts painted in the cubes' colours"
+    )
+    p.add_argument(
+        "--robot-paint", type=float, default=0.3, help="the share of the robot's parts painted (env/view=cluttered's)"
+    )
     args = p.parse_args(argv)
     measure(
         args.robot,
@@ -274,6 +292,8 @@ def main(argv=None) -> int:
         args.distractors,
         args.distractor_frames,
         args.arm_in_view,
+        args.painted_arm,
+        args.robot_paint,
     )
     return 0
 

@@ -194,18 +194,32 @@ def test_distractors_in_the_cubes_colours_are_not_read_as_cubes():
 
 
 def test_a_randomised_view_draws_each_episodes_own_scene_and_leaves_the_episode_as_it_was():
-    """env/view=cluttered (randomise, six distractors): a seed's reset draws the same lights, camera pose and
-    distractor places every time, another seed others; the episode's start cells are the nominal view's, and the
-    camera reads them through the markers. A randomise that is not a boolean is one line."""
+    """env/view=cluttered (randomise, six distractors, the robot's parts painted): a seed's reset draws the same
+    lights, camera pose, distractor places and painted parts every time, another seed others; the episode's start
+    cells are the nominal view's, and the camera reads them through the markers. A randomise that is not a boolean,
+    and a robot_paint out of [0, 1] or without randomise, are one line."""
 
     def drawn(env):
         m = env.scene.sim.model
-        return np.concatenate([m.light_diffuse.ravel(), m.cam_pos.ravel(), m.geom_pos[m.geom_name2id("distractor0")]])
+        distractor = m.geom_pos[m.geom_name2id("distractor0")]
+        return np.concatenate(
+            [m.light_diffuse.ravel(), m.cam_pos.ravel(), distractor, m.geom_matid, m.geom_rgba.ravel()]
+        )
 
-    env = ArmEnv(robot="Panda", observer="camera", perception={"board": "markers", "randomise": True, "distractors": 6})
+    cluttered = {"board": "markers", "randomise": True, "distractors": 6, "robot_paint": 0.3}
+    env = ArmEnv(robot="Panda", observer="camera", perception=cluttered)
     try:
         first = env.reset(seed=[0, 1])
         one = drawn(env)
+        m, parts = env.scene.sim.model, env.randomizer.robot_parts
+        nominal = env.randomizer.nominal
+        painted = parts[
+            (m.geom_matid[parts] != nominal["geom_matid"][parts])
+            | (m.geom_rgba[parts] != nominal["geom_rgba"][parts]).any(1)
+        ]
+        cube_colours = {tuple(nominal["geom_rgba"][g][:3]) for g in env.randomizer.cubes}
+        assert 0 < len(painted) < len(parts) and env.robot_paint == 0.3
+        assert {tuple(m.geom_rgba[g][:3]) for g in painted} <= cube_colours
         assert (first["cube_a"], first["cube_b"]) == (env.state.a, env.state.b)
         env.reset(seed=[0, 2])
         assert not np.allclose(drawn(env), one)
@@ -222,3 +236,43 @@ def test_a_randomised_view_draws_each_episodes_own_scene_and_leaves_the_episode_
     assert (nominal["cube_a"], nominal["cube_b"], nominal["temp"]) == (first["cube_a"], first["cube_b"], first["temp"])
     with pytest.raises(EnvConfigError, match=r"env\.perception\.randomise='yes' is not allowed; true or false"):
         ArmEnv(observer="camera", perception={"randomise": "yes"})
+    with pytest.raises(EnvConfigError, match=r"env\.perception\.robot_paint=1\.5 is not allowed; give the share"):
+        ArmEnv(observer="camera", perception={"randomise": True, "robot_paint": 1.5})
+    with pytest.raises(EnvConfigError, match=r"env\.perception\.robot_paint=0\.3 needs env\.perception\.randomise"):
+        ArmEnv(observer="camera", perception={"robot_paint": 0.3})
+
+
+def test_the_robots_parts_painted_in_the_cubes_colours_are_not_read_as_cubes():
+    """The arm standing over the board, every visual part of it painted in a cube's colour: the colour detector,
+    which leaves the robot's own pixels out, reads each frame as it reads the robot as built, and gives no cube a
+    cell not its own; `restore` puts the robot's own colours back."""
+    from src.envs.arm.frames import arm_poses_over_board, set_joint_positions
+
+    scene = build_scene("Panda", 10, 0.04, offscreen=True, fiducials=True)
+    try:
+        scene.reset()
+        camera = BoardCamera(scene)
+        observer = CameraObserver(scene, board="markers")
+        painter = FrameRandomizer(scene, Randomization(robot_paint=1.0))
+        joints = list(scene.robots[0].robot_joints)
+        poses = arm_poses_over_board(scene, joints, count=6)
+        nominal = scene.sim.model.geom_rgba.copy()
+        rng = np.random.default_rng(3)
+        read = 0
+        for pose in poses:
+            a, b = (tuple(int(v) for v in divmod(int(c), 10)) for c in rng.choice(100, 2, replace=False))
+            scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
+            set_joint_positions(scene, joints, pose)
+            painter.restore()
+            as_built = observer.read_frame(camera.frame(), ["A", "B"])
+            painter.paint_robot(rng, 1.0)
+            scene.sim.forward()
+            painted = observer.read_frame(camera.frame(), ["A", "B"])
+            assert (painted.cells, painted.problems) == (as_built.cells, as_built.problems), (a, b)
+            assert {k: v for k, v in painted.cells.items() if v != {"A": a, "B": b}[k]} == {}
+            read += len(painted.cells)
+        assert read > 0
+        painter.restore()
+        np.testing.assert_array_equal(scene.sim.model.geom_rgba, nominal)
+    finally:
+        scene.close()

@@ -139,7 +139,10 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
 @ON_THE_TINY_RUN
 def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder):
     """The camera observer's detector built from the run's best.ckpt: each cube it is asked for has a cell on the
-    board or a reason, never both, and only the cubes asked for; a checkpoint of another model is one line."""
+    board or a reason, never both, and only the cubes asked for; a cell the robot's own pixels cover is no cube's;
+    a checkpoint of another model is one line."""
+    import cv2
+
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
     from src.envs.arm.observer import build_detector
@@ -161,6 +164,17 @@ def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder)
         assert set(detect(camera.frame(), labels=["B"]).cells) | set(detect(camera.frame(), labels=["B"]).problems) == {
             "B"
         }
+        # The robot's own pixels over the cells it read: those cells are no cube's now, whatever the encoder says.
+        read = set(found.cells.values())
+        assert read, found
+        robot = np.zeros((camera.height, camera.width), np.uint8)
+        top, h = scene.table_top_z + 2 * scene.cube_half_size, 0.5 * scene.cell_size
+        for cell in read:
+            centre = scene.cell_to_world(cell)[:2]
+            corners = [[*(centre + [dx, dy]), top] for dx, dy in ((-h, -h), (-h, h), (h, h), (h, -h))]
+            cv2.fillConvexPoly(robot, np.rint(camera.calibration.project(corners)).astype(np.int32), 1)
+        covered = detect(camera.frame(), robot=robot > 0)
+        assert not read & set(covered.cells.values()), (found, covered)
         planner = REPO / "tests" / "golden" / "checkpoint.ckpt"
         with pytest.raises(EnvConfigError, match=r"is not allowed: not a train_perception\.py checkpoint"):
             build_detector("learned", scene, camera.calibration, str(planner), 0.9)

@@ -278,6 +278,7 @@ def _run_locked(cfg: DictConfig, planner: Planner, task: TaskSpec, extra: dict, 
             **({"board": env.board_kind} if getattr(env, "board_kind", None) else {}),
             **({"distractors": env.distractors} if getattr(env, "distractors", 0) else {}),
             **({"randomised": True} if getattr(env, "randomised", False) else {}),
+            **({"robot_paint": env.robot_paint} if getattr(env, "robot_paint", 0) else {}),
         },
     }
     try:

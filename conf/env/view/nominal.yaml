@@ -5,3 +5,6 @@
 randomise: false
 # Boxes in the cubes' colours standing on the table off the board, in view (0 to 12): a scene that can fool a detector.
 distractors: 0
+# The share of the robot's visual parts the randomiser paints in the cubes' colours, each in each episode (0 to 1;
+# needs randomise): the robot's own coloured parts in view.
+robot_paint: 0.0

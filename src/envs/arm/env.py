@@ -15,7 +15,7 @@ import numpy as np
 from src.envs.arm import SUPPORTED_ROBOTS
 from src.envs.arm.motion import NAN_STATE, OFF_TABLE
 from src.envs.arm.observer import CameraObserver, SceneObservation, SceneObserver
-from src.envs.arm.perception import FrameRandomizer
+from src.envs.arm.perception import FrameRandomizer, Randomization
 from src.envs.arm.primitives import PRECONDITION_FAILURES, execute_action, retract
 from src.envs.arm.scene import GRIPPER_FOR, SwapCubes
 from src.envs.arm.settings import check_observer, filmed_episodes
@@ -128,6 +128,7 @@ class ArmEnv:
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
         randomise = bool(perception.pop("randomise", False)) and observer == "camera"
+        robot_paint = float(perception.pop("robot_paint", 0.0)) if randomise else 0.0
         self.video = dict(video or {})
         self.observer_kind = observer
         self.detector_kind = perception.get("detector", "color") if observer == "camera" else None
@@ -157,7 +158,7 @@ class ArmEnv:
         # the primitives and the perception error count read.
         self.camera_observer = CameraObserver(self.scene, **perception) if observer == "camera" else None
         # env/view=randomised: each episode under its own draw of the randomiser.
-        self.randomizer = FrameRandomizer(self.scene) if randomise else None
+        self.randomizer = FrameRandomizer(self.scene, Randomization(robot_paint=robot_paint)) if randomise else None
         self._seen_by_camera: dict | None = None
         self.detection = None  # the camera's last detection, for the video's overlay
         self._video_calibration: dict = {}
@@ -170,6 +171,11 @@ class ArmEnv:
     def randomised(self) -> bool:
         """Whether each episode draws its own view (the summary's condition)."""
         return self.randomizer is not None
+
+    @property
+    def robot_paint(self) -> float:
+        """The share of the robot's parts each episode's view paints in the cubes' colours (the summary's condition)."""
+        return self.randomizer.spread.robot_paint if self.randomizer is not None else 0.0
 
     @property
     def state(self) -> WorldState:

@@ -207,7 +207,7 @@ class BoardCamera:
         root = model.body_rootid[model.body_name2id(scene.robots[0].robot_model.root_body)]
         # The robot's geoms (arm, gripper, mount) and sites (the gripper's drawn grip site): those of the bodies under
         # its root body.
-        self.robot_geoms = np.flatnonzero(model.body_rootid[model.geom_bodyid] == root)
+        self.robot_geoms = scene.robot_geoms
         self.robot_sites = np.flatnonzero(model.body_rootid[model.site_bodyid] == root)
         self.cube_geoms = {
             label: [model.geom_name2id(g) for g in scene.cube_object(label).visual_geoms] for label in scene.cube_labels
@@ -374,12 +374,16 @@ class Randomization:
     cube_saturation: float = 0.2  # times 1 - U(0, this)
     cube_value: float = 0.3  # times 1 +- this (capped at 1)
     board_scale: float = 0.12  # each board shade times 1 +- this
+    # Each of the robot's visual parts is painted in one cube's colour with this probability (0: the robot as built):
+    # the robot's own coloured parts in view, env.perception.robot_paint (env/view=cluttered).
+    robot_paint: float = 0.0
 
 
 class FrameRandomizer:
     """Domain randomisation of what the perception camera sees: the lights' intensity and position, the camera's
     pose (a few mm and degrees, while the detector keeps the nominal calibration), the cubes' colours and the
-    board's shades. `apply` draws one setting from ``rng``; `restore` puts every value back."""
+    board's shades; the distractors moved, and the robot's parts painted (`Randomization.robot_paint`). `apply`
+    draws one setting from ``rng``; `restore` puts every value back."""
 
     def __init__(self, scene: SwapCubes, spread: Randomization | None = None, camera: str = PERCEPTION_CAMERA):
         m = scene.sim.model
@@ -387,12 +391,15 @@ class FrameRandomizer:
         self.cam = m.camera_name2id(camera)
         self.cubes = [m.geom_name2id(g) for obj in scene.cube_objects for g in obj.visual_geoms]
         self.board = [i for i in range(m.ngeom) if (m.geom_id2name(i) or "").startswith("board_")]
+        robot = scene.robot_geoms
+        self.robot_parts = robot[m.geom_group[robot] == 1]  # robosuite's visual geoms (group 0: collision)
         self.nominal = {
             "light_diffuse": m.light_diffuse.copy(),
             "light_pos": m.light_pos.copy(),
             "cam_pos": m.cam_pos.copy(),
             "cam_quat": m.cam_quat.copy(),
             "geom_rgba": m.geom_rgba.copy(),
+            "geom_matid": m.geom_matid.copy(),
         }
 
     def apply(self, rng: np.random.Generator) -> None:
@@ -422,7 +429,19 @@ class FrameRandomizer:
             m.geom_rgba[g][:3] = np.clip(shade, 0, 1)
         if self.scene.distractors:  # boxes in the cubes' colours, off the board, somewhere new in each frame
             self.scene.place_distractors(rng)
+        if s.robot_paint > 0:
+            self.paint_robot(rng, s.robot_paint)
         self.scene.sim.forward()
+
+    def paint_robot(self, rng: np.random.Generator, share: float) -> None:
+        """Paint each of the robot's visual parts, with probability ``share``, in one cube's colour as built (its
+        material dropped, so the colour shows): a robot whose own parts a detector could take for a cube."""
+        m, nominal = self.model, self.nominal["geom_rgba"]
+        colours = [nominal[g][:3] for g in self.cubes]
+        painted = self.robot_parts[rng.random(len(self.robot_parts)) < share]
+        for g in painted:
+            m.geom_matid[g] = -1
+            m.geom_rgba[g] = [*colours[int(rng.integers(len(colours)))], 1.0]
 
     def restore(self) -> None:
         m = self.model

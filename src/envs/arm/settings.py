@@ -55,6 +55,16 @@ def check_observer(observer, perception: Mapping | None) -> None:
         raise EnvConfigError(
             f"env.perception.randomise={randomise!r} is not allowed; true or false (env/view=nominal, randomised, cluttered)"
         )
+    robot_paint = perception.get("robot_paint", 0.0)
+    if isinstance(robot_paint, bool) or not isinstance(robot_paint, int | float) or not 0 <= robot_paint <= 1:
+        raise EnvConfigError(
+            f"env.perception.robot_paint={robot_paint!r} is not allowed; give the share of the robot's parts painted, 0 to 1"
+        )
+    if robot_paint and not randomise:
+        raise EnvConfigError(
+            f"env.perception.robot_paint={robot_paint!r} needs env.perception.randomise=true: the randomiser paints "
+            "the robot (env/view=cluttered)"
+        )
     board = perception.get("board", "model")
     if board not in BOARDS:
         raise EnvConfigError(f"env.perception.board={board!r} is not allowed; one of: {', '.join(BOARDS)}")
