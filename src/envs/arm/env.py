@@ -128,7 +128,7 @@ class ArmEnv:
         perception = dict(perception or {})
         self.looks = perception.pop("looks", 3)
         randomise = bool(perception.pop("randomise", False)) and observer == "camera"
-        robot_paint = float(perception.pop("robot_paint", 0.0)) if randomise else 0.0
+        robot_paint = float(perception.pop("robot_paint", 0.0))  # the randomiser's (checked: only with randomise)
         self.video = dict(video or {})
         self.observer_kind = observer
         self.detector_kind = perception.get("detector", "color") if observer == "camera" else None
