@@ -139,7 +139,7 @@ def test_train_perception_runs_end_to_end_on_a_tiny_config(tiny_encoder):
 @ON_THE_TINY_RUN
 def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder):
     """The camera observer's detector built from the run's best.ckpt: each cube it is asked for has a cell on the
-    board or a reason, never both, and only the cubes asked for; a cell the robot's own pixels cover is no cube's;
+    board or a reason, never both, and only the cubes asked for; what the robot's own pixels show is not read;
     a checkpoint of another model is one line."""
     import cv2
 
@@ -164,7 +164,7 @@ def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder)
         assert set(detect(camera.frame(), labels=["B"]).cells) | set(detect(camera.frame(), labels=["B"]).problems) == {
             "B"
         }
-        # The robot's own pixels over the cells it read: those cells are no cube's now, whatever the encoder says.
+        # The robot's own pixels over the cells it read are not read: painted any colour there, the frame reads the same.
         read = set(found.cells.values())
         assert read, found
         robot = np.zeros((camera.height, camera.width), np.uint8)
@@ -173,8 +173,13 @@ def test_the_learned_detector_reads_through_the_trained_checkpoint(tiny_encoder)
             centre = scene.cell_to_world(cell)[:2]
             corners = [[*(centre + [dx, dy]), top] for dx, dy in ((-h, -h), (-h, h), (h, h), (h, -h))]
             cv2.fillConvexPoly(robot, np.rint(camera.calibration.project(corners)).astype(np.int32), 1)
-        covered = detect(camera.frame(), robot=robot > 0)
-        assert not read & set(covered.cells.values()), (found, covered)
+        frame, robot = camera.frame(), robot > 0
+        blanked = detect(frame, robot=robot)
+        for colour in ((217, 20, 20), (20, 166, 38), (0, 0, 0)):
+            painted = frame.copy()
+            painted[robot] = colour
+            again = detect(painted, robot=robot)
+            assert (again.cells, again.problems) == (blanked.cells, blanked.problems), colour
         planner = REPO / "tests" / "golden" / "checkpoint.ckpt"
         with pytest.raises(EnvConfigError, match=r"is not allowed: not a train_perception\.py checkpoint"):
             build_detector("learned", scene, camera.calibration, str(planner), 0.9)

@@ -16,9 +16,6 @@ from src.models.board_encoder import HIDDEN, UNREAD, UNSURE, BoardEncoderNet, re
 
 # The encoder's refusals in the detectors' words.
 REASONS = {HIDDEN: OCCLUDED, UNSURE: AMBIGUOUS}
-# A cell whose view is more than this share the robot's own body is no cube's candidate: the colour detector's
-# `min_area` (0.6) of a face in view, the other way round.
-ROBOT_COVER_MAX = 0.4
 
 
 def load_encoder(path: str | Path) -> BoardEncoderNet:
@@ -48,9 +45,8 @@ class LearnedDetector:
     seen from above through ``calibration``, the camera's pose (`calibrate`), as the encoder's training views were
     through the camera's true one."""
 
-    # The robot's own pixels (`BoardCamera.robot_pixels`) take the cells they cover out of the encoder's choice: trained
-    # with the arm in view as built, it takes a part of the arm painted in a cube's colour for a cube
-    # (env/view=cluttered).
+    # The robot's own pixels (`BoardCamera.robot_pixels`) are blanked before the encoder reads the frame: trained with
+    # the arm in view as built, it took parts of the arm painted in a cube's colour for cubes (env/view=cluttered).
     uses_robot_pixels = True
 
     def __init__(self, scene: SwapCubes, calibration: Calibration, checkpoint: str, min_confidence: float):
@@ -83,13 +79,15 @@ class LearnedDetector:
         import torch
 
         net = self.net
+        if robot is not None and robot.any() and not robot.all():
+            # Filled with the mean colour of the rest of the frame, 300 arm-in-view frames as built read 296 right (as
+            # many as left unfilled, which read 51 of the same frames painted wrong); filled grey 293, black 282.
+            frame = frame.copy()
+            frame[robot] = frame[~robot].mean(axis=0)
         view = board_view(frame, self.calibration, self.scene, net.cell_px, net.margin)
         with torch.no_grad():
             logits = net(torch.from_numpy(view[None]))
         n, det = self.scene.grid_size, Detection()
-        if robot is not None:  # a cell the robot covers is no candidate: its share goes to the others and hidden
-            covered = np.flatnonzero(self._robot_cover(robot).ravel() > ROBOT_COVER_MAX)
-            logits[..., torch.from_numpy(covered)] = -torch.inf
         cells, why = read_cells(logits, self.min_confidence)
         for k, label in enumerate(self.labels):
             if label not in labels:
@@ -100,11 +98,3 @@ class LearnedDetector:
                 continue
             det.cells[label] = (index // n, index % n)
         return det
-
-    def _robot_cover(self, robot: np.ndarray) -> np.ndarray:
-        """The share of each cell of the board's view that the robot's own body covers (grid_size x grid_size)."""
-        net, n = self.net, self.scene.grid_size
-        mask = board_view(robot.astype(np.float32), self.calibration, self.scene, net.cell_px, net.margin)
-        side = n + 2 * net.margin
-        share = mask.reshape(side, net.cell_px, side, net.cell_px).mean(axis=(1, 3))
-        return share[net.margin : net.margin + n, net.margin : net.margin + n]
