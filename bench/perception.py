@@ -233,7 +233,7 @@ def _arm_in_view(scene, look, camera, rng, count: int, detectors, paint=None) ->
         hidden = {k: is_hidden(alone[k], seen[k]) for k in labels}
         if paint is not None:
             paint.restore()
-            paint.paint_robot(rng, paint.spread.robot_paint)
+            paint.paint_robot(rng)
             scene.sim.forward()
         hidden_cubes += sum(hidden.values())
         found, rendering = look()

@@ -265,7 +265,7 @@ def test_the_robots_parts_painted_in_the_cubes_colours_are_not_read_as_cubes():
             set_joint_positions(scene, joints, pose)
             painter.restore()
             as_built = observer.read_frame(camera.frame(), ["A", "B"])
-            painter.paint_robot(rng, 1.0)
+            painter.paint_robot(rng)
             scene.sim.forward()
             painted = observer.read_frame(camera.frame(), ["A", "B"])
             assert (painted.cells, painted.problems) == (as_built.cells, as_built.problems), (a, b)

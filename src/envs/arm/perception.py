@@ -204,11 +204,7 @@ class BoardCamera:
         scene.sim.forward()
         self.calibration = Calibration.of_camera(scene.sim, camera, self.width, self.height)
         model = scene.sim.model
-        root = model.body_rootid[model.body_name2id(scene.robots[0].robot_model.root_body)]
-        # The robot's geoms (arm, gripper, mount) and sites (the gripper's drawn grip site): those of the bodies under
-        # its root body.
-        self.robot_geoms = scene.robot_geoms
-        self.robot_sites = np.flatnonzero(model.body_rootid[model.site_bodyid] == root)
+        self.robot_geoms, self.robot_sites = scene.robot_geoms, scene.robot_sites
         self.cube_geoms = {
             label: [model.geom_name2id(g) for g in scene.cube_object(label).visual_geoms] for label in scene.cube_labels
         }
@@ -430,15 +426,15 @@ class FrameRandomizer:
         if self.scene.distractors:  # boxes in the cubes' colours, off the board, somewhere new in each frame
             self.scene.place_distractors(rng)
         if s.robot_paint > 0:
-            self.paint_robot(rng, s.robot_paint)
+            self.paint_robot(rng)
         self.scene.sim.forward()
 
-    def paint_robot(self, rng: np.random.Generator, share: float) -> None:
-        """Paint each of the robot's visual parts, with probability ``share``, in one cube's colour as built (its
-        material dropped, so the colour shows): a robot whose own parts a detector could take for a cube."""
+    def paint_robot(self, rng: np.random.Generator) -> None:
+        """Paint each of the robot's visual parts, with probability ``spread.robot_paint``, in one cube's colour as
+        built (its material dropped, so the colour shows): a robot whose own parts a detector could take for a cube."""
         m, nominal = self.model, self.nominal["geom_rgba"]
         colours = [nominal[g][:3] for g in self.cubes]
-        painted = self.robot_parts[rng.random(len(self.robot_parts)) < share]
+        painted = self.robot_parts[rng.random(len(self.robot_parts)) < self.spread.robot_paint]
         for g in painted:
             m.geom_matid[g] = -1
             m.geom_rgba[g] = [*colours[int(rng.integers(len(colours)))], 1.0]

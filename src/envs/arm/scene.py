@@ -693,12 +693,19 @@ class SwapCubes(ManipulationEnv):
             return int(cube)
         raise ValueError(f"cube must be one of {list(self.cube_labels)}, an index or a BoxObject, got {cube!r}")
 
+    def _robot_root(self) -> int:
+        model = self.sim.model
+        return model.body_rootid[model.body_name2id(self.robots[0].robot_model.root_body)]
+
     @property
     def robot_geoms(self) -> np.ndarray:
         """The ids of the robot's geoms (arm, gripper, mount): those of the bodies under its root body."""
-        model = self.sim.model
-        root = model.body_rootid[model.body_name2id(self.robots[0].robot_model.root_body)]
-        return np.flatnonzero(model.body_rootid[model.geom_bodyid] == root)
+        return np.flatnonzero(self.sim.model.body_rootid[self.sim.model.geom_bodyid] == self._robot_root())
+
+    @property
+    def robot_sites(self) -> np.ndarray:
+        """The ids of the robot's sites (the gripper's drawn grip site among them), as `robot_geoms`."""
+        return np.flatnonzero(self.sim.model.body_rootid[self.sim.model.site_bodyid] == self._robot_root())
 
     def cube_object(self, cube) -> BoxObject:
         """The BoxObject for ``cube``: its label (any case), its index (`src.task.world.CUBE_A`, ...) or the object."""
