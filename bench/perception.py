@@ -1,8 +1,8 @@
 """Per-frame accuracy of the camera observer's detector, and its time per observation:
-``python -m bench.perception [--robot Panda] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
+``python -m bench.perception [--robot Panda] [--cubes 2] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
 [--detector color [learned --checkpoint <train_perception.py best.ckpt>]] [--board model|markers]``.
 
-Frames are random layouts: two distinct cells for the cubes, the key-cell markers at a random episode's start
+Frames are random layouts: distinct cells for the ``--cubes`` cubes (2, the swap's A and B, to 5), the key-cell markers at a random episode's start
 cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
 (``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours;
 ``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone), with
@@ -12,7 +12,7 @@ with the arm's hand between the camera and one cube (``occluded``: that cube mus
 wrong cell), and with the arm standing over the board in the poses the learned detector's frames use
 (``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a cube reported counts as right only
 when it is hidden, and one in view must be read), and the same with ``--painted-arm N`` frames of the robot's parts
-painted in the cubes' colours (``painted_arm``, ``--robot-paint`` of them). A frame is right when both cubes' cells are; ``unread`` frames are reported, ``wrong`` ones are not.
+painted in the cubes' colours (``painted_arm``, ``--robot-paint`` of them). A frame is right when every cube's cell is; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
 the camera's pose from them in every frame (a frame they do not fit is unread). Several ``--detector``\ s read the same
 frames, each through its own observer. docs/perception.md reports what this prints.
@@ -45,17 +45,26 @@ def measure(
     arm_in_view: int = 0,
     painted_arm: int = 0,
     robot_paint: float = 0.3,
+    cubes: int = 2,
 ) -> dict:
     from src.envs.arm import primitives as P
     from src.envs.arm.env import build_scene
-    from src.envs.arm.frames import random_layout
+    from src.envs.arm.frames import layout_task, random_layout
     from src.envs.arm.motion import Abort, Driver
     from src.envs.arm.observer import CameraObserver
     from src.envs.arm.perception import FrameRandomizer, Randomization
 
     scene = build_scene(
-        robot, 10, 0.04, offscreen=True, fiducials=board == "markers", distractors=distractors, seed=seed
+        robot,
+        10,
+        0.04,
+        offscreen=True,
+        task=layout_task(cubes),
+        fiducials=board == "markers",
+        distractors=distractors,
+        seed=seed,
     )
+    labels = scene.cube_labels
     scene.reset()
     assert P.retract(scene).success
     # The camera observer's own reading of a frame: through the markers' pose (board=markers) or the model's. One
@@ -77,7 +86,7 @@ def measure(
         found = {}
         for name, observer in observers.items():
             t1 = time.perf_counter()
-            detection = observer.read_frame(frame, ("A", "B"), robot if observer.detector.uses_robot_pixels else None)
+            detection = observer.read_frame(frame, labels, robot if observer.detector.uses_robot_pixels else None)
             found[name] = detection, time.perf_counter() - t1
         return found, rendering
 
@@ -96,15 +105,14 @@ def measure(
         counts = {d: Counts() for d in detectors}
         render_s = 0.0
         for _ in range(count):
-            start, (a, b) = random_layout(rng, scene.grid_size)
+            start, cells = random_layout(rng, scene.grid_size, cubes)
             scene.mark_key_cells(start)
-            scene.move_cube("A", a)
-            scene.move_cube("B", b)
-            prepare(a)
+            scene.move_cubes({k: (cell, (0.0, 0.0), 0.0) for k, cell in zip(labels, cells, strict=True)})
+            prepare(cells[0])
             found, rendering = look()
             render_s += rendering
             # Where the cubes rest now: the arm's moves in `hand_over` can push one.
-            truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in ("A", "B")}
+            truth = {k: scene.world_to_cell(scene.cube_pose(k).pos) for k in labels}
             for detector, (detection, detecting) in found.items():
                 c = counts[detector]
                 c.detect_s += detecting
@@ -167,7 +175,7 @@ def measure(
     for name, count, paint in (("arm_in_view", arm_in_view, None), ("painted_arm", painted_arm, painter)):
         if count <= 0:
             continue
-        for detector, summary in _arm_in_view(scene, look, camera, rng, count, detectors, paint).items():
+        for detector, summary in _arm_in_view(scene, look, camera, rng, count, detectors, cubes, paint).items():
             out[detector][name] = summary
             print(detector, name, summary, flush=True)
     painter.restore()
@@ -199,7 +207,7 @@ class Counts:
         )
 
 
-def _arm_in_view(scene, look, camera, rng, count: int, detectors, paint=None) -> dict[str, dict]:
+def _arm_in_view(scene, look, camera, rng, count: int, detectors, cubes: int, paint=None) -> dict[str, dict]:
     """Frames with the arm standing over the board in one of the poses the learned detector's frames use
     (`src.envs.arm.frames`), its joints jittered; with ``paint`` (a `FrameRandomizer`), its parts painted in the
     cubes' colours, a new draw in each frame, nothing else randomised. The truth is the simulator's: a cube is hidden when less than
@@ -215,7 +223,7 @@ def _arm_in_view(scene, look, camera, rng, count: int, detectors, paint=None) ->
         set_joint_positions,
     )
 
-    labels = ("A", "B")
+    labels = scene.cube_labels
     joints = list(scene.robots[0].robot_joints)
     away = joint_positions(scene, joints)
     poses = arm_poses_over_board(scene, joints)
@@ -223,9 +231,9 @@ def _arm_in_view(scene, look, camera, rng, count: int, detectors, paint=None) ->
     hidden_cubes, render_s = 0, 0.0
     for _ in range(count):
         set_joint_positions(scene, joints, away)
-        start, (a, b) = random_layout(rng, scene.grid_size)
+        start, cells = random_layout(rng, scene.grid_size, cubes)
         scene.mark_key_cells(start)
-        scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
+        scene.move_cubes({k: (cell, (0.0, 0.0), 0.0) for k, cell in zip(labels, cells, strict=True)})
         alone = camera.cube_pixels(labels)
         pose = poses[int(rng.integers(len(poses)))]
         set_joint_positions(scene, joints, pose + rng.uniform(-JOINT_JITTER, JOINT_JITTER, len(joints)))
@@ -261,6 +269,7 @@ def main(argv=None) -> int:
     p.add_argument("--occluded", type=int, default=200)
     p.add_argument("--appearance", type=int, default=500, help="frames randomised in all but the camera's pose")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--cubes", type=int, default=2, choices=range(2, 6), help="on the table: A, B, ... (2: the swap)")
     p.add_argument("--verbose", action="store_true", help="print each wrong frame")
     p.add_argument("--detector", nargs="+", default=["color"], choices=["color", "learned"], help="one or both")
     p.add_argument("--checkpoint", help="the learned detector's: a train_perception.py best.ckpt or runs:/<id>")
@@ -294,6 +303,7 @@ def main(argv=None) -> int:
         args.arm_in_view,
         args.painted_arm,
         args.robot_paint,
+        args.cubes,
     )
     return 0
 

@@ -102,7 +102,6 @@ def test_the_robots_own_coloured_parts_are_never_read_as_a_cube(board):
 
 
 @pytest.mark.renders
-@pytest.mark.renders
 def test_a_pale_cube_is_read_whole_from_its_pixels_at_the_colours_floor(board):
     """Cube A painted paler, as the randomiser and a dim light make it: with no pixel grown from the band's floor it
     is not read at all; grown from the pixels at the floor (hysteresis), it is read on its cell. Paler still, a blob
@@ -122,6 +121,33 @@ def test_a_pale_cube_is_read_whole_from_its_pixels_at_the_colours_floor(board):
     finally:
         scene.sim.model.geom_rgba[geoms] = saved
         scene.sim.forward()
+
+
+@pytest.mark.renders
+def test_the_color_detector_reads_five_cubes_beside_start_markers_in_their_colours():
+    """Five cubes (a permute task's A to E: red, green, blue, yellow, magenta) on random layouts whose start-cell
+    markers are drawn in the cubes' colours, a cube on its own marker half the time: every cube is read on its cell.
+    (Markers in the cubes' full colours passed for a second yellow or magenta cube in 4 of 12 such frames.)"""
+    from src.envs.arm.frames import layout_task, random_layout
+
+    scene = build_scene("Panda", 10, 0.04, offscreen=True, task=layout_task(5))
+    try:
+        scene.reset()
+        assert P.retract(scene).success
+        camera = BoardCamera(scene)
+        detect = ColorDetector(scene, camera.calibration)
+        labels = scene.cube_labels
+        assert labels == ("A", "B", "C", "D", "E")
+        rng = np.random.default_rng(1)
+        for _ in range(16):
+            start, cells = random_layout(rng, scene.grid_size, len(labels))
+            scene.mark_key_cells(start)
+            scene.move_cubes({k: (cell, (0.0, 0.0), 0.0) for k, cell in zip(labels, cells, strict=True)})
+            found = detect(camera.frame(), labels, camera.robot_pixels())
+            assert found.readable, (cells, found.why())
+            assert found.cells == dict(zip(labels, cells, strict=True))
+    finally:
+        scene.close()
 
 
 def test_a_camera_observed_episode_retracts_to_read_the_board_and_swaps(tmp_path):

@@ -31,8 +31,8 @@ JOINT_JITTER = 0.05  # rad, added to a stored pose's joints in each frame
 # Part of the frames' settings (and so of their cache key): raised whenever the same settings and seed come to
 # render other frames. 2: the arm starts from a seeded reset in every process (it started from robosuite's unseeded
 # joint noise, so the arm's poses differed between processes). 3: the board seen from above, markers and distractors
-# in view, any number of cubes.
-FRAMES_VERSION = 3
+# in view, any number of cubes. 4: a permute task's start-cell markers mixed halfway to white.
+FRAMES_VERSION = 4
 
 
 @dataclass(frozen=True)

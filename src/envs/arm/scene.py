@@ -84,8 +84,11 @@ CUBE_RGBA = {
     "E": [0.75, 0.10, 0.75, 1.0],  # magenta
     "F": [0.05, 0.70, 0.75, 1.0],  # cyan
 }
-# A permute task's markers (faint, as the swap's): each start cell in the colour of the cube that starts there, and
-# the TEMP cells light grey (blue is cube C's colour there).
+# A permute task's markers (faint, as the swap's): each start cell in the colour of the cube that starts there mixed
+# halfway to white, and the TEMP cells light grey (blue is cube C's colour there). Unmixed, the yellow and magenta
+# markers (and under some lights the red one) rendered as saturated as a pale cube (up to 183 where the colour
+# detector's floors are 130-160), and passed for a second cube; mixed they stay under 105 under the randomiser.
+MARKER_WHITE_MIX = 0.5
 TEMP_MARKER_RGBA = [0.8, 0.8, 0.8, 0.3]
 # The board's fiducials (visual only): four ArUco markers of OpenCV's 4x4 dictionary (ids 0-3) printed beside the
 # board as a real table could carry them, each 6 x 6 modules of 7 mm (4.2 cm, with a white margin of one module).
@@ -451,7 +454,10 @@ class SwapCubes(ManipulationEnv):
         task's start cells (in the colour of the cube starting there) and TEMP cells."""
         if self.task.is_swap:
             return MARKERS
-        starts = {f"marker_start{i}": [*CUBE_RGBA[label][:3], 0.3] for i, label in enumerate(self.cube_labels)}
+        starts = {
+            f"marker_start{i}": [*(c + MARKER_WHITE_MIX * (1.0 - c) for c in CUBE_RGBA[label][:3]), 0.3]
+            for i, label in enumerate(self.cube_labels)
+        }
         return {**starts, **{f"marker_temp{j}": TEMP_MARKER_RGBA for j in range(self.task.n_temps)}}
 
     def _draw_board(self, arena: TableArena) -> None:
