@@ -84,6 +84,60 @@ def test_the_markers_fit_the_camera_where_it_is_after_a_knock(marked):
     assert fitted_frames >= 9 and max(model_gaps) > 5.0  # the model's calibration no longer fits the knocked camera
 
 
+def _module_geoms(scene, marker: int) -> list[int]:
+    """The geoms of ``marker``'s black modules."""
+    model = scene.sim.model
+    return [i for i in range(model.ngeom) if (model.geom_id2name(i) or "").startswith(f"fiducial{marker}_")]
+
+
+def test_a_knocked_camera_with_two_markers_out_of_view_is_read_through_its_turn_fitted_to_the_others(marked):
+    """A knock of a few mm and up to 2 degrees takes the near markers past the frame's edge in some frames (or a
+    light loses a pair): the two markers left fit the camera's turn about where it stands, which maps the board
+    within 2 px of the knocked camera (a cell is about 14), where the model's calibration is 5 px off or more; the
+    colour detector reads the layout through it. One marker alone fits nothing."""
+    scene, camera = marked
+    model = scene.sim.model
+    knock = FrameRandomizer(
+        scene,
+        Randomization(light_scale=0.0, light_shift=0.0, cube_hue=0.0, cube_saturation=0.0, cube_value=0.0,
+                      board_scale=0.0, camera_turn_deg=2.0),
+    )  # fmt: skip
+    detect = ColorDetector(scene, camera.calibration)
+    rng = np.random.default_rng(4)
+    hidden_pairs, knocked = ((2, 3), (0, 1)), 0
+    try:
+        for k in range(16):
+            knock.apply(rng)
+            truth = Calibration.of_camera(scene.sim, PERCEPTION_CAMERA, camera.width, camera.height)
+            if _board_gap_px(scene, camera.calibration, truth) < 5.0:
+                continue  # a knock the model's calibration still reads
+            knocked += 1
+            a, b = (tuple(int(v) for v in divmod(int(c), 10)) for c in rng.choice(100, 2, replace=False))
+            scene.move_cubes({"A": (a, (0.0, 0.0), 0.0), "B": (b, (0.0, 0.0), 0.0)})
+            hidden = hidden_pairs[k % 2]
+            for hide in (hidden, (*hidden, hidden_pairs[(k + 1) % 2][0])):
+                geoms = [g for m in hide for g in _module_geoms(scene, m)]
+                model.geom_rgba[geoms] = [1.0, 1.0, 1.0, 1.0]
+                scene.sim.forward()
+                fit = MarkerFit(scene, camera.calibration)
+                fitted = fit(camera.frame())
+                model.geom_rgba[geoms] = [0.0, 0.0, 0.0, 1.0]
+                scene.sim.forward()
+                assert fit.last_markers == sorted(set(FIDUCIALS) - set(hide))
+                if len(hide) == 3:
+                    assert fitted is None, fit.last_error_px
+                    continue
+                assert fitted is not None, (fit.last_markers, fit.last_error_px)
+                assert _board_gap_px(scene, fitted, truth) < 2.0
+                detect.calibrate(fitted)
+                found = detect(camera.frame())
+                assert found.readable and found.cells == {"A": a, "B": b}, (a, b, found.why(), found.cells)
+    finally:
+        knock.restore()
+        detect.calibrate(camera.calibration)
+    assert knocked >= 4
+
+
 def test_a_frame_without_its_markers_is_unreadable_board(marked):
     """Markers hidden (drawn in the table's white): no pose, and the observer reads no cube from the frame."""
     scene, camera = marked

@@ -88,14 +88,15 @@ def board_view(frame: np.ndarray, calibration: Calibration, scene: SwapCubes, ce
 FIT_MAX_ERROR_PX = 2.0
 FIT_MAX_SHIFT_M = 0.05
 FIT_MAX_TURN_DEG = 10.0
-# A fit takes three markers or more, at least one of each pair (beside the board's far half; beyond its near edge):
-# fewer, or all on one side, leave the camera's tilt too loose (a cell's worth at the board's far side).
-FIT_MIN_MARKERS = 3
-FIT_MARKER_PAIRS = ((0, 1), (2, 3))
+# A frame with some markers out of view (a knock takes the near ones past the frame's edge, a dim light or the arm
+# loses one) fits the camera's turn alone, about where it stands, from two markers or more: a turn is pinned well by
+# any two (400 randomised frames: within 1.5 px of the true pose at every cell, from either pair alone), where a whole
+# pose from three is loose (13 cm off at 1 px of error in one such frame). A knock's few mm of shift are under two
+# pixels, which the reprojection check bounds.
+FIT_MIN_MARKERS = 2
 # The model's calibration is the check: where the fit maps the board within this of it (pixels, at most over the
 # cells), the camera has not moved and the model's pose, exact where the fit is good to a pixel, is read through.
 FIT_SAME_PX = 1.5
-FIT_SAME_PX_FEW = 4.0
 # A marker's modules are about 2 pixels wide in the camera's 192 x 192 frame: too few for the detector under a dim
 # light or a slant. Found in the frame upsampled this many times (cubic), where they are 4 or more, and mapped back.
 # (400 randomised frames: all four markers found in 311 as it stands, in 377 upsampled; docs/perception.md.)
@@ -109,10 +110,10 @@ class MarkerFit:
     (OpenCV's ``solvePnP``, corners refined to sub-pixel): a fit whose corners reproject further than
     `FIT_MAX_ERROR_PX`, or whose pose is further from the model's than `FIT_MAX_SHIFT_M` / `FIT_MAX_TURN_DEG`, is no
     fit; one that maps the board as the model does (within `FIT_SAME_PX`) keeps the model's calibration; otherwise the
-    fitted pose is the camera's from then on. Fewer markers (the arm over one) cannot fit the pose well enough (three
-    of them leave a few pixels' error at the board's far side), so they check it: the markers in view must
-    reproject through the current pose within `FIT_MAX_ERROR_PX`. A frame that fails, or shows no marker, gives
-    None: the board is unreadable, and no cube is read from it.
+    fitted pose is the camera's from then on. Fewer markers (or a refused fit) check the current pose: the markers in
+    view must reproject through it within `FIT_MAX_ERROR_PX`. Where they do not, two markers or more fit the camera's
+    turn about where the current pose stands (`FIT_MIN_MARKERS`), for that frame, within the same bounds. A frame
+    that fails, or shows no marker, gives None: the board is unreadable, and no cube is read from it.
     """
 
     def __init__(self, scene: SwapCubes, nominal: Calibration):
@@ -155,32 +156,57 @@ class MarkerFit:
         if not seen:
             return None
         world = np.concatenate([self.corners[m] for m in sorted(seen)])
-        image = np.concatenate([seen[m] for m in sorted(seen)])
-        if not all(set(pair) & set(seen) for pair in FIT_MARKER_PAIRS) or len(seen) < FIT_MIN_MARKERS:
-            # a check of the current pose, not a fit
-            self.last_error_px = float(np.linalg.norm(self.current.project(world) - 0.5 - image, axis=1).max())
-            return self.current if self.last_error_px <= FIT_MAX_ERROR_PX else None
-        ok, rvec, tvec = cv2.solvePnP(world, image, self.K, None)
-        if not ok:
-            return None
-        projected, _ = cv2.projectPoints(world, rvec, tvec, self.K, None)
-        self.last_error_px = float(np.linalg.norm(projected.reshape(-1, 2) - image, axis=1).max())
-        r_cv, _ = cv2.Rodrigues(rvec)
-        pos = (-r_cv.T @ tvec).ravel()
-        rot = r_cv.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV's camera looks along +z with y down; MuJoCo's along -z
-        turn = np.degrees(np.arccos(np.clip((np.trace(rot.T @ self.nominal.rot) - 1) / 2, -1, 1)))
-        shift = float(np.linalg.norm(pos - self.nominal.pos))
-        if self.last_error_px > FIT_MAX_ERROR_PX or shift > FIT_MAX_SHIFT_M or turn > FIT_MAX_TURN_DEG:
-            return None
+        image = np.concatenate([seen[m] for m in sorted(seen)]) + 0.5  # `Calibration`'s pixels
         n = self.nominal
-        fitted = Calibration(pos, rot, n.focal, n.width, n.height)
-        # Within the fit's own noise of the current pose the camera has not moved: keep the pose, exact where the
-        # fit is good to a pixel (with three markers, to a few pixels: `FIT_SAME_PX_FEW`).
-        same = FIT_SAME_PX if len(seen) == len(self.corners) else FIT_SAME_PX_FEW
-        self.last_gap_px = self._gap(fitted, self.current)
-        if self.last_gap_px >= same:
-            self.current = n if self._gap(fitted, n) < FIT_SAME_PX else fitted
-        return self.current
+        if len(seen) == len(self.corners):
+            ok, rvec, tvec = cv2.solvePnP(world, image - 0.5, self.K, None)
+            if ok:
+                r_cv, _ = cv2.Rodrigues(rvec)
+                pos = (-r_cv.T @ tvec).ravel()
+                rot = r_cv.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV's camera looks along +z, y down; MuJoCo's along -z
+                fitted = Calibration(pos, rot, n.focal, n.width, n.height)
+                self.last_error_px = self._error(fitted, world, image)
+                if self._within_bounds(fitted):
+                    # Within the fit's own noise of the current pose the camera has not moved: keep the pose, exact
+                    # where the fit is good to a pixel.
+                    self.last_gap_px = self._gap(fitted, self.current)
+                    if self.last_gap_px >= FIT_SAME_PX:
+                        self.current = n if self._gap(fitted, n) < FIT_SAME_PX else fitted
+                    return self.current
+        # Fewer markers, or a fit refused: the current pose where they agree with it, else its turn fitted to them.
+        self.last_error_px = self._error(self.current, world, image)
+        if self.last_error_px <= FIT_MAX_ERROR_PX:
+            return self.current
+        if len(seen) < FIT_MIN_MARKERS:
+            return None
+        turned = self._turned(world, image)
+        self.last_error_px = self._error(turned, world, image)
+        return turned if self._within_bounds(turned) else None
+
+    def _error(self, calibration: Calibration, world: np.ndarray, image: np.ndarray) -> float:
+        """How far (pixels, the most of any corner) ``calibration`` puts the markers' corners from where they are."""
+        return float(np.linalg.norm(calibration.project(world) - image, axis=1).max())
+
+    def _within_bounds(self, fitted: Calibration) -> bool:
+        """A fit that reprojects the corners within `FIT_MAX_ERROR_PX` and stands within `FIT_MAX_SHIFT_M` and
+        `FIT_MAX_TURN_DEG` of the model's pose (``last_error_px`` is its error)."""
+        turn = np.degrees(np.arccos(np.clip((np.trace(fitted.rot.T @ self.nominal.rot) - 1) / 2, -1, 1)))
+        shift = float(np.linalg.norm(fitted.pos - self.nominal.pos))
+        return self.last_error_px <= FIT_MAX_ERROR_PX and shift <= FIT_MAX_SHIFT_M and turn <= FIT_MAX_TURN_DEG
+
+    def _turned(self, world: np.ndarray, image: np.ndarray) -> Calibration:
+        """The current pose turned to fit the markers' corners, its position kept: the rotation that best takes the
+        rays through the corners' pixels onto the directions from the camera to the corners (Wahba's problem, solved
+        by the SVD as in Kabsch's method)."""
+        c = self.current
+        rays = np.stack([(image[:, 0] - c.width / 2) / c.focal, -(image[:, 1] - c.height / 2) / c.focal], axis=1)
+        rays = np.concatenate([rays, -np.ones((len(image), 1))], axis=1)  # the camera looks along its -z
+        towards = world - c.pos
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+        u, _, vt = np.linalg.svd(rays.T @ towards)
+        rot = vt.T @ np.diag([1.0, 1.0, np.linalg.det(vt.T @ u.T)]) @ u.T
+        return Calibration(c.pos, rot, c.focal, c.width, c.height)
 
     def _gap(self, a: Calibration, b: Calibration) -> float:
         """How far apart (pixels, at most over the cells) two poses put a cube's top."""
