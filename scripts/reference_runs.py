@@ -44,6 +44,7 @@ ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 ROBOTS = ("Panda", "Baxter", "UR5e", "Kinova3", "Sawyer")
 ARM = ["env=robosuite", "eval.workers=2"]
 ENCODER = "board-encoder-seed0"  # the learned detector's encoder (train_perception.py)
+ENCODER_N5 = "board-encoder-n5-seed0"  # the same, for scenes of up to five cubes
 # The experiments the steps' runs go to: train.py's and evaluate.py's, and train_perception.py's.
 EXPERIMENTS = ("swap-cubes", "swap-cubes-perception")
 
@@ -134,6 +135,10 @@ def steps() -> list[Step]:
         args = (*ARM, "task=permute", "task.n_cubes=3", f"env.robot={robot}", f"env.observer={observer}",
                 "eval.episodes=50", "eval.baselines=[expert]")  # fmt: skip
         out.append(Step(f"permute-seed0@arm-{robot}-{observer}-n3", "evaluate.py", args, "permute-seed0"))
+    out.append(Step(ENCODER_N5, "train_perception.py", ("data.source.cubes=5",)))
+    args = (*ARM, "task=permute", "task.n_cubes=3", "env.robot=Panda", "env.observer=camera", "env/perception=learned",
+            "eval.episodes=50", "eval.baselines=[expert]", f"env.perception.checkpoint=runs:/{ENCODER_N5}")  # fmt: skip
+    out.append(Step("permute-seed0@arm-Panda-camera-learned-n3", "evaluate.py", args, "permute-seed0", (ENCODER_N5,)))
     return out
 
 
