@@ -2,8 +2,8 @@
 ``python -m bench.perception [--robot Panda] [--cubes 2] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
 [--detector color [learned --checkpoint <train_perception.py best.ckpt>]] [--board model|markers]``.
 
-Frames are random layouts: distinct cells for the ``--cubes`` cubes (2, the swap's A and B, to 5), the key-cell markers at a random episode's start
-cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
+Frames are random layouts: distinct cells for the ``--cubes`` cubes (2, the swap's A and B, to 5), the key-cell
+markers at a random episode's start cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
 (``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours;
 ``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone), with
 ``--distractors N`` boxes in the cubes' colours moved about the table off the board (``distractors``; they stand

@@ -90,8 +90,8 @@ FIT_MAX_SHIFT_M = 0.05
 FIT_MAX_TURN_DEG = 10.0
 # A frame with some markers out of view (a knock takes the near ones past the frame's edge, a dim light or the arm
 # loses one) fits the camera's turn alone, about where it stands, from two markers or more: a turn is pinned well by
-# any two (400 randomised frames: within 1.5 px of the true pose at every cell, from either pair alone), where a whole
-# pose from three is loose (13 cm off at 1 px of error in one such frame). A knock's few mm of shift are under two
+# any two (either pair alone maps the board within 2 px of a knocked camera: tests/test_board_markers.py), where a
+# whole pose from three is loose (centimetres off at a pixel of error). A knock's few mm of shift are under two
 # pixels, which the reprojection check bounds.
 FIT_MIN_MARKERS = 2
 # The model's calibration is the check: where the fit maps the board within this of it (pixels, at most over the

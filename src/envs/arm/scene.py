@@ -87,7 +87,8 @@ CUBE_RGBA = {
 # A permute task's markers (faint, as the swap's): each start cell in the colour of the cube that starts there mixed
 # halfway to white, and the TEMP cells light grey (blue is cube C's colour there). Unmixed, the yellow and magenta
 # markers (and under some lights the red one) rendered as saturated as a pale cube (up to 183 where the colour
-# detector's floors are 130-160), and passed for a second cube; mixed they stay under 105 under the randomiser.
+# detector's floors are 130-160) and passed for a second cube; mixed 0.4 to white they stayed under 105 under the
+# randomiser.
 MARKER_WHITE_MIX = 0.5
 TEMP_MARKER_RGBA = [0.8, 0.8, 0.8, 0.3]
 # The board's fiducials (visual only): four ArUco markers of OpenCV's 4x4 dictionary (ids 0-3) printed beside the
