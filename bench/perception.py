@@ -3,7 +3,8 @@
 [--detector color [learned --checkpoint <train_perception.py best.ckpt>]] [--board model|markers]``.
 
 Frames are random layouts: distinct cells for the ``--cubes`` cubes (2, the swap's A and B, to 5), the key-cell
-markers at a random episode's start cells (a cube on its own marker half the time). They are rendered by the perception camera with the arm retracted
+markers at a random episode's start cells (a cube on its own marker half the time). They are rendered by the
+perception camera with the arm retracted
 (``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours;
 ``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone), with
 ``--distractors N`` boxes in the cubes' colours moved about the table off the board (``distractors``; they stand
@@ -175,7 +176,7 @@ def measure(
     for name, count, paint in (("arm_in_view", arm_in_view, None), ("painted_arm", painted_arm, painter)):
         if count <= 0:
             continue
-        for detector, summary in _arm_in_view(scene, look, camera, rng, count, detectors, cubes, paint).items():
+        for detector, summary in _arm_in_view(scene, look, camera, rng, count, detectors, paint).items():
             out[detector][name] = summary
             print(detector, name, summary, flush=True)
     painter.restore()
@@ -207,7 +208,7 @@ class Counts:
         )
 
 
-def _arm_in_view(scene, look, camera, rng, count: int, detectors, cubes: int, paint=None) -> dict[str, dict]:
+def _arm_in_view(scene, look, camera, rng, count: int, detectors, paint=None) -> dict[str, dict]:
     """Frames with the arm standing over the board in one of the poses the learned detector's frames use
     (`src.envs.arm.frames`), its joints jittered; with ``paint`` (a `FrameRandomizer`), its parts painted in the
     cubes' colours, a new draw in each frame, nothing else randomised. The truth is the simulator's: a cube is hidden when less than
@@ -231,7 +232,7 @@ def _arm_in_view(scene, look, camera, rng, count: int, detectors, cubes: int, pa
     hidden_cubes, render_s = 0, 0.0
     for _ in range(count):
         set_joint_positions(scene, joints, away)
-        start, cells = random_layout(rng, scene.grid_size, cubes)
+        start, cells = random_layout(rng, scene.grid_size, len(labels))
         scene.mark_key_cells(start)
         scene.move_cubes({k: (cell, (0.0, 0.0), 0.0) for k, cell in zip(labels, cells, strict=True)})
         alone = camera.cube_pixels(labels)

@@ -142,11 +142,7 @@ def test_a_frame_without_its_markers_is_unreadable_board(marked):
     """Markers hidden (drawn in the table's white): no pose, and the observer reads no cube from the frame."""
     scene, camera = marked
     model = scene.sim.model
-    dark = [
-        i
-        for i in range(model.ngeom)
-        if (model.geom_id2name(i) or "").startswith("fiducial") and "_" in (model.geom_id2name(i) or "")
-    ]
+    dark = [g for m in FIDUCIALS for g in _module_geoms(scene, m)]
     saved = model.geom_rgba[dark].copy()
     try:
         model.geom_rgba[dark] = [1.0, 1.0, 1.0, 1.0]

@@ -87,8 +87,8 @@ class LearnedDetector:
         view = board_view(frame, self.calibration, self.scene, net.cell_px, net.margin)
         with torch.no_grad():
             logits = net(torch.from_numpy(view[None]))
-        cells, why = read_cells(logits, self.min_confidence)
         n, det = self.scene.grid_size, Detection()
+        cells, why = read_cells(logits, self.min_confidence)
         for k, label in enumerate(self.labels):
             if label not in labels:
                 continue

@@ -166,7 +166,7 @@ class MarkerFit:
                 rot = r_cv.T @ np.diag([1.0, -1.0, -1.0])  # OpenCV's camera looks along +z, y down; MuJoCo's along -z
                 fitted = Calibration(pos, rot, n.focal, n.width, n.height)
                 self.last_error_px = self._error(fitted, world, image)
-                if self._within_bounds(fitted):
+                if self._within_bounds(fitted, self.last_error_px):
                     # Within the fit's own noise of the current pose the camera has not moved: keep the pose, exact
                     # where the fit is good to a pixel.
                     self.last_gap_px = self._gap(fitted, self.current)
@@ -181,18 +181,18 @@ class MarkerFit:
             return None
         turned = self._turned(world, image)
         self.last_error_px = self._error(turned, world, image)
-        return turned if self._within_bounds(turned) else None
+        return turned if self._within_bounds(turned, self.last_error_px) else None
 
     def _error(self, calibration: Calibration, world: np.ndarray, image: np.ndarray) -> float:
         """How far (pixels, the most of any corner) ``calibration`` puts the markers' corners from where they are."""
         return float(np.linalg.norm(calibration.project(world) - image, axis=1).max())
 
-    def _within_bounds(self, fitted: Calibration) -> bool:
-        """A fit that reprojects the corners within `FIT_MAX_ERROR_PX` and stands within `FIT_MAX_SHIFT_M` and
-        `FIT_MAX_TURN_DEG` of the model's pose (``last_error_px`` is its error)."""
+    def _within_bounds(self, fitted: Calibration, error_px: float) -> bool:
+        """A fit that reprojects the corners within `FIT_MAX_ERROR_PX` (``error_px``) and stands within
+        `FIT_MAX_SHIFT_M` and `FIT_MAX_TURN_DEG` of the model's pose."""
         turn = np.degrees(np.arccos(np.clip((np.trace(fitted.rot.T @ self.nominal.rot) - 1) / 2, -1, 1)))
         shift = float(np.linalg.norm(fitted.pos - self.nominal.pos))
-        return self.last_error_px <= FIT_MAX_ERROR_PX and shift <= FIT_MAX_SHIFT_M and turn <= FIT_MAX_TURN_DEG
+        return error_px <= FIT_MAX_ERROR_PX and shift <= FIT_MAX_SHIFT_M and turn <= FIT_MAX_TURN_DEG
 
     def _turned(self, world: np.ndarray, image: np.ndarray) -> Calibration:
         """The current pose turned to fit the markers' corners, its position kept: the rotation that best takes the
