@@ -2,18 +2,17 @@
 ``python -m bench.perception [--robot Panda] [--cubes 2] [--frames 2000] [--appearance 500] [--occluded 200] [--seed 1]
 [--detector color [learned --checkpoint <train_perception.py best.ckpt>]] [--board model|markers]``.
 
-Frames are random layouts: distinct cells for the ``--cubes`` cubes (2, the swap's A and B, to 5), the key-cell
-markers at a random episode's start cells (a cube on its own marker half the time). They are rendered by the
-perception camera with the arm retracted
-(``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and board colours;
-``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone), with
-``--distractors N`` boxes in the cubes' colours moved about the table off the board (``distractors``; they stand
-in every other condition's frames too, where the randomiser moves them),
-with the arm's hand between the camera and one cube (``occluded``: that cube must be reported, never given a
-wrong cell), and with the arm standing over the board in the poses the learned detector's frames use
-(``arm_in_view``: a cube is hidden when the simulator's segmentation says so; a cube reported counts as right only
-when it is hidden, and one in view must be read), and the same with ``--painted-arm N`` frames of the robot's parts
-painted in the cubes' colours (``painted_arm``, ``--robot-paint`` of them). A frame is right when every cube's cell is; ``unread`` frames are reported, ``wrong`` ones are not.
+Frames are random layouts: distinct cells for the ``--cubes`` cubes (2, the swap's A and B, to 5), the key-cell markers
+at a random episode's start cells (a cube on its own marker half the time). They are rendered by the perception camera
+with the arm retracted (``nominal``), again under `FrameRandomizer` (``randomised``: lights, the camera's pose, cube and
+board colours; ``randomised_camera_fixed``: the same but the camera's pose; ``camera_pose``: the camera's pose alone),
+with ``--distractors N`` boxes in the cubes' colours moved about the table off the board (``distractors``; they stand in
+every other condition's frames too, where the randomiser moves them), with the arm's hand between the camera and one
+cube (``occluded``: that cube must be reported, never given a wrong cell), and with the arm standing over the board in
+the poses the learned detector's frames use (``arm_in_view``: a cube is hidden when the simulator's segmentation says
+so; a cube reported counts as right only when it is hidden, and one in view must be read), and the same with
+``--painted-arm N`` frames of the robot's parts painted in the cubes' colours (``painted_arm``, ``--robot-paint`` of
+them). A frame is right when every cube's cell is; ``unread`` frames are reported, ``wrong`` ones are not.
 The layouts come from ``--seed`` (the tests use seed 0). ``--board markers`` draws the board's ArUco markers and fits
 the camera's pose from them in every frame (a frame they do not fit is unread). Several ``--detector``\ s read the same
 frames, each through its own observer. docs/perception.md reports what this prints.

@@ -155,8 +155,8 @@ class MarkerFit:
         self.last_markers, self.last_error_px, self.last_gap_px = sorted(seen), None, None
         if not seen:
             return None
-        world = np.concatenate([self.corners[m] for m in sorted(seen)])
-        image = np.concatenate([seen[m] for m in sorted(seen)]) + 0.5  # `Calibration`'s pixels
+        world = np.concatenate([self.corners[m] for m in self.last_markers])
+        image = np.concatenate([seen[m] for m in self.last_markers]) + 0.5  # `Calibration`'s pixels
         n = self.nominal
         if len(seen) == len(self.corners):
             ok, rvec, tvec = cv2.solvePnP(world, image - 0.5, self.K, None)
